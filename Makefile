@@ -1,0 +1,40 @@
+# canmon: two commands for a fresh machine.
+#   make demo   set up .venv (runtime only) and run the demo
+#   make test   set up .venv (runtime + train + dev extras) and run lint, types and tests
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
+
+.PHONY: demo test lint bench model clean venv dev
+
+$(VENV)/.runtime: pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(PIP) -e .
+	touch $@
+
+$(VENV)/.dev: $(VENV)/.runtime
+	$(PIP) -e '.[train,dev]'
+	touch $@
+
+venv: $(VENV)/.runtime
+dev: $(VENV)/.dev
+
+demo: $(VENV)/.runtime
+	$(VENV)/bin/canmon demo
+
+lint: $(VENV)/.dev
+	$(VENV)/bin/ruff check canmon tests tools
+	$(VENV)/bin/mypy
+
+test: lint
+	$(PY) -m pytest -q
+
+model: $(VENV)/.dev
+	$(PY) tools/build_model.py
+
+bench: $(VENV)/.dev
+	$(PY) tools/bench.py
+
+clean:
+	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,0 +1,5 @@
+import sys
+
+from canmon.cli import main
+
+sys.exit(main())

@@ -1,0 +1,53 @@
+"""``canmon <command>``: one module per subcommand, each with ``add_subparser(subparsers)``.
+
+Tracebacks only with ``--debug``; a :class:`CanmonError` prints one line and exits 1; Ctrl-C
+exits 130 without a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from canmon import __version__
+from canmon.errors import CanmonError
+
+# subcommand modules under canmon.cli, in the order `canmon --help` lists them
+COMMANDS = ("demo", "emulate", "monitor", "replay", "dataset", "train", "evaluate", "classify", "info", "figure")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="canmon", description="Sensor-fault monitor for aero-engine CAN buses.")
+    parser.add_argument("--version", action="version", version=f"canmon {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    sub = parser.add_subparsers(dest="command", metavar="<command>")
+    sub.required = True
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"canmon.cli.{name}")
+        except ModuleNotFoundError as e:
+            if e.name == f"canmon.cli.{name}":
+                continue  # not written yet
+            raise
+        module.add_subparser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except CanmonError as e:
+        if args.debug:
+            raise
+        print(f"canmon {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,60 @@
+"""``canmon emulate``: run a scenario and send the engine's sensor frames on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+import time
+from pathlib import Path
+
+from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("emulate", help="run the engine-ECU emulator on a CAN bus",
+                       description="Simulate the engine and its nine sensors and send EngineSensors1..3 "
+                                   "every 10 ms. Obeys FaultInject / FaultClear frames from the bus.")
+    add_bus_arguments(p)
+    p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
+    p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's; forever if none)")
+    p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--realtime", dest="realtime", action="store_true", default=True,
+                      help="pace to the wall clock, drift-free (default)")
+    pace.add_argument("--fast", dest="realtime", action="store_false",
+                      help="as fast as possible; timestamps from simulated time")
+    p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...)")
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.set_defaults(func=_do_emulate)
+
+
+def _do_emulate(args: argparse.Namespace) -> int:
+    from canmon.emulator import Emulator, run
+    from canmon.logs import open_writer
+    from canmon.scenario import Scenario, load_scenario
+
+    scenario = load_scenario(args.scenario) if args.scenario else Scenario(duration_s=None)
+    duration = args.duration if args.duration is not None else scenario.duration_s
+    if args.duration is None and args.scenario is None:
+        duration = None  # the built-in scenario runs until stopped
+    emulator = Emulator(scenario, seed=args.seed)
+    say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    t0 = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        writer = stack.enter_context(open_writer(args.log)) if args.log else None
+        bus = stack.enter_context(open_bus(args))
+        stop = stack.enter_context(stop_on_signals())
+        say(f"emulating '{scenario.name}' (seed {emulator.sim.seed}) on {bus.channel_info}, "
+            f"{'realtime' if args.realtime else 'fast'}, "
+            f"{'until stopped' if duration is None else f'{duration:g} s'}")
+        stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,
+                    log=writer.write if writer else None, stop=stop, on_event=say)
+    wall = time.perf_counter() - t0
+    say(f"sent {stats.frames_sent} frames ({stats.samples / 100:.2f} s simulated) in {wall:.2f} s"
+        f" = {stats.frames_sent / max(wall, 1e-9):,.0f} frames/s; commands obeyed {stats.commands}"
+        + (f", rejected {len(stats.rejected_commands)}" if stats.rejected_commands else "")
+        + (f", send errors {stats.send_errors}" if stats.send_errors else ""))
+    for r in stats.rejected_commands:
+        say(f"  rejected: {r}")
+    return 0

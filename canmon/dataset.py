@@ -1,0 +1,166 @@
+"""Labelled windows for training and evaluation, from the same engine, sensor and fault code the
+emulator runs (numpy only: the monitor's tools can build data without torch).
+
+Every run is an independent simulation: its own flight condition (0-6 km, Mach 0-0.6), noise
+sigmas, and a PLA manoeuvre with steps and ramps placed so that many windows hold an engine
+transient. A run carries at most one faulty channel; a fault window has its onset between 10 %
+and 75 % of the window. Each window records its SNR: the fault size (``Fault.size``) over the
+channel's noise sigma. Splits come from different seeds, so they never share a run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from canmon.channels import DT, HI, LO, NAMES
+from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
+from canmon.faults import random_fault
+from canmon.health import CLASS_NAMES, FaultClass
+from canmon.sensor import SensorArray, draw_sigma
+
+WARMUP = 150  # samples simulated before the window so it does not start in a textbook steady state
+ONSET_RANGE = (0.10, 0.75)
+
+
+@dataclass
+class Dataset:
+    x: np.ndarray  # (n, W) float32 readings, physical units
+    channel: np.ndarray  # (n,) int8 channel index
+    label: np.ndarray  # (n,) int8 FaultClass
+    snr: np.ndarray  # (n,) float32 fault size / noise sigma (0 for normal)
+    onset: np.ndarray  # (n,) int16 onset sample in the window (-1 for normal)
+    run: np.ndarray  # (n,) int32 run id (unique within a dataset)
+    sigma: np.ndarray  # (n,) float32 noise sigma, physical units
+    seed: int
+    window: int
+
+    def __len__(self) -> int:
+        return len(self.label)
+
+    def save(self, path: str | Path) -> None:
+        np.savez_compressed(path, x=self.x, channel=self.channel, label=self.label, snr=self.snr,
+                            onset=self.onset, run=self.run, sigma=self.sigma, seed=self.seed,
+                            window=self.window, classes=np.array(CLASS_NAMES), channels=np.array(NAMES))
+
+    @classmethod
+    def load(cls, path: str | Path) -> Dataset:
+        with np.load(path) as z:
+            return cls(z["x"], z["channel"], z["label"], z["snr"], z["onset"], z["run"], z["sigma"],
+                       int(z["seed"]), int(z["window"]))
+
+    def subset(self, idx: np.ndarray) -> Dataset:
+        return Dataset(self.x[idx], self.channel[idx], self.label[idx], self.snr[idx], self.onset[idx],
+                       self.run[idx], self.sigma[idx], self.seed, self.window)
+
+    def lo_hi(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per-window channel range, for range normalisation."""
+        return LO[self.channel], HI[self.channel]
+
+
+def _pla_profiles(rng: np.random.Generator, runs: int, n: int) -> np.ndarray:
+    """Lever profiles (runs, n): a hold, then 0-2 steps or ramps, many of them inside the window."""
+    t = np.arange(n)
+    start = rng.uniform(IDLE_PLA, MAX_PLA, runs)
+    pla = np.repeat(start[:, None], n, axis=1)
+    n_moves = rng.choice([0, 1, 2], size=runs, p=[0.3, 0.45, 0.25])
+    for r in range(runs):
+        level = start[r]
+        times = np.sort(rng.uniform(WARMUP * 0.3, n - 20, n_moves[r]))
+        for t0 in times:
+            target = rng.uniform(IDLE_PLA, MAX_PLA)
+            dur = 1.0 if rng.random() < 0.5 else rng.uniform(50, 600)  # a step or a 0.5-6 s ramp
+            ramp = np.clip((t - t0) / dur, 0.0, 1.0)
+            pla[r] = np.where(t >= t0, level + (target - level) * ramp, pla[r])
+            level = target
+    return pla
+
+
+def simulate_windows(
+    n_per_class: int,
+    window: int = 256,
+    seed: int = 0,
+    classes: tuple[FaultClass, ...] = tuple(FaultClass),
+    batch: int = 2000,
+) -> Dataset:
+    """``n_per_class`` windows of each class; every fault window from its own run.
+
+    Normal windows are taken from the healthy channels of the fault runs (and from fault-free
+    runs when there are not enough), so the classes are balanced and normal data spans all nine
+    channels and all manoeuvres.
+    """
+    rng = np.random.default_rng(seed)
+    faults = [c for c in classes if c is not FaultClass.normal]
+    want_normal = n_per_class if FaultClass.normal in classes else 0
+    n_fault_runs = n_per_class * len(faults)
+    n_clean_runs = max(0, -(-(want_normal - n_fault_runs * 8) // 9)) if want_normal else 0
+    total_runs = n_fault_runs + n_clean_runs
+    run_class = np.array([c for c in faults for _ in range(n_per_class)] + [FaultClass.normal] * n_clean_runs,
+                         dtype=np.int8)
+    rng.shuffle(run_class)
+    n = WARMUP + window
+    xs, chans, labels, snrs, onsets, runs, sigmas = [], [], [], [], [], [], []
+    normal_budget = want_normal
+    for b0 in range(0, total_runs, batch):
+        cls_b = run_class[b0 : b0 + batch]
+        nb = len(cls_b)
+        alt = rng.uniform(0.0, 6000.0, nb)
+        mach = rng.uniform(0.0, 0.6, nb)
+        pla = _pla_profiles(rng, nb, n)
+        engine = Engine(alt, mach, pla0=pla[:, 0], batch=nb, rng=np.random.default_rng(rng.integers(2**63)))
+        true = engine.run(pla)
+        sigma = draw_sigma(rng, nb)
+        init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
+        sensors = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63)))
+        clean, noisy = sensors.measure(true)
+        t = np.arange(window) * DT
+        for i in range(nb):
+            run_id = b0 + i
+            win = noisy[i, WARMUP:]  # (W, 9)
+            faulty = -1
+            if cls_b[i] != FaultClass.normal:
+                faulty = int(rng.integers(len(NAMES)))
+                onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
+                f = random_fault(FaultClass(int(cls_b[i])), NAMES[faulty], onset * DT, rng)
+                y = np.clip(f.apply(t, win[:, faulty], float(sigma[i, faulty]), rng), LO[faulty], HI[faulty])
+                size = f.size(t[-1], float(clean[i, WARMUP + onset, faulty]))
+                xs.append(y)
+                chans.append(faulty)
+                labels.append(int(cls_b[i]))
+                snrs.append(size / sigma[i, faulty])
+                onsets.append(onset)
+                runs.append(run_id)
+                sigmas.append(sigma[i, faulty])
+            if normal_budget > 0:
+                healthy = [c for c in range(len(NAMES)) if c != faulty]
+                take = min(normal_budget, len(healthy) if faulty < 0 else 1)
+                for c in rng.choice(healthy, size=take, replace=False):
+                    xs.append(np.clip(win[:, c], LO[c], HI[c]))
+                    chans.append(int(c))
+                    labels.append(0)
+                    snrs.append(0.0)
+                    onsets.append(-1)
+                    runs.append(run_id)
+                    sigmas.append(sigma[i, c])
+                normal_budget -= take
+    order = rng.permutation(len(labels))
+    return Dataset(
+        np.asarray(xs, np.float32)[order], np.asarray(chans, np.int8)[order], np.asarray(labels, np.int8)[order],
+        np.asarray(snrs, np.float32)[order], np.asarray(onsets, np.int16)[order],
+        np.asarray(runs, np.int32)[order], np.asarray(sigmas, np.float32)[order], seed, window,
+    )
+
+
+def engine_flights(alt: np.ndarray, mach: np.ndarray) -> list[FlightCondition]:
+    return [FlightCondition(float(a), float(m)) for a, m in zip(alt, mach)]
+
+
+def split_by_run(ds: Dataset, fraction: float, seed: int = 0) -> tuple[Dataset, Dataset]:
+    """The paper's 70/30 split, by run so that no run is on both sides."""
+    runs = np.unique(ds.run)
+    rng = np.random.default_rng(seed)
+    first = set(rng.choice(runs, size=int(round(fraction * len(runs))), replace=False).tolist())
+    mask = np.array([r in first for r in ds.run])
+    return ds.subset(np.flatnonzero(mask)), ds.subset(np.flatnonzero(~mask))

@@ -1,0 +1,282 @@
+"""Flights to simulate: flight condition, manoeuvre (the PLA profile) and scheduled faults (TOML).
+
+A scenario file looks like::
+
+    name = "climb with a T45 bias"
+    duration_s = 60
+    seed = 7
+
+    [flight]
+    altitude_m = 3000
+    mach = 0.3
+
+    [manoeuvre]
+    kind = "steps"            # hold | steps | ramps | random | profile
+    levels = ["idle", "cruise", "max"]
+    hold_s = [3, 8]
+
+    [[faults]]
+    channel = "T45"
+    class = "bias"
+    start_s = 20
+    magnitude = 0.08          # parameters left out are drawn from the fault table with the seed
+
+Every mistake is a :class:`ScenarioError` naming the file, the key and the problem.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canmon.channels import NAMES
+from canmon.engine import IDLE_PLA, MAX_PLA, PLA_LEVELS, FlightCondition
+from canmon.errors import ScenarioError
+from canmon.faults import Fault, Pulse, random_fault
+from canmon.health import CLASS_NAMES, FaultClass
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+MANOEUVRES = ("hold", "steps", "ramps", "random", "profile")
+
+
+@dataclass
+class Manoeuvre:
+    """A PLA profile, generated lazily as piecewise-linear breakpoints from its own random stream."""
+
+    kind: str = "steps"
+    levels: tuple[float, ...] = (IDLE_PLA, PLA_LEVELS["cruise"], MAX_PLA)
+    hold_s: tuple[float, float] = (2.0, 10.0)
+    ramp_s: tuple[float, float] = (2.0, 8.0)
+    start: float = IDLE_PLA
+    points: tuple[tuple[float, float], ...] = ()
+    seed: int = 0
+    _t: list[float] = field(default_factory=list, repr=False)
+    _v: list[float] = field(default_factory=list, repr=False)
+
+    def __post_init__(self) -> None:
+        self._rng = np.random.default_rng(self.seed)
+        if self.kind == "profile":
+            self._t = [float(p[0]) for p in self.points]
+            self._v = [float(p[1]) for p in self.points]
+        else:
+            self._t, self._v = [0.0], [float(self.start)]
+
+    def _level(self, current: float) -> float:
+        if self.kind == "random":
+            return float(self._rng.uniform(IDLE_PLA, MAX_PLA))
+        choices = [lv for lv in self.levels if abs(lv - current) > 1e-6] or list(self.levels)
+        return float(self._rng.choice(choices))
+
+    def _extend(self, until_s: float) -> None:
+        while self._t[-1] < until_s:
+            t, v = self._t[-1], self._v[-1]
+            hold = float(self._rng.uniform(*self.hold_s))
+            self._t.append(t + hold)
+            self._v.append(v)
+            target = self._level(v)
+            ramp = self.kind == "ramps" or (self.kind == "random" and self._rng.random() < 0.5)
+            dt = float(self._rng.uniform(*self.ramp_s)) if ramp else 0.01
+            self._t.append(t + hold + dt)
+            self._v.append(target)
+
+    def pla(self, t: np.ndarray) -> np.ndarray:
+        """Lever position (deg) at times t (s)."""
+        t = np.asarray(t, float)
+        if self.kind == "hold":
+            return np.full(t.shape, float(self.start))
+        if self.kind != "profile" and t.size:
+            self._extend(float(t.max()))
+        return np.interp(t, self._t, self._v)
+
+
+@dataclass
+class Scenario:
+    name: str = "default"
+    duration_s: float | None = 60.0
+    seed: int = 0
+    flight: FlightCondition = field(default_factory=FlightCondition)
+    manoeuvre: dict[str, Any] = field(default_factory=dict)
+    noise_fraction: float | None = None  # fixed sigma / R for every channel; None draws per run
+    faults: list[Fault] = field(default_factory=list)
+    source: str = "<built-in>"
+
+    def make_manoeuvre(self, seed: int | None = None) -> Manoeuvre:
+        return Manoeuvre(seed=self.seed if seed is None else seed, **self.manoeuvre)
+
+
+# --- loading -----------------------------------------------------------------------------------
+
+_TOP_KEYS = {"name", "duration_s", "seed", "flight", "manoeuvre", "noise", "faults"}
+_FAULT_KEYS = {"channel", "class", "start_s", "duration_s", "level", "magnitude", "rate", "frequency_hz",
+               "phase", "pulses"}
+
+
+def _fail(src: str, key: str, problem: str) -> ScenarioError:
+    return ScenarioError(f"{src}: key '{key}': {problem}")
+
+
+def _number(src: str, key: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise _fail(src, key, f"expected a number, got {value!r}")
+    if not (lo <= value <= hi):
+        raise _fail(src, key, f"{value!r} is outside [{lo}, {hi}]")
+    return float(value)
+
+
+def _pair(src: str, key: str, value: Any, lo: float = 0.0) -> tuple[float, float]:
+    if not (isinstance(value, list) and len(value) == 2):
+        raise _fail(src, key, f"expected [min, max], got {value!r}")
+    a, b = (_number(src, key, v, lo) for v in value)
+    if a > b:
+        raise _fail(src, key, f"min {a} is larger than max {b}")
+    return a, b
+
+
+def _level(src: str, key: str, value: Any) -> float:
+    if isinstance(value, str):
+        if value not in PLA_LEVELS:
+            raise _fail(src, key, f"unknown level {value!r}: expected a number or one of {sorted(PLA_LEVELS)}")
+        return PLA_LEVELS[value]
+    return _number(src, key, value, 0.0, 110.0)
+
+
+def _check_keys(src: str, prefix: str, table: dict[str, Any], allowed: set[str]) -> None:
+    for k in table:
+        if k not in allowed:
+            raise _fail(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
+
+
+def _manoeuvre(src: str, m: Any) -> dict[str, Any]:
+    if not isinstance(m, dict):
+        raise _fail(src, "manoeuvre", "expected a table")
+    _check_keys(src, "manoeuvre.", m, {"kind", "levels", "hold_s", "ramp_s", "start", "points"})
+    out: dict[str, Any] = {}
+    kind = m.get("kind", "steps")
+    if kind not in MANOEUVRES:
+        raise _fail(src, "manoeuvre.kind", f"unknown kind {kind!r}: expected one of {', '.join(MANOEUVRES)}")
+    out["kind"] = kind
+    if "levels" in m:
+        if not isinstance(m["levels"], list) or not m["levels"]:
+            raise _fail(src, "manoeuvre.levels", "expected a non-empty list")
+        out["levels"] = tuple(_level(src, "manoeuvre.levels", v) for v in m["levels"])
+    for k in ("hold_s", "ramp_s"):
+        if k in m:
+            out[k] = _pair(src, f"manoeuvre.{k}", m[k], lo=0.01)
+    if "start" in m:
+        out["start"] = _level(src, "manoeuvre.start", m["start"])
+    if kind == "profile":
+        pts = m.get("points")
+        if not isinstance(pts, list) or len(pts) < 1:
+            raise _fail(src, "manoeuvre.points", "a profile needs a list of [time_s, pla] points")
+        parsed = []
+        for i, p in enumerate(pts):
+            if not (isinstance(p, list) and len(p) == 2):
+                raise _fail(src, f"manoeuvre.points[{i}]", f"expected [time_s, pla], got {p!r}")
+            parsed.append((_number(src, f"manoeuvre.points[{i}]", p[0], 0.0),
+                           _level(src, f"manoeuvre.points[{i}]", p[1])))
+        if any(b[0] < a[0] for a, b in zip(parsed, parsed[1:])):
+            raise _fail(src, "manoeuvre.points", "times must not decrease")
+        out["points"] = tuple(parsed)
+        out["start"] = parsed[0][1]
+    return out
+
+
+def _fault(src: str, i: int, f: Any, rng: np.random.Generator) -> Fault:
+    key = f"faults[{i}]"
+    if not isinstance(f, dict):
+        raise _fail(src, key, "expected a table")
+    _check_keys(src, key + ".", f, _FAULT_KEYS)
+    for required in ("channel", "class", "start_s"):
+        if required not in f:
+            raise _fail(src, f"{key}.{required}", "missing")
+    if f["channel"] not in NAMES:
+        raise _fail(src, f"{key}.channel", f"unknown channel {f['channel']!r}: expected one of {', '.join(NAMES)}")
+    if f["class"] not in CLASS_NAMES or f["class"] == "normal":
+        raise _fail(src, f"{key}.class",
+                    f"unknown fault class {f['class']!r}: expected one of {', '.join(CLASS_NAMES[1:])}")
+    kind = FaultClass[f["class"]]
+    start = _number(src, f"{key}.start_s", f["start_s"], 0.0)
+    duration = _number(src, f"{key}.duration_s", f["duration_s"], 0.0) if "duration_s" in f else None
+    drawn = random_fault(kind, f["channel"], start, rng, duration)
+    params: dict[str, Any] = {}
+    limits = {"level": (0.0, 0.5), "magnitude": (-1.0, 1.0), "rate": (-5.0, 5.0), "frequency_hz": (0.0, 50.0),
+              "phase": (-10.0, 10.0)}
+    for k, (lo, hi) in limits.items():
+        if k in f:
+            params[k] = _number(src, f"{key}.{k}", f[k], lo, hi)
+    if "frequency_hz" in params and params["frequency_hz"] >= 50.0:
+        raise _fail(src, f"{key}.frequency_hz", "must be below the 50 Hz Nyquist frequency")
+    if "pulses" in f:
+        pulses = f["pulses"]
+        if not isinstance(pulses, list) or not pulses:
+            raise _fail(src, f"{key}.pulses", "expected a list of [delay_s, width_samples, amplitude]")
+        parsed = []
+        for j, p in enumerate(pulses):
+            if not (isinstance(p, list) and len(p) == 3):
+                raise _fail(src, f"{key}.pulses[{j}]", f"expected [delay_s, width_samples, amplitude], got {p!r}")
+            width = _number(src, f"{key}.pulses[{j}]", p[1], 1, 100)
+            parsed.append(Pulse(_number(src, f"{key}.pulses[{j}]", p[0], 0.0), int(width),
+                                _number(src, f"{key}.pulses[{j}]", p[2], -1.0, 1.0)))
+        params["pulses"] = tuple(parsed)
+    from dataclasses import replace
+
+    return replace(drawn, **params)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<string>") -> Scenario:
+    _check_keys(source, "", data, _TOP_KEYS)
+    sc = Scenario(source=source)
+    if "name" in data:
+        sc.name = str(data["name"])
+    if "duration_s" in data:
+        sc.duration_s = _number(source, "duration_s", data["duration_s"], 0.01)
+    if "seed" in data:
+        if isinstance(data["seed"], bool) or not isinstance(data["seed"], int) or data["seed"] < 0:
+            raise _fail(source, "seed", f"expected a non-negative integer, got {data['seed']!r}")
+        sc.seed = data["seed"]
+    if "flight" in data:
+        fl = data["flight"]
+        if not isinstance(fl, dict):
+            raise _fail(source, "flight", "expected a table")
+        _check_keys(source, "flight.", fl, {"altitude_m", "mach"})
+        sc.flight = FlightCondition(
+            _number(source, "flight.altitude_m", fl.get("altitude_m", 0.0), 0.0, 6000.0),
+            _number(source, "flight.mach", fl.get("mach", 0.0), 0.0, 0.6),
+        )
+    if "manoeuvre" in data:
+        sc.manoeuvre = _manoeuvre(source, data["manoeuvre"])
+    if "noise" in data:
+        nz = data["noise"]
+        if not isinstance(nz, dict):
+            raise _fail(source, "noise", "expected a table")
+        _check_keys(source, "noise.", nz, {"sigma_fraction"})
+        if "sigma_fraction" in nz:
+            sc.noise_fraction = _number(source, "noise.sigma_fraction", nz["sigma_fraction"], 0.0, 0.1)
+    faults = data.get("faults", [])
+    if not isinstance(faults, list):
+        raise _fail(source, "faults", "expected an array of tables ([[faults]])")
+    rng = np.random.default_rng([sc.seed, 1])
+    sc.faults = [_fault(source, i, f, rng) for i, f in enumerate(faults)]
+    return sc
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise ScenarioError(f"{path}: cannot read scenario file: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
+    return parse_scenario(data, str(path))

@@ -1,0 +1,95 @@
+"""Engine + sensors + faults: the simulated ECU's readings, chunk by chunk, deterministic per seed.
+
+The emulator streams it onto a bus; the dataset builder uses the same engine, sensor and fault
+code (vectorised over many runs), so what the model is trained on is what the emulator sends.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from canmon.channels import DT, HI, INDEX, LO, NAMES, RANGE
+from canmon.engine import Engine, steady_state
+from canmon.faults import Fault
+from canmon.health import FaultClass
+from canmon.scenario import Scenario
+from canmon.sensor import SensorArray, draw_sigma
+
+
+@dataclass
+class Chunk:
+    t: np.ndarray  # (n,) seconds since the start
+    true: np.ndarray  # (n, 9) engine values
+    reading: np.ndarray  # (n, 9) what the sensors report: G(s), noise, faults, clipped to the range
+    label: np.ndarray  # (n, 9) FaultClass code of the active fault per channel (0 = normal)
+
+
+class Simulator:
+    """Runs a :class:`Scenario`; :meth:`advance` returns the next ``n`` samples at 100 Hz.
+
+    Faults can be added and cleared while running (the emulator obeys ``FaultInject`` frames).
+    """
+
+    def __init__(self, scenario: Scenario, seed: int | None = None) -> None:
+        self.scenario = scenario
+        self.seed = scenario.seed if seed is None else seed
+        ss = np.random.SeedSequence(self.seed)
+        r_engine, r_noise, r_fault, r_sigma = (np.random.default_rng(s) for s in ss.spawn(4))
+        self.manoeuvre = scenario.make_manoeuvre(self.seed)
+        pla0 = float(self.manoeuvre.pla(np.array([0.0]))[0])
+        fl = scenario.flight
+        self.engine = Engine(fl.altitude_m, fl.mach, pla0=pla0, batch=1, rng=r_engine)
+        if scenario.noise_fraction is not None:
+            self.sigma = np.full((1, len(NAMES)), scenario.noise_fraction) * RANGE
+        else:
+            self.sigma = draw_sigma(r_sigma, 1)
+        self.sensors = SensorArray(steady_state(pla0, fl)[None], self.sigma, r_noise)
+        self.fault_rng = r_fault
+        self.faults: list[Fault] = list(scenario.faults)
+        self.sample = 0
+
+    @property
+    def time_s(self) -> float:
+        return self.sample * DT
+
+    def inject(self, fault: Fault) -> None:
+        self.faults.append(fault)
+
+    def clear(self, channel: str | None = None) -> None:
+        """End the active faults of one channel (None: all) now; scheduled future ones are dropped too."""
+        now = self.time_s
+        kept = []
+        for f in self.faults:
+            if channel is not None and f.channel != channel:
+                kept.append(f)
+            elif f.start_s < now and f.end_s > now:
+                kept.append(Fault(**{**f.__dict__, "duration_s": now - f.start_s}))
+        self.faults = kept
+
+    def advance(self, n: int) -> Chunk:
+        t = (self.sample + np.arange(n)) * DT
+        self.sample += n
+        pla = self.manoeuvre.pla(t)
+        true = self.engine.run(pla[None])
+        _, reading = self.sensors.measure(true)
+        true, reading = true[0], reading[0]
+        label = np.zeros((n, len(NAMES)), dtype=np.int8)
+        for f in self.faults:
+            c = INDEX[f.channel]
+            on = f.active(t)
+            if on.any():
+                reading[:, c] = f.apply(t, reading[:, c], float(self.sigma[0, c]), self.fault_rng)
+                label[on, c] = int(f.kind)
+        np.clip(reading, LO, HI, out=reading)
+        return Chunk(t, true, reading, label)
+
+
+def run_scenario(scenario: Scenario, duration_s: float | None = None, seed: int | None = None) -> Chunk:
+    """The whole scenario in one chunk."""
+    duration = duration_s if duration_s is not None else (scenario.duration_s or 60.0)
+    return Simulator(scenario, seed).advance(int(round(duration / DT)))
+
+
+__all__ = ["Chunk", "Simulator", "run_scenario", "FaultClass"]
