@@ -1,0 +1,651 @@
+"""Window -> image features: z-score, range normalisation, a Morlet CWT filter bank and feature specs.
+
+numpy only. :class:`MorletBank` reproduces ``pywt.cwt(x, scales, 'morl', method='fft')`` with
+everything that does not depend on ``x`` computed once (``tests/test_features.py`` checks it against
+pywt). :class:`FeatureSpec` is the JSON-able recipe a model card carries, so that the monitor
+rebuilds exactly the features the model was trained on; :func:`feature_spec` names the presets.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, DTypeLike
+
+from canmon.errors import CanmonError, InputError
+
+__all__ = [
+    "COMPACT_SCALES",
+    "FEATURES_VERSION",
+    "PAPER_SCALES",
+    "PLANES",
+    "POOLINGS",
+    "PRESETS",
+    "FeatureSpec",
+    "MorletBank",
+    "feature_spec",
+    "jet",
+    "paper_image",
+    "paper_images",
+    "range_normalise",
+    "zscore",
+]
+
+FEATURES_VERSION = 1
+PAPER_SCALES: tuple[float, ...] = tuple(float(s) for s in range(1, 101))
+COMPACT_SCALES: tuple[float, ...] = tuple(float(s) for s in np.geomspace(1.0, 100.0, 32))
+
+PLANES: dict[str, str] = {
+    "cwt_range": "signed CWT of the range-normalised window, times range_gain",
+    "cwt_z": "signed CWT of the z-scored window",
+    "abs_cwt_z": "|CWT| of the z-scored window",
+    "jet_z": "signed CWT of the z-scored window, symmetric-normalised, jet colour map (3 planes)",
+    "level": "range-normalised window, mean-pooled (or resized) to the time grid, repeated over scales",
+}
+POOLINGS: dict[str, str] = {
+    "maxabs": "keep the largest-magnitude value of each cell (keeps sign, narrow spikes, 25-50 Hz)",
+    "mean": "average of each cell",
+    "bilinear": "bilinear resize (half-pixel centres, no anti-aliasing)",
+    "nearest": "nearest-neighbour resize",
+}
+PRESETS: dict[str, str] = {
+    "paper": "3x224x224: z-score, signed CWT at scales 1..100, symmetric jet colour map, bilinear resize",
+    "compact": "3x32x64: signed CWT of range-normalised and z-scored window + level plane, maxabs pooled",
+    "zabs": "1x32x64: |CWT| of the z-scored window (the paper-like ablation), max pooled",
+}
+_BLOCK_POOLINGS = ("maxabs", "mean")
+_MAP_OF_PLANE = {"cwt_range": "range", "cwt_z": "z", "jet_z": "z", "abs_cwt_z": "abs"}
+_CHUNK = 16  # rows per pass: bounds the working set and the per-thread buffers
+
+
+# --------------------------------------------------------------------------------------------------
+# Normalisation
+
+
+def zscore(x: ArrayLike, axis: int = -1, eps: float = 1e-8) -> np.ndarray:
+    """Per-window z-score (x - mean) / std (population std); a window with std <= eps gives zeros."""
+    a = np.asarray(x)
+    dt = a.dtype if a.dtype.kind == "f" else np.dtype(np.float64)
+    mu = a.mean(axis=axis, keepdims=True, dtype=np.float64)
+    sd = a.std(axis=axis, keepdims=True, dtype=np.float64)
+    inv = np.divide(1.0, sd, out=np.zeros_like(sd), where=sd > eps)
+    return ((a - mu) * inv).astype(dt, copy=False)
+
+
+def _per_row(v: ArrayLike, x: np.ndarray) -> np.ndarray:
+    a = np.asarray(v, dtype=np.float64)
+    return a[..., None] if a.ndim and a.ndim == x.ndim - 1 else a
+
+
+def range_normalise(x: ArrayLike, lo: ArrayLike, hi: ArrayLike) -> np.ndarray:
+    """(x - lo) / (hi - lo). lo, hi: scalars, per-row arrays of shape x.shape[:-1], or broadcastable."""
+    a = np.asarray(x)
+    dt = a.dtype if a.dtype.kind == "f" else np.dtype(np.float64)
+    lo_, hi_ = _per_row(lo, a), _per_row(hi, a)
+    span = hi_ - lo_
+    ok = np.broadcast_to(span > 0, np.broadcast_shapes(span.shape, a.shape))
+    if not ok.all():
+        row = int(np.argmin(ok.reshape(-1, ok.shape[-1]).all(axis=1))) if ok.ndim else 0
+        raise InputError(f"range of row {row}: hi must be finite and > lo")
+    return ((a - lo_) / span).astype(dt, copy=False)
+
+
+# --------------------------------------------------------------------------------------------------
+# Morlet CWT filter bank
+
+
+def _next_fast_len(n: int) -> int:
+    """Smallest 5-smooth integer >= n (a fast pocketfft size)."""
+    m = max(int(n), 1)
+    while True:
+        r = m
+        for p in (2, 3, 5):
+            while r % p == 0:
+                r //= p
+        if r == 1:
+            return m
+        m += 1
+
+
+@lru_cache(maxsize=4)
+def _int_morlet(precision: int) -> tuple[np.ndarray, np.ndarray]:
+    """pywt's integrated 'morl' wavelet: x on [-8, 8] with 2**precision points, cumsum(psi) * step."""
+    x = np.linspace(-8.0, 8.0, 2**precision)
+    psi = np.exp(-(x**2) / 2.0) * np.cos(5.0 * x)
+    return np.cumsum(psi) * (x[1] - x[0]), x
+
+
+def _taps(scale: np.float64, n: int, dtype: np.dtype, precision: int) -> np.ndarray:
+    """The 2n-1 taps h[d], d = -(n-1)..n-1, such that pywt's coef[t] = sum_i x[i] h[t-i]."""
+    int_psi, x = _int_morlet(precision)
+    xd = x.astype(dtype)  # pywt casts x to the data dtype before taking the step
+    step = xd[1] - xd[0]
+    j = (np.arange(scale * (xd[-1] - xd[0]) + 1) / (scale * step)).astype(int)
+    j = j[j < int_psi.size]
+    k = int_psi[j][::-1]  # pywt's kernel; coef = -sqrt(s) * diff(full conv)[f : f + n]
+    if k.size < 2:
+        raise CanmonError(f"scale {float(scale)!r} is too small for the Morlet CWT: {k.size}-tap kernel")
+    f = (k.size - 2) // 2
+    kp = np.zeros(k.size + 2 * n + 2)
+    kp[n + 1 : n + 1 + k.size] = k
+    d = np.arange(-(n - 1), n) + n + 1 + f
+    return -math.sqrt(scale) * (kp[d + 1] - kp[d])
+
+
+class MorletBank:
+    """Precomputed rfft filter bank of pywt's Morlet CWT ('morl') for windows of n samples.
+
+    ``bank(x)`` equals ``pywt.cwt(x, scales, 'morl', method='fft')[0]`` moved to shape
+    (..., n_scales, n): pywt's kernels, cut to the 2n-1 taps that reach the output, applied as a
+    circular convolution of length ``nfft >= 2n - 1`` (one rfft, one multiply, one irfft).
+    """
+
+    def __init__(
+        self, n: int, scales: ArrayLike | None = None, dtype: DTypeLike = np.float32, *, precision: int = 12
+    ) -> None:
+        if int(n) < 1:
+            raise CanmonError(f"MorletBank window length n={n!r}: must be >= 1")
+        self.n = int(n)
+        self.dtype = np.dtype(dtype)
+        if self.dtype not in (np.float32, np.float64):
+            raise CanmonError(f"MorletBank dtype {self.dtype}: must be float32 or float64")
+        s = np.atleast_1d(np.arange(1, 101) if scales is None else np.asarray(scales)).astype(np.float64)
+        if s.ndim != 1 or s.size == 0 or not np.all(s > 0):
+            raise CanmonError("MorletBank scales: must be a non-empty 1-D array of positive values")
+        self.scales = s
+        self.nfft = _next_fast_len(2 * self.n - 1)
+        g = np.zeros((s.size, self.nfft))
+        d = np.arange(-(self.n - 1), self.n) % self.nfft
+        for i, sc in enumerate(s):
+            g[i, d] = _taps(np.float64(sc), self.n, self.dtype, precision)
+        f64 = np.fft.rfft(g, axis=-1)
+        self.filters: np.ndarray = f64.astype(np.complex64 if self.dtype == np.float32 else np.complex128)
+        """(n_scales, nfft // 2 + 1) rfft of the circular filters."""
+        ones = np.fft.irfft(np.fft.rfft(np.ones(self.n), self.nfft) * f64, self.nfft)[:, : self.n]
+        self.ones_response: np.ndarray = np.ascontiguousarray(ones, dtype=self.dtype)
+        """(n_scales, n) CWT of a window of ones: the edge effect of a constant level."""
+
+    @property
+    def n_scales(self) -> int:
+        return int(self.scales.size)
+
+    def __repr__(self) -> str:
+        return f"MorletBank(n={self.n}, n_scales={self.n_scales}, dtype={self.dtype.name}, nfft={self.nfft})"
+
+    def __call__(self, x: ArrayLike) -> np.ndarray:
+        """CWT of x (..., n) -> (..., n_scales, n) in the bank's dtype (a view of a wider array)."""
+        a = np.asarray(x, dtype=self.dtype)
+        if a.ndim == 0 or a.shape[-1] != self.n:
+            raise InputError(f"CWT input has shape {a.shape}: the last axis must have n={self.n} samples")
+        a2 = a.reshape(-1, self.n)
+        rows, f = a2.shape[0], self.filters.shape[1]
+        spec = np.empty((rows, f), dtype=self.filters.dtype)
+        prod = np.empty((rows, self.n_scales, f), dtype=self.filters.dtype)
+        y = np.empty((rows, self.n_scales, self.nfft), dtype=self.dtype)
+        return self._apply(a2, spec, prod, y).reshape(*a.shape[:-1], self.n_scales, self.n)
+
+    def _apply(self, a: np.ndarray, spec: np.ndarray, prod: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """a (rows, n) -> (rows, n_scales, n) view of y, using the caller's buffers."""
+        np.fft.rfft(a, self.nfft, axis=-1, out=spec)
+        np.multiply(spec[:, None, :], self.filters, out=prod)
+        np.fft.irfft(prod, self.nfft, axis=-1, out=y)
+        return y[..., : self.n]
+
+
+@lru_cache(maxsize=16)
+def _bank(n: int, scales: tuple[float, ...]) -> MorletBank:
+    return MorletBank(n, np.array(scales), np.float32)
+
+
+# --------------------------------------------------------------------------------------------------
+# Colour map and resizing (numpy stand-ins for matplotlib's 'jet' and an image resize)
+
+_JET = {
+    "red": ((0.0, 0.0), (0.35, 0.0), (0.66, 1.0), (0.89, 1.0), (1.0, 0.5)),
+    "green": ((0.0, 0.0), (0.125, 0.0), (0.375, 1.0), (0.64, 1.0), (0.91, 0.0), (1.0, 0.0)),
+    "blue": ((0.0, 0.5), (0.11, 1.0), (0.34, 1.0), (0.65, 0.0), (1.0, 0.0)),
+}
+
+
+@lru_cache(maxsize=1)
+def _jet_lut() -> np.ndarray:
+    """matplotlib's 256-entry 'jet' table, (3, 256) float32."""
+    t = np.linspace(0.0, 1.0, 256)
+    rgb = [np.interp(t, [p for p, _ in _JET[c]], [v for _, v in _JET[c]]) for c in ("red", "green", "blue")]
+    return np.stack(rgb).astype(np.float32)
+
+
+def jet(v: ArrayLike) -> np.ndarray:
+    """Colour-map values in [0, 1] with 'jet' as matplotlib does (256 levels): (...) -> (3, ...)."""
+    a = np.asarray(v, dtype=np.float32)
+    out = np.empty((3, *a.shape), dtype=np.float32)
+    _jet_into(a, out)
+    return out
+
+
+def _jet_into(v: np.ndarray, out: np.ndarray) -> None:
+    """Write jet(v) into out[0], out[1], out[2] (any strides)."""
+    idx = (v * np.float32(256.0)).astype(np.intp)  # 1.0 -> 256, clipped to 255 by take
+    lut = _jet_lut()
+    for c in range(3):
+        np.take(lut[c], idx, out=out[c], mode="clip")
+
+
+def _symmetric_unit(c: np.ndarray) -> np.ndarray:
+    """Signed map -> [0, 1] with 0 at 0.5, scaled per image (last two axes) by its max |value|."""
+    m = np.abs(c).max(axis=(-2, -1), keepdims=True)
+    half = np.divide(0.5, m, out=np.zeros_like(m), where=m > 0)
+    return c * half + np.float32(0.5)
+
+
+@lru_cache(maxsize=16)
+def _resize_matrix(n_in: int, n_out: int, how: str) -> np.ndarray:
+    """(n_out, n_in) float32 interpolation matrix with half-pixel centres."""
+    src = (np.arange(n_out) + 0.5) * (n_in / n_out) - 0.5
+    m = np.zeros((n_out, n_in))
+    rows = np.arange(n_out)
+    if how == "nearest":
+        m[rows, np.clip(np.floor(src + 0.5), 0, n_in - 1).astype(int)] = 1.0
+    else:
+        src = np.clip(src, 0, n_in - 1)
+        i0 = np.floor(src).astype(int)
+        w1 = src - i0
+        np.add.at(m, (rows, i0), 1.0 - w1)
+        np.add.at(m, (rows, np.minimum(i0 + 1, n_in - 1)), w1)
+    return m.astype(np.float32)
+
+
+def _resize(c: np.ndarray, h: int, w: int, how: str) -> np.ndarray:
+    """Resize (..., H0, W0) -> (..., h, w) float32."""
+    return _resize_matrix(c.shape[-2], h, how) @ (c @ _resize_matrix(c.shape[-1], w, how).T)
+
+
+# --------------------------------------------------------------------------------------------------
+# The paper's image
+
+
+def paper_images(windows: ArrayLike) -> np.ndarray:
+    """(n, W) windows -> (n, 3, 224, 224) float32 in [0, 1]: z-score, signed CWT 1..100, jet, resize."""
+    a = np.asarray(windows, dtype=np.float64)
+    if a.ndim != 2:
+        raise InputError(f"windows have shape {a.shape}: expected (rows, samples)")
+    return feature_spec("paper", a.shape[1]).transform(a, 0.0, 1.0)
+
+
+def paper_image(window: ArrayLike) -> np.ndarray:
+    """One window (W,) -> (3, 224, 224) float32 in [0, 1] (see :func:`paper_images`)."""
+    a = np.asarray(window, dtype=np.float64)
+    if a.ndim != 1:
+        raise InputError(f"window has shape {a.shape}: expected (samples,)")
+    return paper_images(a[None])[0]
+
+
+# --------------------------------------------------------------------------------------------------
+# Pooling
+
+
+def _maxabs_select(mx: np.ndarray, mn: np.ndarray, out: np.ndarray) -> None:
+    """out = mx where |mx| >= |mn| else mn (given mx >= mn), from the sign bit of mx + mn.
+
+    Bit operations on int32 views, ~4x faster than np.where. mn is used as scratch; all three are
+    float32 arrays of one shape (out may be a strided view).
+    """
+    o = out.view(np.int32)
+    np.add(mx, mn, out=out)
+    np.right_shift(o, 31, out=o)  # -1 where mn wins (mx + mn < 0), else 0
+    a, b = mx.view(np.int32), mn.view(np.int32)
+    np.bitwise_xor(b, a, out=b)
+    np.bitwise_and(b, o, out=b)
+    np.bitwise_xor(b, a, out=o)
+
+
+def _pool_phase_major(q: np.ndarray, how: str, out: np.ndarray, mx: np.ndarray, mn: np.ndarray) -> None:
+    """Pool q (k, ...) over its first axis into out (...); mx, mn: float32 scratch like out."""
+    k = q.shape[0]
+    if how == "mean" or k == 1:
+        np.copyto(out, q[0])
+        for i in range(1, k):
+            out += q[i]
+        if k > 1:
+            out *= np.float32(1.0 / k)
+        return
+    np.maximum(q[0], q[1], out=mx)
+    np.minimum(q[0], q[1], out=mn)
+    for i in range(2, k):
+        np.maximum(mx, q[i], out=mx)
+        np.minimum(mn, q[i], out=mn)
+    _maxabs_select(mx, mn, out)
+
+
+def _pool_cells(a: np.ndarray, edges: np.ndarray, axis: int, how: str) -> np.ndarray:
+    """Pool a along axis over cells starting at edges (any widths)."""
+    if how == "mean":
+        widths = np.diff(np.r_[edges, a.shape[axis]]).astype(np.float32)
+        shape = [1] * a.ndim
+        shape[axis] = widths.size
+        return np.add.reduceat(a, edges, axis=axis) / widths.reshape(shape)
+    mx = np.maximum.reduceat(a, edges, axis=axis)
+    mn = np.minimum.reduceat(a, edges, axis=axis)
+    out = np.empty_like(mx)
+    _maxabs_select(mx, mn, out)
+    return out
+
+
+def _edges(n_in: int, n_out: int) -> np.ndarray:
+    """Start of each of n_out near-equal cells over n_in."""
+    return np.round(np.linspace(0, n_in, n_out + 1)[:-1]).astype(np.intp)
+
+
+# --------------------------------------------------------------------------------------------------
+# Feature specs
+
+
+def _check_windows(windows: ArrayLike, window: int) -> np.ndarray:
+    """-> (n, window) float64; InputError names the first bad row."""
+    try:
+        a = np.asarray(windows, dtype=np.float64)
+    except (ValueError, TypeError):
+        for i, row in enumerate(windows):  # type: ignore[arg-type]
+            if np.shape(row) != (window,):
+                raise InputError(f"window row {i} has shape {np.shape(row)}: expected ({window},)") from None
+        raise InputError("windows: cannot be read as a float array") from None
+    if a.ndim == 1:
+        a = a[None]
+    if a.ndim != 2:
+        raise InputError(f"windows have shape {a.shape}: expected (rows, {window})")
+    if a.shape[1] != window:
+        raise InputError(f"window row 0 has {a.shape[1]} samples: expected {window}")
+    if not np.isfinite(a).all():
+        i = int(np.argmin(np.isfinite(a).all(axis=1)))
+        raise InputError(f"window row {i} contains NaN or inf: every sample must be finite")
+    return a
+
+
+def _check_limits(lo: ArrayLike, hi: ArrayLike, n: int) -> tuple[np.ndarray, np.ndarray]:
+    lo_, hi_ = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    try:
+        if lo_.shape != (n,) or hi_.shape != (n,):
+            lo_, hi_ = np.broadcast_to(lo_, (n,)), np.broadcast_to(hi_, (n,))
+    except ValueError:
+        raise InputError(f"lo/hi have shapes {np.shape(lo)}/{np.shape(hi)}: expected scalars or ({n},)") from None
+    ok = hi_ - lo_ > 0  # False for NaN as well
+    if not ok.all():
+        i = int(np.argmin(ok))
+        raise InputError(f"window row {i}: range lo={lo_[i]!r} hi={hi_[i]!r} must be finite with hi > lo")
+    return lo_, hi_
+
+
+@dataclass(frozen=True)
+class FeatureSpec:
+    """Recipe (window,) -> (P, H, W) float32 image; JSON-able via :meth:`to_dict` for the model card.
+
+    scales: Morlet scales computed (pywt 'morl', in samples); planes: kinds from PLANES, in output
+    order; out_scales x out_time: the image size (maxabs/mean pooling pools cells of consecutive
+    scales when out_scales < len(scales)); pooling: one of POOLINGS; range_gain multiplies
+    'cwt_range' (4: a mid-window step of 10 % of the range changes it by up to ~1, the edge response
+    of a mid-range level is ~3.7, like the z plane's values); eps: a window whose std is <= eps
+    z-scores to zeros.
+    """
+
+    name: str
+    window: int = 256
+    scales: tuple[float, ...] = COMPACT_SCALES
+    planes: tuple[str, ...] = ("cwt_range", "cwt_z", "level")
+    out_scales: int = 32
+    out_time: int = 64
+    pooling: str = "maxabs"
+    range_gain: float = 4.0
+    eps: float = 1e-8
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
+        object.__setattr__(self, "planes", tuple(str(p) for p in self.planes))
+        where = f"feature spec {self.name!r}"
+        bad = [p for p in self.planes if p not in PLANES]
+        if bad or not self.planes:
+            raise CanmonError(f"{where}: planes {list(self.planes)}: each must be one of {list(PLANES)}")
+        if self.pooling not in POOLINGS:
+            raise CanmonError(f"{where}: pooling {self.pooling!r}: must be one of {list(POOLINGS)}")
+        if not self.scales or not all(s > 0 and math.isfinite(s) for s in self.scales):
+            raise CanmonError(f"{where}: scales must be a non-empty list of positive numbers")
+        if min(self.window, self.out_scales, self.out_time) < 1:
+            raise CanmonError(f"{where}: window, out_scales and out_time must be >= 1")
+        if self.pooling in _BLOCK_POOLINGS and (self.out_time > self.window or self.out_scales > len(self.scales)):
+            raise CanmonError(
+                f"{where}: {self.pooling} pooling needs out_time <= window ({self.window}) "
+                f"and out_scales <= len(scales) ({len(self.scales)})"
+            )
+
+    def __getstate__(self) -> dict[str, Any]:
+        return {k: v for k, v in self.__dict__.items() if k != "_engine"}  # buffers stay behind
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+
+    @property
+    def n_planes(self) -> int:
+        return sum(3 if p == "jet_z" else 1 for p in self.planes)
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(P, H, W) of one transformed window."""
+        return (self.n_planes, self.out_scales, self.out_time)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able dict (with a version) that :meth:`from_dict` turns back into an equal spec."""
+        return {
+            "version": FEATURES_VERSION,
+            "name": self.name,
+            "window": self.window,
+            "scales": list(self.scales),
+            "planes": list(self.planes),
+            "out_scales": self.out_scales,
+            "out_time": self.out_time,
+            "pooling": self.pooling,
+            "range_gain": self.range_gain,
+            "eps": self.eps,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
+        """Inverse of :meth:`to_dict`; every key is required and no other is allowed."""
+        keys = set(cls(name="_").to_dict())
+        missing, extra = sorted(keys - set(d)), sorted(set(d) - keys)
+        if missing or extra:
+            raise CanmonError(f"feature spec dict: missing keys {missing}, unknown keys {extra}")
+        if d["version"] != FEATURES_VERSION:
+            raise CanmonError(f"feature spec version {d['version']!r}: this canmon reads {FEATURES_VERSION}")
+        return cls(
+            name=str(d["name"]),
+            window=int(d["window"]),
+            scales=tuple(float(s) for s in d["scales"]),
+            planes=tuple(str(p) for p in d["planes"]),
+            out_scales=int(d["out_scales"]),
+            out_time=int(d["out_time"]),
+            pooling=str(d["pooling"]),
+            range_gain=float(d["range_gain"]),
+            eps=float(d["eps"]),
+        )
+
+    def transform(
+        self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, out: np.ndarray | None = None
+    ) -> np.ndarray:
+        """(n, window) windows in physical units, lo/hi per row (n,) or scalars -> float32 (n, P, H, W).
+
+        lo/hi are checked (finite, hi > lo) even when no plane uses them. ``out``: an optional
+        float32 (n, P, H, W) array to write into. InputError names the first bad row.
+        """
+        x = _check_windows(windows, self.window)
+        lo_, hi_ = _check_limits(lo, hi, x.shape[0])
+        shape = (x.shape[0], *self.shape)
+        if out is None:
+            out = np.empty(shape, dtype=np.float32)
+        elif out.shape != shape or out.dtype != np.float32:
+            raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
+        engine = self.__dict__.get("_engine")
+        if engine is None:  # built on first use, kept on the instance (not a field: not compared)
+            engine = self.__dict__["_engine"] = _Engine(self)
+        for i in range(0, x.shape[0], _CHUNK):
+            j = i + _CHUNK
+            engine.run(x[i:j], lo_[i:j], hi_[i:j], out[i:j])
+        return out
+
+
+class _Engine:
+    """What FeatureSpec.transform needs that does not depend on the windows, and per-thread buffers."""
+
+    def __init__(self, spec: FeatureSpec) -> None:
+        self.spec = spec
+        w, ot = spec.window, spec.out_time
+        need = {_MAP_OF_PLANE[p] for p in spec.planes if p in _MAP_OF_PLANE}
+        self.maps = [m for m in ("range", "z", "abs") if m in need]
+        self.block = spec.pooling in _BLOCK_POOLINGS
+        self.k = w // ot if self.block and w % ot == 0 else 0  # uniform time cells of k samples
+        self.t_edges = _edges(w, ot)
+        self.s_edges = _edges(len(spec.scales), spec.out_scales)
+        if self.maps:
+            self.bank = _bank(w, spec.scales)
+            c1 = self.bank.ones_response
+            # phase-major (k, 1, S, ot) so that it lines up with the pooling buffer
+            self.c1 = c1.reshape(c1.shape[0], ot, self.k).transpose(2, 0, 1)[:, None].copy() if self.k else c1
+        if self.block:
+            cells = np.r_[self.t_edges, w]
+            self.level_matrix = np.zeros((w, ot))
+            for j in range(ot):
+                self.level_matrix[cells[j] : cells[j + 1], j] = 1.0 / (cells[j + 1] - cells[j])
+        else:
+            self.level_matrix = _resize_matrix(w, ot, spec.pooling).T.astype(np.float64)
+        # pool straight into the output when the maps are consecutive planes in map order
+        cwt = [i for i, p in enumerate(spec.planes) if p in _MAP_OF_PLANE]
+        direct = (
+            bool(cwt)
+            and self.k > 0
+            and "jet_z" not in spec.planes
+            and spec.out_scales == len(spec.scales)
+            and [_MAP_OF_PLANE[spec.planes[i]] for i in cwt] == self.maps
+            and cwt == list(range(cwt[0], cwt[0] + len(cwt)))
+        )
+        self.direct_at: int | None = cwt[0] if direct else None
+        self._local = threading.local()
+
+    def _buffers(self) -> dict[str, np.ndarray]:
+        ws: dict[str, np.ndarray] | None = getattr(self._local, "ws", None)
+        if ws is None:
+            b, spec = self.bank, self.spec
+            c, s, f, nm, ot = _CHUNK, b.n_scales, b.filters.shape[1], len(self.maps), spec.out_time
+            ws = {
+                "v": np.empty((c, spec.window), np.float32),
+                "spec": np.empty((c, f), np.complex64),
+                "prod": np.empty((c, s, f), np.complex64),
+                "y": np.empty((c, s, b.nfft), np.float32),
+            }
+            if self.k:
+                ws["full"] = np.empty((self.k, c, nm, s, ot), np.float32)
+                ws["tmp"] = np.empty((self.k, c, s, ot), np.float32)
+                for name in ("res", "mx", "mn"):
+                    ws[name] = np.empty((c, nm, s, ot), np.float32)
+            self._local.ws = ws
+        return ws
+
+    def run(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, out: np.ndarray) -> None:
+        """One chunk: x (m, window) float64 -> out (m, P, H, W)."""
+        spec = self.spec
+        pooled: dict[str, np.ndarray] = {}
+        span = hi - lo
+        if self.maps:
+            ws = self._buffers()
+            m = x.shape[0]
+            mu = x.mean(axis=1)
+            d = x - mu[:, None]
+            sd = np.sqrt(np.einsum("ij,ij->i", d, d) / x.shape[1])
+            inv = np.divide(1.0, sd, out=np.zeros_like(sd), where=sd > spec.eps)
+            v = ws["v"][:m]
+            np.multiply(d, inv[:, None], out=v)
+            c = self.bank._apply(v, ws["spec"][:m], ws["prod"][:m], ws["y"][:m])  # (m, S, window)
+            # rn = (mu - lo) / R + (sd / R) * z, so CWT(rn) = ((mu - lo) / R) CWT(1) + (sd / R) CWT(z):
+            # both signed planes come from one transform of the z-scored window.
+            a_rn = (spec.range_gain * np.where(inv > 0, sd, 0.0) / span).astype(np.float32)
+            b_rn = (spec.range_gain * (mu - lo) / span).astype(np.float32)
+            d0 = self.direct_at
+            dest = None if d0 is None else out[:, d0 : d0 + len(self.maps)]
+            pooled = self._pool_maps(c, a_rn, b_rn, ws, dest)
+        i = 0
+        for p in spec.planes:
+            if p == "level":
+                out[:, i] = (((x @ self.level_matrix) - lo[:, None]) / span[:, None])[:, None, :]
+            elif p == "jet_z":
+                _jet_into(_symmetric_unit(pooled["z"]), out[:, i : i + 3].swapaxes(0, 1))
+                i += 2
+            elif self.direct_at is None:
+                out[:, i] = pooled[_MAP_OF_PLANE[p]]
+            i += 1
+
+    def _pool_maps(
+        self,
+        c: np.ndarray,
+        a_rn: np.ndarray,
+        b_rn: np.ndarray,
+        ws: dict[str, np.ndarray],
+        dest: np.ndarray | None = None,
+    ) -> dict[str, np.ndarray]:
+        """Full-resolution maps from c (m, S, window), each pooled to (m, out_scales, out_time).
+
+        dest: (m, n_maps, out_scales, out_time) view of the output to pool into directly, when the
+        maps are consecutive output planes and no scale pooling follows.
+        """
+        spec, k = self.spec, self.k
+        m, s, w = c.shape
+        ot = spec.out_time
+        if k:  # uniform cells: phase-major (k, m, map, S, ot), so pooling runs on contiguous blocks
+            src = c.reshape(m, s, ot, k).transpose(3, 0, 1, 2)
+            full = ws["full"][:, :m]
+            tmp = ws["tmp"][:, :m]
+            a4, b4 = a_rn[None, :, None, None], b_rn[None, :, None, None]
+            maps = [full[:, :, j] for j in range(len(self.maps))]
+        else:
+            src = c
+            full = np.empty((m, len(self.maps), s, w), dtype=np.float32)
+            tmp = np.empty((m, s, w), dtype=np.float32)
+            a4, b4 = a_rn[:, None, None], b_rn[:, None, None]
+            maps = [full[:, j] for j in range(len(self.maps))]
+        dst = dict(zip(self.maps, maps, strict=True))
+        if "z" in dst:  # one strided read of the bank output; the other maps read the contiguous copy
+            np.copyto(dst["z"], src)
+            src = dst["z"]
+        if "range" in dst:
+            np.multiply(src, a4, out=dst["range"])
+            np.multiply(self.c1, b4, out=tmp)
+            dst["range"] += tmp
+        if "abs" in dst:
+            np.abs(src, out=dst["abs"])
+        if not self.block:
+            res = _resize(full, spec.out_scales, ot, spec.pooling)
+        elif k:
+            res = ws["res"][:m] if dest is None else dest
+            _pool_phase_major(full, spec.pooling, res, ws["mx"][:m], ws["mn"][:m])
+        else:
+            res = _pool_cells(full, self.t_edges, axis=-1, how=spec.pooling)
+        if self.block and s != spec.out_scales:
+            res = _pool_cells(res, self.s_edges, axis=-2, how=spec.pooling)
+        return {name: res[:, j] for j, name in enumerate(self.maps)}
+
+
+def feature_spec(name: str, window: int = 256) -> FeatureSpec:
+    """A named preset (see PRESETS) for windows of ``window`` samples."""
+    return _preset(str(name), int(window))
+
+
+@lru_cache(maxsize=32)
+def _preset(name: str, window: int) -> FeatureSpec:
+    if name == "paper":
+        return FeatureSpec(name, window, PAPER_SCALES, ("jet_z",), 224, 224, "bilinear")
+    if name == "compact":
+        return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level"), 32, 64, "maxabs")
+    if name == "zabs":
+        return FeatureSpec(name, window, COMPACT_SCALES, ("abs_cwt_z",), 32, 64, "maxabs")
+    raise CanmonError(f"unknown feature preset {name!r}: expected one of {', '.join(PRESETS)}")

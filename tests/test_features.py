@@ -1,0 +1,346 @@
+"""canmon.features against PyWavelets and against naive re-implementations of the pooling."""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import pickle
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+import pywt
+
+from canmon.errors import CanmonError, InputError
+from canmon.features import (
+    COMPACT_SCALES,
+    PRESETS,
+    FeatureSpec,
+    MorletBank,
+    feature_spec,
+    jet,
+    paper_image,
+    paper_images,
+    range_normalise,
+    zscore,
+)
+
+SCALE_SETS = {
+    "1..100": np.arange(1, 101),
+    "geom32": np.geomspace(1.0, 100.0, 32),
+    "odd": np.array([0.5, 3.3, 17.25, 150.0]),
+}
+
+
+def pywt_cwt(x: np.ndarray, scales: np.ndarray) -> np.ndarray:
+    """pywt reference moved to (rows, n_scales, n)."""
+    return np.moveaxis(pywt.cwt(x, scales, "morl", method="fft")[0], 0, -2)
+
+
+def naive_pool(a: np.ndarray, n_out: int, axis: int, how: str) -> np.ndarray:
+    """Pool by a Python loop over cells: the largest-|value| element, or the mean."""
+    a = np.moveaxis(a, axis, -1)
+    edges = np.round(np.linspace(0, a.shape[-1], n_out + 1)).astype(int)
+    cells = []
+    for i0, i1 in zip(edges[:-1], edges[1:], strict=True):
+        blk = a[..., i0:i1]
+        if how == "mean":
+            cells.append(blk.mean(-1))
+        else:
+            cells.append(np.take_along_axis(blk, np.abs(blk).argmax(-1)[..., None], -1)[..., 0])
+    return np.moveaxis(np.stack(cells, -1), -1, axis)
+
+
+def naive_transform(spec: FeatureSpec, x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Pooled CWT planes from pywt and the definitions, plane by plane."""
+    scales = np.array(spec.scales)
+    rn = (x - lo[:, None]) / (hi - lo)[:, None]
+    maps = {
+        "cwt_range": spec.range_gain * pywt_cwt(rn, scales),
+        "cwt_z": pywt_cwt(zscore(x), scales),
+        "abs_cwt_z": np.abs(pywt_cwt(zscore(x), scales)),
+        "level": np.repeat(rn[:, None, :], spec.out_scales, axis=1),
+    }
+    planes = []
+    for p in spec.planes:
+        how = "mean" if p == "level" else spec.pooling
+        m = naive_pool(maps[p], spec.out_time, -1, how)
+        if m.shape[-2] != spec.out_scales:
+            m = naive_pool(m, spec.out_scales, -2, how)
+        planes.append(m)
+    return np.stack(planes, 1)
+
+
+def sensor_windows(n: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n windows in physical units around mid-range with ramps, tones and noise; lo/hi per row."""
+    rng = np.random.default_rng(seed)
+    t = np.arange(w)
+    lo = rng.uniform(0.0, 300.0, n)
+    hi = lo + rng.uniform(100.0, 2000.0, n)
+    span = hi - lo
+    x = lo[:, None] + span[:, None] * (
+        0.5
+        + 0.1 * np.sin(2 * np.pi * rng.uniform(0.005, 0.3, (n, 1)) * t)
+        + 0.05 * (t / w)
+        + 0.01 * rng.standard_normal((n, w))
+    )
+    return x, lo, hi
+
+
+def test_import_pulls_in_numpy_only() -> None:
+    code = "import sys, canmon.features; print(sorted({m.split('.')[0] for m in sys.modules}))"
+    mods = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    for heavy in ("pywt", "scipy", "torch", "matplotlib", "onnxruntime"):
+        assert f"'{heavy}'" not in mods
+
+
+# ---- MorletBank vs pywt
+
+
+@pytest.mark.parametrize("scales", SCALE_SETS.values(), ids=SCALE_SETS.keys())
+@pytest.mark.parametrize("n", [128, 256, 257, 1000])
+def test_bank_matches_pywt(n: int, scales: np.ndarray) -> None:
+    x = np.random.default_rng(n).standard_normal((2, n)) * 3.0 + 1.0
+    ref = pywt_cwt(x, scales)
+    got = MorletBank(n, scales, np.float64)(x)
+    assert got.shape == (2, scales.size, n) and got.dtype == np.float64
+    np.testing.assert_allclose(got, ref, rtol=0, atol=1e-10)
+
+    x32 = x.astype(np.float32)
+    ref32 = pywt_cwt(x32, scales)
+    got32 = MorletBank(n, scales)(x32)
+    assert got32.dtype == np.float32
+    assert np.abs(got32 - ref32).max() <= 1e-5 * np.abs(ref32).max()
+
+
+def test_bank_shapes_defaults_and_errors() -> None:
+    bank = MorletBank(64)
+    assert bank.n_scales == 100 and bank.dtype == np.float32 and bank.nfft >= 127
+    x = np.random.default_rng(1).standard_normal((2, 3, 64))
+    y = bank(x)
+    assert y.shape == (2, 3, 100, 64)
+    np.testing.assert_allclose(y[1, 2], bank(x[1, 2]), atol=1e-6)
+    np.testing.assert_allclose(bank.ones_response, pywt.cwt(np.ones(64), bank.scales, "morl")[0], atol=1e-6)
+    with pytest.raises(InputError, match="n=64"):
+        bank(np.zeros(65))
+    with pytest.raises(CanmonError):
+        MorletBank(64, [1.0, -2.0])
+    with pytest.raises(CanmonError):
+        MorletBank(64, dtype=np.int32)
+
+
+# ---- normalisation
+
+
+def test_zscore_properties() -> None:
+    rng = np.random.default_rng(2)
+    x = rng.standard_normal((4, 256)) * 7 + 3
+    z = zscore(x)
+    np.testing.assert_allclose(z.mean(-1), 0, atol=1e-12)
+    np.testing.assert_allclose(z.std(-1), 1, atol=1e-12)
+    np.testing.assert_allclose(zscore(2.5 * x - 40.0), z, atol=1e-12)
+    np.testing.assert_allclose(zscore(x.T, axis=0), z.T, atol=1e-12)
+    const = zscore(np.full((2, 256), 0.1))
+    assert np.all(const == 0) and not np.isnan(const).any()
+    assert zscore(np.arange(8)).dtype == np.float64
+    assert zscore(x.astype(np.float32)).dtype == np.float32
+
+
+def test_range_normalise_per_row() -> None:
+    x = np.array([[0.0, 5.0, 10.0], [200.0, 275.0, 350.0]])
+    got = range_normalise(x, np.array([0.0, 200.0]), np.array([10.0, 350.0]))
+    np.testing.assert_allclose(got, [[0, 0.5, 1], [0, 0.5, 1]])
+    np.testing.assert_allclose(range_normalise(x[0], 0.0, 10.0), [0, 0.5, 1])
+    with pytest.raises(InputError, match="row 1"):
+        range_normalise(x, np.array([0.0, 5.0]), np.array([10.0, 5.0]))
+
+
+# ---- compact features
+
+
+def test_compact_shape_dtype_finite() -> None:
+    spec = feature_spec("compact")
+    x, lo, hi = sensor_windows(9, 256)
+    got = spec.transform(x, lo, hi)
+    assert spec.shape == (3, 32, 64) and got.shape == (9, 3, 32, 64) and got.dtype == np.float32
+    assert np.isfinite(got).all()
+    assert np.abs(got).max() < 20  # O(1) values, also for the range plane (range_gain)
+    np.testing.assert_allclose(spec.transform(x.astype(np.float32), lo, hi), got, atol=1e-4)
+    const = spec.transform(np.full((1, 256), 123.0), 0.0, 1000.0)
+    assert np.isfinite(const).all() and np.all(const[:, 1] == 0)
+
+
+@pytest.mark.parametrize(
+    "spec",
+    [
+        feature_spec("compact"),
+        feature_spec("zabs"),
+        feature_spec("compact", 1000),  # time cells of 15 or 16 samples
+        dataclasses.replace(feature_spec("compact"), scales=tuple(range(1, 101))),  # pool 100 -> 32 scales
+        dataclasses.replace(feature_spec("compact"), pooling="mean"),
+        dataclasses.replace(feature_spec("zabs", 1000), pooling="mean", scales=tuple(range(1, 41))),
+    ],
+    ids=["compact", "zabs", "compact-1000", "compact-pool100", "compact-mean", "zabs-1000-mean-pool40"],
+)
+def test_transform_matches_naive_reference(spec: FeatureSpec) -> None:
+    x, lo, hi = sensor_windows(3, spec.window, seed=5)
+    got = spec.transform(x, lo, hi)
+    ref = naive_transform(spec, x, lo, hi)
+    assert got.shape == ref.shape
+    np.testing.assert_allclose(got, ref, rtol=0, atol=2e-5 * np.abs(ref).max())
+
+
+@pytest.mark.parametrize("pooling", ["nearest", "bilinear"])
+def test_resize_pooling(pooling: str) -> None:
+    spec = dataclasses.replace(feature_spec("compact"), planes=("cwt_z",), pooling=pooling)
+    x, lo, hi = sensor_windows(2, 256, seed=7)
+    c = pywt_cwt(zscore(x), np.array(spec.scales))
+    # 256 -> 64 columns with half-pixel centres: column j sits at sample 4j + 1.5
+    ref = c[..., 2::4] if pooling == "nearest" else (c[..., 1::4] + c[..., 2::4]) / 2
+    np.testing.assert_allclose(spec.transform(x, lo, hi)[:, 0], ref, atol=2e-5 * np.abs(ref).max())
+
+
+def test_sign_survives() -> None:
+    t = np.arange(256)
+    up = np.where(t < 100, 40.0, 60.0)
+    down = np.where(t < 100, 60.0, 40.0)
+    spec = feature_spec("compact")
+    a, b = spec.transform(np.stack([up, down]), 0.0, 100.0)
+    assert np.corrcoef(a[1].ravel(), b[1].ravel())[0, 1] < -0.99  # z plane: exactly negated
+    assert np.abs(a[0] - b[0]).max() > 0.5 * np.abs(a[0]).max()  # range plane differs too
+    # the pitfall the signed planes avoid: |CWT| of the z-scored window cannot tell them apart
+    za, zb = feature_spec("zabs").transform(np.stack([up, down]), 0.0, 100.0)
+    np.testing.assert_allclose(za, zb, atol=1e-4)
+
+
+def test_level_plane_carries_the_bias() -> None:
+    x, lo, hi = sensor_windows(1, 256, seed=3)
+    spec = feature_spec("compact")
+    a = spec.transform(x, lo, hi)
+    b = spec.transform(x + 0.2 * (hi - lo)[:, None], lo, hi)  # a bias covering the whole window
+    np.testing.assert_allclose(b[:, 1], a[:, 1], atol=1e-4)  # invisible after z-scoring
+    np.testing.assert_allclose(b[:, 2] - a[:, 2], 0.2, atol=1e-5)  # the level plane shows it
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_narrow_spike_stays_visible(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    clean = 60.0 + rng.standard_normal(256)  # noise sigma = 1
+    spiked = clean.copy()
+    spiked[130] += 5.0  # a one-sample 5-sigma spike in time cell 130 // 4 = 32
+    x = np.stack([clean, spiked])
+    spec = feature_spec("compact")
+    d = np.abs(np.diff(spec.transform(x, 0.0, 120.0), axis=0)[0, 1, :12])  # z plane, scales <= ~4
+    dm = np.abs(np.diff(dataclasses.replace(spec, pooling="mean").transform(x, 0.0, 120.0), axis=0)[0, 1, :12])
+    full = np.abs(np.diff(MorletBank(256, spec.scales)(zscore(x)), axis=0)[0, :12]).max()
+    assert abs(int(d.max(axis=0).argmax()) - 32) <= 1  # the change is where the spike is
+    assert d[:, 31:34].max() >= 0.8 * full  # max-magnitude pooling keeps the spike's peak
+    assert d[:, 31:34].max() >= 3.0 * dm[:, 31:34].max()  # an average would erase most of it
+
+
+def test_chunks_threads_and_out() -> None:
+    spec = feature_spec("compact")
+    x, lo, hi = sensor_windows(40, 256, seed=4)  # several chunks, the last one short
+    whole = spec.transform(x, lo, hi)
+    rows = np.concatenate([spec.transform(x[i], lo[i], hi[i]) for i in range(40)])
+    np.testing.assert_array_equal(whole, rows)
+    results: list[np.ndarray] = []
+    threads = [threading.Thread(target=lambda: results.append(spec.transform(x, lo, hi))) for _ in range(3)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    for r in results:
+        np.testing.assert_array_equal(r, whole)
+    out = np.empty_like(whole)
+    assert spec.transform(x, lo, hi, out=out) is out
+    np.testing.assert_array_equal(out, whole)
+    assert spec.transform(np.empty((0, 256)), 0.0, 1.0).shape == (0, 3, 32, 64)
+
+
+# ---- specs
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_spec_dict_round_trip(name: str) -> None:
+    spec = feature_spec(name)
+    back = FeatureSpec.from_dict(json.loads(json.dumps(spec.to_dict())))
+    assert back == spec and back.to_dict() == spec.to_dict()
+    x, lo, hi = sensor_windows(2, 256, seed=6)
+    np.testing.assert_array_equal(back.transform(x, lo, hi), spec.transform(x, lo, hi))
+
+
+def test_spec_pickles_and_copies_after_use() -> None:
+    spec = feature_spec("compact")
+    x, lo, hi = sensor_windows(2, 256, seed=9)
+    ref = spec.transform(x, lo, hi)  # builds the engine and its per-thread buffers
+    for other in (pickle.loads(pickle.dumps(spec)), copy.deepcopy(spec), dataclasses.replace(spec)):
+        assert other == spec and hash(other) == hash(spec)
+        np.testing.assert_array_equal(other.transform(x, lo, hi), ref)
+    assert dataclasses.asdict(spec)["scales"] == spec.scales
+
+
+def test_spec_errors() -> None:
+    d = feature_spec("compact").to_dict()
+    with pytest.raises(CanmonError, match="missing keys \\['eps'\\]"):
+        FeatureSpec.from_dict({k: v for k, v in d.items() if k != "eps"})
+    with pytest.raises(CanmonError, match="unknown keys \\['colour'\\]"):
+        FeatureSpec.from_dict({**d, "colour": 1})
+    with pytest.raises(CanmonError, match="version 99"):
+        FeatureSpec.from_dict({**d, "version": 99})
+    with pytest.raises(CanmonError, match="'polar'"):
+        FeatureSpec("x", planes=("polar",))
+    with pytest.raises(CanmonError, match="'median'"):
+        FeatureSpec("x", pooling="median")
+    with pytest.raises(CanmonError, match="out_time <= window"):
+        FeatureSpec("x", window=32)
+    with pytest.raises(CanmonError, match="unknown feature preset 'big'"):
+        feature_spec("big")
+    assert feature_spec("compact").scales == COMPACT_SCALES
+
+
+def test_bad_windows_name_the_row() -> None:
+    spec = feature_spec("compact")
+    x, lo, hi = sensor_windows(5, 256)
+    with pytest.raises(InputError, match="row 0 has 255 samples: expected 256"):
+        spec.transform(x[:, :255], lo, hi)
+    bad = x.copy()
+    bad[3, 17] = np.nan
+    with pytest.raises(InputError, match="row 3 contains NaN"):
+        spec.transform(bad, lo, hi)
+    bad[3, 17] = np.inf
+    with pytest.raises(InputError, match="row 3"):
+        spec.transform(bad, lo, hi)
+    ragged = [x[0], x[1], x[2, :100], x[3]]
+    with pytest.raises(InputError, match="row 2 has shape \\(100,\\)"):
+        spec.transform(ragged, 0.0, 1.0)
+    with pytest.raises(InputError, match="row 4"):
+        spec.transform(x, lo, np.r_[hi[:4], lo[4]])
+    with pytest.raises(InputError, match="expected"):
+        spec.transform(x, lo[:3], hi[:3])
+
+
+# ---- the paper's image
+
+
+def test_paper_image() -> None:
+    x, _, _ = sensor_windows(3, 256, seed=8)
+    img = paper_image(x[0])
+    assert img.shape == (3, 224, 224) and img.dtype == np.float32
+    assert img.min() >= 0.0 and img.max() <= 1.0 and img.max() > img.min()
+    batch = paper_images(x)
+    assert batch.shape == (3, 3, 224, 224)
+    np.testing.assert_array_equal(batch[0], img)
+    flat = paper_image(np.full(256, 5.0))  # zero scalogram -> the colour of 0.5 everywhere
+    np.testing.assert_allclose(flat, jet(np.full((224, 224), 0.5)))
+    with pytest.raises(InputError):
+        paper_image(x)
+
+
+def test_jet_matches_matplotlib() -> None:
+    cm = pytest.importorskip("matplotlib").colormaps["jet"]
+    v = np.linspace(0.0, 1.0, 1001)
+    np.testing.assert_allclose(jet(v).T, cm(v)[:, :3], atol=1e-6)
