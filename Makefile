@@ -1,5 +1,5 @@
 # canmon: two commands for a fresh machine.
-#   make demo   set up .venv (runtime only) and run the demo
+#   make demo   set up .venv (runtime + matplotlib for the timeline) and run the demo
 #   make test   set up .venv (runtime + train + dev extras) and run lint, types and tests
 PYTHON ?= python3
 VENV   := .venv
@@ -10,7 +10,7 @@ PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
-	$(PIP) -e .
+	$(PIP) -e '.[plot]'
 	touch $@
 
 $(VENV)/.dev: $(VENV)/.runtime

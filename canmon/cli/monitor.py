@@ -1,0 +1,68 @@
+"""``canmon monitor``: live on a CAN bus; fault flags back on the same bus."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from pathlib import Path
+
+from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("monitor", help="monitor a live CAN bus and send SensorHealth / MonitorStatus on it")
+    add_bus_arguments(p)
+    add_monitor_arguments(p)
+    p.add_argument("--log", type=Path, help="record input and output frames (.log candump, .asc, .blf ...)")
+    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--report", type=Path, help="write a JSON report at the end")
+    p.add_argument("--no-table", action="store_true", help="no live table, one line per state change")
+    p.set_defaults(func=_do_monitor)
+
+
+def _do_monitor(args: argparse.Namespace) -> int:
+    import json
+
+    from canmon.live import run_live
+    from canmon.logs import open_writer
+
+    monitor = build_monitor(args)
+    open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
+    with contextlib.ExitStack() as stack:
+        writer = stack.enter_context(open_writer(args.log)) if args.log else None
+        stop = stack.enter_context(stop_on_signals())
+        update = None
+        if not args.no_table and sys.stdout.isatty():
+            from rich.live import Live
+
+            from canmon.display import table
+
+            live_view = stack.enter_context(Live(table(monitor), refresh_per_second=4))
+            update = lambda: live_view.update(table(monitor))  # noqa: E731
+        else:
+            last: list[str] = []
+
+            def update() -> None:
+                now = [h.name for h in monitor.health]
+                if now != last:
+                    print(f"t={monitor.clock:.2f} " + " ".join(f"{n}={h}" for n, h in zip(_names(), now)),
+                          flush=True)
+                    last[:] = now
+
+        stats = run_live(monitor, lambda: open_bus(args), stop=stop, log=writer.write if writer else None,
+                         on_update=update, duration_s=args.duration)
+    for e in stats.events:
+        print(e, file=sys.stderr)
+    print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
+          f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
+    if args.report:
+        args.report.write_text(json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str))
+    return 0
+
+
+def _names() -> tuple[str, ...]:
+    from canmon.channels import NAMES
+
+    return NAMES

@@ -1,0 +1,55 @@
+"""``canmon replay``: run the monitor over a recorded log."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import sys
+from pathlib import Path
+
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("replay", help="run the monitor over a recorded log (.log .asc .blf .trc .csv .mf4, .gz)")
+    p.add_argument("input", type=Path, help="the log to replay")
+    add_monitor_arguments(p)
+    p.add_argument("--output", type=Path, help="write the monitor's frames here (default: INPUT stem + "
+                                               "'.flags.log', candump format; the suffix picks the format)")
+    p.add_argument("--report", type=Path, help="write a JSON report")
+    p.add_argument("--realtime", action="store_true", help="pace the frames by their timestamps")
+    p.set_defaults(func=_do_replay)
+
+
+def _do_replay(args: argparse.Namespace) -> int:
+    from canmon.logs import open_writer
+    from canmon.replay import replay
+
+    monitor = build_monitor(args)
+    output = args.output or args.input.with_name(args.input.name.split(".")[0] + ".flags.log")
+    with contextlib.ExitStack() as stack:
+        writer = stack.enter_context(open_writer(output))
+        result = replay(monitor, args.input, writer=writer, realtime=args.realtime)
+    s = result.stats
+    print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
+          f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
+    for bad in s.malformed[:10]:
+        print(f"  malformed: {bad}", file=sys.stderr)
+    if s.malformed_count > 10:
+        print(f"  ... {s.malformed_count - 10} more malformed lines (see --report)", file=sys.stderr)
+    c = monitor.counters
+    print(f"frames accepted {c.sensor_frames}, crc errors {c.crc_errors}, dlc errors {c.dlc_errors}, "
+          f"counter errors {c.counter_errors}, duplicates {c.duplicates}, unknown ids {c.unknown_ids}, "
+          f"timeouts {c.timeouts}")
+    first = monitor.summary()["first_fault"]
+    assert isinstance(first, dict)
+    print(f"{'channel':8s} {'first confirmed fault':24s} {'time':>12s}  final health")
+    for i, (ch, f) in enumerate(first.items()):
+        what, when = ("-", "") if f is None else (f["class"], f"{f['time']:.2f}")
+        print(f"{ch:8s} {what:24s} {when:>12s}  {monitor.health[i].name}")
+    print(f"wrote {result.output_frames} frames to {output}")
+    if args.report:
+        args.report.write_text(json.dumps(result.report(), indent=2, default=str))
+        print(f"wrote {args.report}")
+    return 0

@@ -1,0 +1,186 @@
+"""The demo flight: emulator and monitor in one process on a virtual bus, six faults, a report.
+
+A 60 s flight at 3 km / Mach 0.3 with lever steps and ramps; each of the six faults is injected on
+a different channel at its own time (as a rig would, with ``FaultInject`` frames on the bus). The
+report gives, per injected fault, the detection time, latency and class found, and every false
+alarm (a confirmed flag on a channel without a fault, or before its onset).
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from canmon.channels import INDEX, NAMES
+from canmon.codec import Codec, FaultCommand
+from canmon.emulator import Emulator
+from canmon.emulator import run as run_emulator
+from canmon.health import FaultClass
+from canmon.monitor import Monitor
+from canmon.scenario import parse_scenario
+
+
+@dataclass(frozen=True)
+class Injection:
+    time_s: float
+    command: FaultCommand
+
+    @property
+    def channel(self) -> str:
+        return NAMES[self.command.channel]
+
+
+DURATION_S = 60.0
+SCENARIO = {
+    "name": "demo flight", "duration_s": DURATION_S, "seed": 2026,
+    "flight": {"altitude_m": 3000.0, "mach": 0.3},
+    "manoeuvre": {"kind": "random", "start": "cruise", "hold_s": [3.0, 6.0], "ramp_s": [2.0, 4.0]},
+}
+INJECTIONS = (
+    Injection(6.0, FaultCommand(INDEX["T45"], FaultClass.bias, magnitude=0.08)),
+    Injection(14.0, FaultCommand(INDEX["P3"], FaultClass.spike, magnitude=0.2, frequency=4)),
+    Injection(22.0, FaultCommand(INDEX["NL"], FaultClass.drift, rate=-0.04)),
+    Injection(30.0, FaultCommand(INDEX["T5"], FaultClass.periodic_disturbance, magnitude=0.06, frequency=12.0)),
+    Injection(38.0, FaultCommand(INDEX["NH"], FaultClass.short_circuit, magnitude=0.02)),
+    Injection(46.0, FaultCommand(INDEX["P5"], FaultClass.open_circuit, magnitude=0.01)),
+)
+
+
+class _Rig(can.Listener):
+    """Sends each injection when the emulator's frame time reaches it (a fault-insertion unit)."""
+
+    def __init__(self, bus: can.BusABC, codec: Codec, start: float) -> None:
+        self.bus, self.codec, self.start = bus, codec, start
+        self.pending = sorted(INJECTIONS, key=lambda i: i.time_s)
+        self.sent: list[tuple[float, Injection]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if msg.arbitration_id != 0x100 or not self.pending:
+            return
+        t = msg.timestamp - self.start
+        while self.pending and t >= self.pending[0].time_s:
+            inj = self.pending.pop(0)
+            self.bus.send(self.codec.encode_fault_inject(inj.command, timestamp=msg.timestamp))
+            self.sent.append((t, inj))
+
+
+def evaluate(monitor: Monitor, start: float, injected: list[tuple[float, Injection]]) -> dict[str, Any]:
+    """Per injected fault: detection, latency, class; plus false alarms."""
+    faults = []
+    onset = {inj.channel: t for t, inj in injected}
+    for t, inj in injected:
+        det = next((d for d in monitor.detections if d.channel == inj.channel and d.time - start >= t), None)
+        faults.append({
+            "channel": inj.channel, "injected": inj.command.fault.name, "onset_s": round(t, 3),
+            "detected": det is not None,
+            "detection_s": None if det is None else round(det.time - start, 3),
+            "latency_s": None if det is None else round(det.time - start - t, 3),
+            "class_found": None if det is None else det.health.name,
+            "correct": det is not None and det.health.name == inj.command.fault.name,
+        })
+    false_alarms = [
+        {"channel": d.channel, "class": d.health.name, "time_s": round(d.time - start, 3)}
+        for d in monitor.detections
+        if d.channel not in onset or d.time - start < onset[d.channel]
+    ]
+    return {"faults": faults, "false_alarms": false_alarms,
+            "all_detected_correctly": all(f["correct"] for f in faults) and not false_alarms}
+
+
+def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: bool = False,
+             on_update: Any = None, channel: str = "canmon-demo") -> dict[str, Any]:
+    from canmon.live import run_live
+    from canmon.logs import open_writer
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    log_path = out_dir / "demo.log"
+    scenario = parse_scenario(SCENARIO)
+    start = 1_800_000_000.0  # frame time of sample 0 (simulated time, epoch-like)
+    emulator = Emulator(scenario, start_time=start)
+    stop = threading.Event()
+    codec = Codec()
+    kwargs: dict[str, Any] = {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
+    with can.Bus(**kwargs) as ecu_bus, can.Bus(**kwargs) as rig_bus, open_writer(log_path) as writer:
+        rig = _Rig(rig_bus, codec, start)
+        rig_notifier = can.Notifier(rig_bus, [rig])
+        ecu = threading.Thread(target=run_emulator, args=(emulator, ecu_bus), daemon=True,
+                               kwargs={"duration_s": DURATION_S, "realtime": True,
+                                       "speed": 1.0 if realtime else speed})
+        # the emulator stamps frames with simulated time; at speed 1 it uses the wall clock
+        if realtime:
+            emulator.start_time = start
+        ecu.start()
+
+        def watch() -> None:
+            ecu.join()
+            stop.wait(0.3)
+            stop.set()
+
+        threading.Thread(target=watch, daemon=True).start()
+        live = run_live(monitor, lambda: can.Bus(**kwargs), stop=stop, log=writer.write, on_update=on_update)
+        rig_notifier.stop()
+    report = {"scenario": SCENARIO, "speed": "realtime" if realtime else f"{speed:g}x",
+              **evaluate(monitor, start, rig.sent),
+              "monitor": monitor.summary(),
+              "live": {"frames_in": live.frames_in, "frames_out": live.frames_out, "wall_s": live.wall_s,
+                       "cpu_s": live.cpu_s}}
+    (out_dir / "demo-report.json").write_text(json.dumps(report, indent=2, default=str))
+    try:
+        timeline(log_path, out_dir / "demo-timeline.png", start, rig.sent, codec)
+        report["timeline"] = str(out_dir / "demo-timeline.png")
+    except ImportError:
+        report["timeline"] = None  # matplotlib not installed: pip install 'canmon[plot]'
+    return report
+
+
+def timeline(log_path: Path, png: Path, start: float, injected: list[tuple[float, Injection]], codec: Codec) -> None:
+    """Signals (range-normalised), fault onsets and the monitor's flags, one row per channel."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from canmon.channels import HI, LO
+    from canmon.health import Health
+    from canmon.logs import read_log
+
+    frames = read_log(log_path).frames
+    ids = frames.arbitration_id.astype(np.int64)
+    dec = codec.decode_sensor_batch(ids, frames.data, frames.dlc, frames.is_extended)
+    health_id = codec.frame_ids["SensorHealth"]
+    fig, axes = plt.subplots(len(NAMES), 1, figsize=(11, 14), sharex=True)
+    hrows = np.flatnonzero(ids == health_id)
+    ht = frames.timestamp[hrows] - start
+    msgs = [can.Message(arbitration_id=health_id, data=bytes(frames.data[i, :8]), is_extended_id=False)
+            for i in hrows]
+    hstates = np.array([[int(codec.decode(m)[1][f"{ch}_Health"]) for ch in NAMES] for m in msgs]).reshape(-1, 9)
+    for ch, ax in enumerate(axes):
+        m, slot = np.argwhere(codec.channel_index == ch)[0]
+        rows = dec.ok & (dec.index == m)
+        t = frames.timestamp[rows] - start
+        y = (dec.values[rows, slot] - LO[ch]) / (HI[ch] - LO[ch])
+        ax.plot(t, y, lw=0.6, color="tab:blue")
+        ax.set_ylim(-0.05, 1.05)
+        ax.set_ylabel(NAMES[ch], rotation=0, ha="right")
+        for tt, inj in injected:
+            if inj.channel == NAMES[ch]:
+                ax.axvline(tt, color="red", ls=":", lw=1)
+                ax.text(tt, 0.9, f" {inj.command.fault.name}", color="red", fontsize=7)
+        if len(ht):
+            flag = hstates[:, ch]
+            faulty = (flag >= 1) & (flag <= 6)
+            ax.fill_between(ht, 0, 1, where=faulty, color="orange", alpha=0.3, step="post", lw=0)
+            for code in np.unique(flag[faulty]):
+                first = ht[np.argmax(flag == code)]
+                ax.text(first, 0.05, f" flag: {Health(int(code)).name}", color="darkorange", fontsize=7)
+    axes[-1].set_xlabel("flight time (s): red = fault injected, orange = monitor flag")
+    fig.suptitle("canmon demo: signals (fraction of range), injected faults and flags")
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)

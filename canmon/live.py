@@ -1,0 +1,136 @@
+"""Live monitoring on a python-can bus: Notifier -> the monitor core -> flags back on the bus.
+
+The core gets frames in small batches (whatever arrived within ``poll_s``); its results do not
+depend on the batching. When the bus falls silent the runner lets frame time pass by the wall
+clock (``Monitor.advance_to``), so ``signal_lost`` still shows. When the bus fails, the runner
+reports it (``MonitorStatus_State = bus_error``), closes it, and reopens it with exponential
+backoff, then resumes.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import can
+
+from canmon.monitor import Monitor
+
+SILENCE_S = 0.2  # no frame at all for this long: let time pass by the wall clock
+
+
+@dataclass
+class LiveStats:
+    frames_in: int = 0
+    frames_out: int = 0
+    send_errors: int = 0
+    bus_failures: int = 0
+    reconnects: int = 0
+    cpu_s: float = 0.0
+    wall_s: float = 0.0
+    events: list[str] = field(default_factory=list)
+
+
+class _Collector(can.Listener):
+    """Queues frames and remembers a bus error reported by the Notifier thread."""
+
+    def __init__(self) -> None:
+        self.reader = can.BufferedReader()
+        self.error: Exception | None = None
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.reader.on_message_received(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self.error = exc
+
+    def drain(self, timeout: float) -> list[can.Message]:
+        first = self.reader.get_message(timeout)
+        if first is None:
+            return []
+        out = [first]
+        while (m := self.reader.get_message(0.0)) is not None:
+            out.append(m)
+        return out
+
+
+def run_live(
+    monitor: Monitor,
+    open_bus: Callable[[], can.BusABC],
+    *,
+    stop: threading.Event,
+    log: Callable[[can.Message], None] | None = None,
+    on_update: Callable[[], None] | None = None,
+    poll_s: float = 0.05,
+    backoff_s: tuple[float, float] = (0.5, 10.0),
+    duration_s: float | None = None,
+) -> LiveStats:
+    stats = LiveStats()
+    t_wall0, t_cpu0 = time.monotonic(), time.process_time()
+    delay = backoff_s[0]
+    last_frame_wall = time.monotonic()
+    last_frame_clock: float | None = None
+    while not stop.is_set():
+        try:
+            bus = open_bus()
+        except Exception as e:
+            stats.bus_failures += 1
+            stats.events.append(f"cannot open bus: {e}; retrying in {delay:.1f} s")
+            monitor.bus_error = True
+            stop.wait(delay)
+            delay = min(delay * 2, backoff_s[1])
+            continue
+        if stats.bus_failures:
+            stats.reconnects += 1
+            stats.events.append("bus reopened")
+        monitor.bus_error = False
+        delay = backoff_s[0]
+        collector = _Collector()
+        notifier = can.Notifier(bus, [collector], timeout=0.1)
+        try:
+            while not stop.is_set():
+                if duration_s is not None and time.monotonic() - t_wall0 >= duration_s:
+                    stop.set()
+                    break
+                if collector.error is not None:
+                    raise collector.error
+                frames = collector.drain(poll_s)
+                if frames:
+                    stats.frames_in += len(frames)
+                    last_frame_wall = time.monotonic()
+                    last_frame_clock = None
+                    if log is not None:
+                        for f in frames:
+                            log(f)
+                    out = monitor.feed(frames)
+                elif time.monotonic() - last_frame_wall > SILENCE_S:
+                    # silence: frame time follows the wall clock, so timeouts still show
+                    if last_frame_clock is None:
+                        last_frame_clock = monitor.clock
+                    out = monitor.advance_to(last_frame_clock + time.monotonic() - last_frame_wall)
+                else:
+                    out = []
+                for m in out:
+                    try:
+                        bus.send(m)
+                        stats.frames_out += 1
+                    except can.CanError:
+                        stats.send_errors += 1
+                    if log is not None:
+                        log(m)
+                if on_update is not None:
+                    on_update()
+        except Exception as e:  # the bus failed: report, close, reopen with backoff
+            stats.bus_failures += 1
+            monitor.bus_error = True
+            stats.events.append(f"bus failed: {type(e).__name__}: {e}; retrying in {delay:.1f} s")
+            stop.wait(delay)
+            delay = min(delay * 2, backoff_s[1])
+        finally:
+            notifier.stop()
+            bus.shutdown()
+    stats.wall_s = time.monotonic() - t_wall0
+    stats.cpu_s = time.process_time() - t_cpu0
+    return stats

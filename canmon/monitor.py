@@ -1,0 +1,497 @@
+"""The monitor's streaming core: timestamped frames in, SensorHealth / MonitorStatus frames out.
+
+A pure function of the frames it is fed: it never reads the wall clock, so live monitoring and the
+replay of a recorded log give the same flags bit for bit, whatever the batching or the speed.
+
+Time is the frames' own. The monitor keeps a grid of ticks every 50 ms of frame time; a tick at
+time b is processed once a frame with timestamp >= b has been seen, using only the samples
+received before b:
+
+- every tick: timeouts (``signal_lost`` after 10 sensor periods without a valid frame);
+- every ``hop_s`` (default 0.25 s): the latest window of every channel goes through the
+  classifier, all channels of all due hops in one batched call, then the decision layer;
+- every 100 ms, and at once on any change: a ``SensorHealth`` frame; every 1 s: ``MonitorStatus``.
+
+Frame intake: the three sensor messages are decoded in numpy (``Codec.decode_sensor_batch``) and
+checked the AUTOSAR E2E profile 2 way: a bad CRC or a wrong DLC rejects the frame; a repeated
+counter rejects it as a duplicate; a skipped counter is counted and the lost samples (up to 3) are
+held at the last value, so the window keeps its time base. Unknown IDs are counted and ignored.
+
+Decision layer, per channel: ``confirm`` consecutive hops whose window is classified as a fault
+confirm it; the class is the fault class with the largest summed probability over those hops. A
+confirmed fault is latched until a ``MonitorReset`` frame for the channel (or a restart).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import can
+import numpy as np
+
+from canmon.channels import DT, NAMES
+from canmon.codec import (
+    ALL_CHANNELS,
+    FAULT_CLEAR,
+    FAULT_INJECT,
+    HEALTH_MESSAGE,
+    MONITOR_RESET,
+    SENSOR_MESSAGES,
+    STATUS_MESSAGE,
+    Codec,
+    MonitorState,
+)
+from canmon.health import FaultClass, Health
+
+TICK_S = 0.05
+SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
+N_CH = len(NAMES)
+
+
+class WindowClassifier(Protocol):
+    """What the monitor needs of a classifier (``canmon.classifier.Classifier``)."""
+
+    window: int
+
+    def classify(self, windows: np.ndarray, channel: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    hop_s: float = 0.25  # classify every channel this often (a multiple of 50 ms)
+    confirm: int = 2  # consecutive faulty hops that confirm a fault
+    timeout_periods: int = 10  # sensor periods (10 ms) without a valid frame -> signal_lost
+    health_period_s: float = 0.1
+    status_period_s: float = 1.0
+    max_fill: int = 3  # lost frames (skipped counters) held at the last value; more: a gap
+    batch_windows: int = 1024  # windows per classifier call
+
+    def ticks(self, seconds: float, what: str) -> int:
+        k = round(seconds / TICK_S)
+        if k < 1 or abs(k * TICK_S - seconds) > 1e-9:
+            raise ValueError(f"{what} = {seconds} s is not a positive multiple of {TICK_S} s")
+        return k
+
+    @property
+    def timeout_s(self) -> float:
+        return self.timeout_periods * DT
+
+
+@dataclass
+class Counters:
+    frames: int = 0  # every frame fed
+    sensor_frames: int = 0  # accepted sensor frames
+    crc_errors: int = 0
+    dlc_errors: int = 0
+    counter_errors: int = 0  # skipped counters (frames lost upstream)
+    duplicates: int = 0  # repeated counters (rejected)
+    unknown_ids: int = 0
+    ignored: int = 0  # remote, error, CAN FD and extended frames
+    timestamps_backwards: int = 0
+    timeouts: int = 0  # channel transitions into signal_lost
+    resets: int = 0
+    hops: int = 0
+    windows_classified: int = 0
+    gaps_skipped: int = 0  # long silences fast-forwarded
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A confirmed fault: when the decision was taken, on which channel, which class."""
+
+    time: float
+    channel: str
+    health: Health
+    probability: float
+
+
+@dataclass
+class _Stream:
+    """Accepted samples of one sensor message (three channels), oldest first."""
+
+    times: np.ndarray = field(default_factory=lambda: np.empty(0))
+    values: np.ndarray = field(default_factory=lambda: np.empty((0, 3)))
+    segment: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
+    last_counter: int = -1
+    next_segment: int = 0
+
+
+class Monitor:
+    """The streaming core; feed it frames (:meth:`feed`, :meth:`feed_arrays`), send what it returns."""
+
+    def __init__(self, classifier: WindowClassifier, codec: Codec | None = None,
+                 config: MonitorConfig | None = None) -> None:
+        self.classifier = classifier
+        self.codec = codec or Codec()
+        self.config = config or MonitorConfig()
+        cfg = self.config
+        self.window = int(classifier.window)
+        self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
+        self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
+        self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
+        self._streams = [_Stream() for _ in SENSOR_MESSAGES]
+        self._msg_of_channel = np.zeros(N_CH, np.int64)
+        self._slot_of_channel = np.zeros(N_CH, np.int64)
+        for m, row in enumerate(self.codec.channel_index):
+            for s, c in enumerate(row):
+                self._msg_of_channel[c], self._slot_of_channel[c] = m, s
+        ids = self.codec.frame_ids
+        self._sensor_ids = {ids[n]: i for i, n in enumerate(SENSOR_MESSAGES)}
+        self._reset_id = ids[MONITOR_RESET]
+        self._known_ids = {ids[n] for n in (HEALTH_MESSAGE, STATUS_MESSAGE, FAULT_INJECT, FAULT_CLEAR)}
+        self.counters = Counters()
+        self.clock = -math.inf  # latest frame time seen
+        self._start: float | None = None
+        self._tick: int | None = None  # index of the last processed tick
+        self.health = [Health.not_available] * N_CH
+        self.latched: list[Health | None] = [None] * N_CH
+        self._streak = np.zeros(N_CH, np.int64)
+        self._streak_prob = np.zeros((N_CH, len(FaultClass)))
+        self._lost = [False] * N_CH
+        self.detections: list[Detection] = []
+        self.last_class = [FaultClass.normal] * N_CH  # the latest window's class, for display
+        self.last_value = np.full(N_CH, np.nan)
+        self.bus_error = False  # set by the live runner when the bus fails
+        self._cum: tuple[np.ndarray, tuple[int, int, int], tuple[np.ndarray, ...]] | None = None
+
+    # --- intake ----------------------------------------------------------------------------------
+
+    def feed(self, frames: Sequence[can.Message] | can.Message) -> list[can.Message]:
+        """Feed ``can.Message``s (one or many, in arrival order); returns the frames to send."""
+        if isinstance(frames, can.Message):
+            frames = [frames]
+        n = len(frames)
+        if n == 0:
+            return []
+        ts = np.fromiter((m.timestamp for m in frames), np.float64, n)
+        ids = np.fromiter((m.arbitration_id for m in frames), np.int64, n)
+        dlc = np.fromiter((len(m.data) for m in frames), np.int64, n)
+        ext = np.fromiter((m.is_extended_id for m in frames), bool, n)
+        other = np.fromiter((m.is_remote_frame or m.is_error_frame or m.is_fd for m in frames), bool, n)
+        data = np.zeros((n, 8), np.uint8)
+        for i, m in enumerate(frames):
+            d = bytes(m.data[:8])
+            data[i, : len(d)] = np.frombuffer(d, np.uint8)
+        return self.feed_arrays(ts, ids, data, dlc, ext, other)
+
+    def feed_batch(self, batch: object) -> list[can.Message]:
+        """Feed a ``canmon.logs.FrameBatch`` (the fast replay path)."""
+        b = batch  # duck-typed to keep canmon.logs out of the core
+        other = b.is_remote | b.is_error | b.is_fd  # type: ignore[attr-defined]
+        data = b.data  # type: ignore[attr-defined]  # at least 8 bytes wide
+        return self.feed_arrays(b.timestamp, b.arbitration_id.astype(np.int64), data,  # type: ignore[attr-defined]
+                                b.dlc.astype(np.int64), b.is_extended, other)  # type: ignore[attr-defined]
+
+    def feed_arrays(self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray,
+                    is_extended: np.ndarray, ignore: np.ndarray) -> list[can.Message]:
+        """Feed frames as arrays (one row per frame, arrival order); returns the frames to send."""
+        n = len(ts)
+        if n == 0:
+            return []
+        c = self.counters
+        base = (c.frames, c.crc_errors + c.dlc_errors, c.counter_errors + c.duplicates)
+        c.frames += n
+        # microsecond time base: what every log format keeps, so a live run and the replay of its
+        # log see the same times
+        ts = np.round(np.asarray(ts, np.float64) * 1e6) / 1e6
+        bad_ts = ~np.isfinite(ts)
+        if bad_ts.any():  # cannot be placed in time: rejected like a bad frame
+            c.timestamps_backwards += int(bad_ts.sum())
+            ts = np.where(bad_ts, -np.inf, ts)
+        mono = np.maximum.accumulate(np.concatenate([[self.clock], ts]))[1:]
+        c.timestamps_backwards += int((ts < mono).sum() - bad_ts.sum())
+        ignore = np.asarray(ignore, bool) | bad_ts
+        ext = np.asarray(is_extended, bool)
+        c.ignored += int((ignore | ext).sum())
+        std = ~(ignore | ext)
+        dec = self.codec.decode_sensor_batch(np.where(std, ids, -1), data, dlc)
+        sensor = dec.index >= 0
+        resets = std & (ids == self._reset_id)
+        known = np.isin(ids, list(self._known_ids)) & std
+        c.unknown_ids += int((std & ~sensor & ~resets & ~known).sum())
+        c.dlc_errors += int((sensor & ~dec.dlc_ok).sum())
+        c.crc_errors += int((sensor & dec.dlc_ok & ~dec.crc_ok).sum())
+        good = dec.ok
+        if self._start is None:
+            self._start = float(mono[0]) if np.isfinite(mono[0]) else None
+        seq_err = np.zeros(n, bool)
+        for m, stream in enumerate(self._streams):
+            rows = np.flatnonzero(good & (dec.index == m))
+            if len(rows):
+                seq_err[rows] = self._append(stream, mono[rows], dec.counter[rows].astype(np.int64), dec.values[rows])
+        # running counts per frame, so that a MonitorStatus at time b reports the frames before b
+        rejected = sensor & ~(dec.dlc_ok & dec.crc_ok)
+        self._cum = (mono, base, (np.arange(1, n + 1), np.cumsum(rejected), np.cumsum(seq_err)))
+        reset_list = [(float(mono[i]), int(data[i, 0])) for i in np.flatnonzero(resets) if dlc[i] >= 1]
+        new_clock = float(mono[-1])
+        out = self._advance(new_clock, reset_list, mono)
+        self.clock = max(self.clock, new_clock)
+        return out
+
+    def _append(self, s: _Stream, t: np.ndarray, counter: np.ndarray, values: np.ndarray) -> np.ndarray:
+        """Append accepted frames of one message; returns per frame whether its counter was wrong."""
+        cfg = self.config
+        c = self.counters
+        prev_t = np.concatenate([[s.times[-1] if len(s.times) else -np.inf], t[:-1]])
+        prev_c = np.concatenate([[s.last_counter], counter[:-1]])
+        delta = (counter - prev_c) % 16
+        fresh = (prev_c < 0) | (t - prev_t > cfg.timeout_s)  # after a silence the counter restarts
+        dup = (delta == 0) & ~fresh
+        c.duplicates += int(dup.sum())
+        skipped = (delta > 1) & ~fresh
+        c.counter_errors += int(skipped.sum())
+        seq_err = dup | skipped
+        keep = ~dup
+        t, counter, values, delta, skipped = t[keep], counter[keep], values[keep], delta[keep], skipped[keep]
+        fresh = fresh[keep]
+        if not len(t):
+            return seq_err
+        c.sensor_frames += len(t)
+        fill = np.where(skipped & (delta - 1 <= cfg.max_fill), delta - 1, 0)
+        prev_v = np.concatenate([s.values[-1:] if len(s.values) else values[:1], values[:-1]])
+        reps = 1 + fill
+        src = np.repeat(np.arange(len(t)), reps)
+        pos = np.arange(len(src)) - np.repeat(np.cumsum(reps) - reps, reps)  # 0..fill within a group
+        is_fill = pos < fill[src]
+        vals = np.where(is_fill[:, None], prev_v[src], values[src])
+        times = t[src] - (fill[src] - pos) * DT
+        # a new segment (an empty window) after a silence longer than the timeout
+        seg = (s.next_segment - 1) + np.cumsum(fresh)
+        s.next_segment = int(seg[-1]) + 1
+        segs = seg[src]
+        s.times = np.concatenate([s.times, times])
+        s.values = np.concatenate([s.values, vals])
+        s.segment = np.concatenate([s.segment, segs])
+        s.last_counter = int(counter[-1])
+        return seq_err
+
+    def _trim(self) -> None:
+        keep = self.window + 64
+        for s in self._streams:
+            if len(s.times) > keep:
+                s.times, s.values, s.segment = s.times[-keep:], s.values[-keep:], s.segment[-keep:]
+
+    # --- time ------------------------------------------------------------------------------------
+
+    def advance_to(self, t: float) -> list[can.Message]:
+        """Let frame-less time pass (a live runner calls this when the bus is silent)."""
+        if not math.isfinite(t) or t <= self.clock:
+            return []
+        out = self._advance(t, [], np.empty(0))
+        self.clock = t
+        return out
+
+    def _advance(self, new_clock: float, resets: list[tuple[float, int]],
+                 frame_times: np.ndarray) -> list[can.Message]:
+        out: list[can.Message] = []
+        if self._start is None or not math.isfinite(new_clock):
+            return out
+        last = math.floor(new_clock / TICK_S + 1e-9)
+        if self._tick is None:
+            self._tick = math.floor(self._start / TICK_S + 1e-9)
+        first = self._tick + 1
+        if last < first:
+            self._apply_resets(resets, new_clock + 1.0)
+            return out
+        ticks = np.arange(first, last + 1, dtype=np.int64)
+        # A long silence (no frame at all) is fast-forwarded: ticks more than 2 s after the latest
+        # frame are skipped, which is enough for every timeout to show.
+        seen = np.concatenate([[self.clock], frame_times])
+        before = seen[np.maximum(np.searchsorted(seen, ticks * TICK_S, side="left") - 1, 0)]
+        quiet = ticks * TICK_S - before > SILENCE_S
+        if quiet.any():
+            self.counters.gaps_skipped += int(np.count_nonzero(np.diff(np.concatenate([[0], quiet.astype(int)])) == 1))
+            ticks = ticks[~quiet]
+        tt = ticks * TICK_S
+        # per stream: how many samples came before each tick, and is the stream silent then
+        before_tick = [np.searchsorted(st.times, tt, side="left") for st in self._streams]
+        lost_stream = np.stack([self._silent(st, i, tt) for st, i in zip(self._streams, before_tick)], axis=1)
+        lost = lost_stream[:, self._msg_of_channel]  # (ticks, channels)
+        is_hop = ticks % self._hop_ticks == 0
+        results = self._classify_hops(np.flatnonzero(is_hop), tt, before_tick, lost)
+        r = 0
+        pending = sorted(resets)
+        for j, k in enumerate(ticks):
+            b = float(tt[j])
+            while pending and pending[0][0] < b:
+                self._reset(pending.pop(0)[1])
+            row = lost[j].tolist()
+            changed = self._update_lost(row) if row != self._lost else False
+            if is_hop[j]:
+                changed |= self._decide(b, results[r])
+                r += 1
+            if changed or k % self._health_ticks == 0:
+                out.append(self.codec.encode_health([int(h) for h in self.health], timestamp=b))
+            if k % self._status_ticks == 0:
+                out.append(self._status_frame(b))
+        self._apply_resets(pending, math.inf)
+        self._tick = int(last)
+        for ch in range(N_CH):
+            st = self._streams[self._msg_of_channel[ch]]
+            if len(st.values):
+                self.last_value[ch] = st.values[-1, self._slot_of_channel[ch]]
+        self._trim()
+        return out
+
+    def _silent(self, st: _Stream, before: np.ndarray, tt: np.ndarray) -> np.ndarray:
+        """Per tick: has the stream had no sample for longer than the timeout?"""
+        start = self._start if self._start is not None else -np.inf
+        last = np.where(before > 0, st.times[np.maximum(before - 1, 0)] if len(st.times) else start, start)
+        return tt - last > self.config.timeout_s
+
+    def _apply_resets(self, resets: list[tuple[float, int]], before: float) -> None:
+        for t, ch in sorted(resets):
+            if t < before:
+                self._reset(ch)
+
+    # --- classification --------------------------------------------------------------------------
+
+    def _classify_hops(self, hops: np.ndarray, tt: np.ndarray, before_tick: list[np.ndarray],
+                       lost: np.ndarray) -> list[dict[int, tuple[int, np.ndarray]]]:
+        """For each hop (an index into the ticks): channel -> (class, probabilities) of its latest window.
+
+        A channel's window is the last W samples before the hop, all from one unbroken segment.
+        """
+        W = self.window
+        results: list[dict[int, tuple[int, np.ndarray]]] = [{} for _ in hops]
+        self.counters.hops += len(hops)
+        if not len(hops):
+            return results
+        parts, owners_h, owners_c = [], [], []
+        for m, st in enumerate(self._streams):
+            i = before_tick[m][hops]
+            ok = i >= W
+            if len(st.segment) >= W:
+                iw = np.clip(i, W, len(st.segment))
+                ok &= st.segment[iw - 1] == st.segment[iw - W]
+            chans = np.flatnonzero(self._msg_of_channel == m)
+            for ch in chans:
+                good = np.flatnonzero(ok & ~lost[hops, ch])
+                if not len(good):
+                    continue
+                rows = i[good][:, None] - W + np.arange(W)
+                parts.append(st.values[rows, self._slot_of_channel[ch]])
+                owners_h.append(good)
+                owners_c.append(np.full(len(good), ch))
+        if not parts:
+            return results
+        x = np.concatenate(parts).astype(np.float32)
+        hop_of = np.concatenate(owners_h)
+        chans = np.concatenate(owners_c)
+        order = np.lexsort((chans, hop_of))  # hop-major: results do not depend on the batching
+        x, hop_of, chans = x[order], hop_of[order], chans[order]
+        step = self.config.batch_windows
+        for a in range(0, len(x), step):
+            cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
+            for j in range(len(cls)):
+                results[int(hop_of[a + j])][int(chans[a + j])] = (int(cls[j]), prob[j])
+        self.counters.windows_classified += len(x)
+        return results
+
+    # --- decisions -------------------------------------------------------------------------------
+
+    def _set(self, ch: int, state: Health) -> bool:
+        if self.health[ch] == state:
+            return False
+        self.health[ch] = state
+        return True
+
+    def _update_lost(self, lost: list[bool]) -> bool:
+        changed = False
+        for ch, now in enumerate(lost):
+            if now and not self._lost[ch]:
+                self.counters.timeouts += 1
+                self._streak[ch] = 0
+                self._streak_prob[ch] = 0
+            self._lost[ch] = now
+            if now:
+                changed |= self._set(ch, Health.signal_lost)
+            elif self.health[ch] == Health.signal_lost:
+                changed |= self._set(ch, self.latched[ch] or Health.not_available)
+        return changed
+
+    def _decide(self, b: float, result: dict[int, tuple[int, np.ndarray]]) -> bool:
+        changed = False
+        for ch in range(N_CH):
+            if self._lost[ch] or ch not in result:
+                continue
+            cls, prob = result[ch]
+            self.last_class[ch] = FaultClass(cls)
+            if self.latched[ch] is not None:
+                continue
+            if cls == FaultClass.normal:
+                self._streak[ch] = 0
+                self._streak_prob[ch] = 0
+                changed |= self._set(ch, Health.normal)
+                continue
+            self._streak[ch] += 1
+            self._streak_prob[ch] += prob
+            if self._streak[ch] >= self.config.confirm:
+                p = self._streak_prob[ch].copy()
+                p[FaultClass.normal] = -1.0
+                found = Health(int(np.argmax(p)))
+                self.latched[ch] = found
+                self.detections.append(Detection(b, NAMES[ch], found, float(p[found] / self._streak[ch])))
+                changed |= self._set(ch, found)
+            elif self.health[ch] == Health.not_available:
+                changed |= self._set(ch, Health.normal)  # the window is full: no longer unknown
+        return changed
+
+    def _reset(self, ch: int) -> None:
+        targets = range(N_CH) if ch == ALL_CHANNELS else ([ch] if 0 <= ch < N_CH else [])
+        self.counters.resets += 1
+        for c in targets:
+            self.latched[c] = None
+            self._streak[c] = 0
+            self._streak_prob[c] = 0
+            if not self._lost[c] and self.health[c] != Health.not_available:
+                self.health[c] = Health.normal
+
+    # --- status ----------------------------------------------------------------------------------
+
+    def state(self) -> MonitorState:
+        if self.bus_error:
+            return MonitorState.bus_error
+        if all(h == Health.not_available for h in self.health):
+            return MonitorState.starting
+        if any(self._lost):
+            return MonitorState.degraded
+        return MonitorState.running
+
+    def _status_frame(self, b: float) -> can.Message:
+        frames, rejected, seq = self._counts_before(b)
+        return self.codec.encode_status(self.state(), frames_received=frames, crc_errors=rejected,
+                                        counter_errors=seq, timeouts=self.counters.timeouts, timestamp=b)
+
+    def _counts_before(self, b: float) -> tuple[int, int, int]:
+        """(frames, rejected, counter errors) of the frames received before time b."""
+        c = self.counters
+        if self._cum is None:
+            return c.frames, c.crc_errors + c.dlc_errors, c.counter_errors + c.duplicates
+        mono, base, inc = self._cum
+        i = int(np.searchsorted(mono, b, side="left"))
+        return tuple(int(x) + (int(d[i - 1]) if i else 0) for x, d in zip(base, inc))  # type: ignore[return-value]
+
+    def summary(self) -> dict[str, object]:
+        """Counters, first confirmed fault per channel, and every detection (for reports)."""
+        first: dict[str, dict[str, object]] = {}
+        for d in self.detections:
+            first.setdefault(d.channel, {"class": d.health.name, "time": d.time, "probability": d.probability})
+        return {
+            "counters": vars(self.counters).copy(),
+            "health": {NAMES[i]: h.name for i, h in enumerate(self.health)},
+            "first_fault": {ch: first.get(ch) for ch in NAMES},
+            "detections": [{"time": d.time, "channel": d.channel, "class": d.health.name,
+                            "probability": d.probability} for d in self.detections],
+        }
+
+
+def run_frames(monitor: Monitor, frames: Iterable[can.Message]) -> list[can.Message]:
+    """Feed every frame, one by one, and collect the output (a reference for tests)."""
+    out: list[can.Message] = []
+    for f in frames:
+        out.extend(monitor.feed(f))
+    return out

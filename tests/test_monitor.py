@@ -1,0 +1,156 @@
+"""The monitor core with the shipped INT8 ONNX model, fed frames from the real emulator."""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+
+from canmon.channels import INDEX, NAMES
+from canmon.classifier import Classifier
+from canmon.codec import Codec
+from canmon.emulator import Emulator
+from canmon.health import Health
+from canmon.monitor import Monitor, MonitorConfig
+from canmon.scenario import parse_scenario
+
+START = 1000.0
+CRUISE = {"seed": 3, "flight": {"altitude_m": 2000, "mach": 0.2}, "manoeuvre": {"kind": "hold", "start": "cruise"}}
+
+
+@pytest.fixture(scope="module")
+def classifier() -> Classifier:
+    with Classifier.load() as c:
+        yield c
+
+
+def flight(seconds: float, faults: list[dict] | None = None, **kw: object) -> list[can.Message]:
+    sc = parse_scenario({**CRUISE, **kw, "faults": faults or []})
+    return Emulator(sc, start_time=START).step(int(seconds * 100))
+
+
+def health_frames(out: list[can.Message], codec: Codec) -> list[tuple[float, list[int]]]:
+    hid = codec.frame_ids["SensorHealth"]
+    return [(m.timestamp, [int(codec.decode(m)[1][f"{ch}_Health"]) for ch in NAMES])
+            for m in out if m.arbitration_id == hid]
+
+
+def as_tuples(out: list[can.Message]) -> list[tuple[float, int, bytes]]:
+    return [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in out]
+
+
+def test_same_flags_whatever_the_batching(classifier: Classifier) -> None:
+    frames = flight(12.0, [{"channel": "P5", "class": "open_circuit", "start_s": 6.0}])
+    whole = Monitor(classifier).feed(frames)
+    one_by_one: list[can.Message] = []
+    m = Monitor(classifier)
+    for f in frames:
+        one_by_one += m.feed(f)
+    rng = np.random.default_rng(0)
+    chunked: list[can.Message] = []
+    m2 = Monitor(classifier)
+    i = 0
+    while i < len(frames):
+        k = int(rng.integers(1, 400))
+        chunked += m2.feed(frames[i : i + k])
+        i += k
+    assert as_tuples(whole) == as_tuples(one_by_one) == as_tuples(chunked)
+    assert len(whole) > 100
+
+
+def test_health_every_100ms_status_every_second_and_startup(classifier: Classifier) -> None:
+    codec = Codec()
+    out = Monitor(classifier).feed(flight(5.0))
+    hs = health_frames(out, codec)
+    t = np.array([h[0] for h in hs])
+    assert np.allclose(np.diff(t), 0.1)
+    assert hs[0][1] == [Health.not_available] * 9  # no full window yet
+    assert hs[-1][1] == [Health.normal] * 9
+    status = [m for m in out if m.arbitration_id == codec.frame_ids["MonitorStatus"]]
+    assert len(status) == 5 and all(abs(s.timestamp % 1.0) < 1e-6 or abs(s.timestamp % 1.0 - 1) < 1e-6
+                                    for s in status)
+    _, sig = codec.decode(status[-1], choices=True)
+    assert sig["MonitorStatus_State"] == "running" and sig["FramesReceived"] == 3 * 100 * 4  # frames before t=1004
+
+
+@pytest.mark.parametrize("kind, channel", [("open_circuit", "P5"), ("short_circuit", "NH")])
+def test_fault_detected_latched_and_reset(classifier: Classifier, kind: str, channel: str) -> None:
+    codec = Codec()
+    frames = flight(10.0, [{"channel": channel, "class": kind, "start_s": 5.0}])
+    m = Monitor(classifier)
+    m.feed(frames)
+    (det,) = m.detections
+    assert det.channel == channel and det.health.name == kind
+    assert 0 < det.time - (START + 5.0) <= 1.0
+    assert m.health[INDEX[channel]].name == kind
+    assert all(h == Health.normal for i, h in enumerate(m.health) if i != INDEX[channel])
+    # a MonitorReset clears the latch; the fault is still there, so it is confirmed again
+    reset = codec.encode_monitor_reset(INDEX[channel], timestamp=START + 10.0)
+    more = Emulator(parse_scenario({**CRUISE, "faults": [{"channel": channel, "class": kind, "start_s": 5.0}]}),
+                    start_time=START)
+    more.step(1000)
+    m.feed([reset])
+    assert m.health[INDEX[channel]] == Health.normal and m.latched[INDEX[channel]] is None
+    m.feed(more.step(300))
+    assert m.health[INDEX[channel]].name == kind and len(m.detections) == 2
+
+
+def test_no_false_alarm_on_a_healthy_flight_with_manoeuvres(classifier: Classifier) -> None:
+    m = Monitor(classifier)
+    m.feed(flight(60.0, manoeuvre={"kind": "random"}, seed=11))
+    assert m.detections == []
+    assert m.counters.windows_classified > 9 * 200
+
+
+def test_corrupted_crc_skipped_counter_duplicate_unknown_and_silence(classifier: Classifier) -> None:
+    frames = flight(8.0)
+    codec = Codec()
+    bad = list(frames)
+    # one corrupted CRC, one lost frame (skipped counter), one duplicate, noise on the bus
+    bad[600] = can.Message(timestamp=bad[600].timestamp, arbitration_id=bad[600].arbitration_id,
+                           data=bytes([bad[600].data[0] ^ 0xFF]) + bytes(bad[600].data[1:]), is_extended_id=False)
+    del bad[900]
+    bad.insert(1200, bad[1199])
+    bad.insert(50, can.Message(timestamp=bad[50].timestamp, arbitration_id=0x7AB, data=b"\x01", is_extended_id=False))
+    bad.insert(51, can.Message(timestamp=bad[51].timestamp, arbitration_id=0x100, data=b"\x01\x02",
+                               is_extended_id=False))  # wrong DLC
+    bad.insert(52, can.Message(timestamp=bad[52].timestamp, arbitration_id=0x100, is_remote_frame=True,
+                               is_extended_id=False))
+    m = Monitor(classifier)
+    m.feed(bad)
+    c = m.counters
+    assert (c.crc_errors, c.duplicates, c.unknown_ids, c.dlc_errors, c.ignored) == (1, 1, 1, 1, 1)
+    assert c.counter_errors == 2  # after the CRC-rejected frame and after the dropped one
+    assert m.detections == [] and all(h == Health.normal for h in m.health)
+    # silence EngineSensors3 (T45, T5, P5) for 2 s: signal_lost on exactly those channels, then back
+    later = Emulator(parse_scenario(CRUISE), start_time=START)
+    later.step(800)
+    rest = later.step(400)
+    quiet = [f for f in rest if not (f.arbitration_id == 0x102 and f.timestamp < START + 10.0)]
+    out = m.feed(quiet[: 3 * 150])
+    lost = {NAMES[i] for i, h in enumerate(m.health) if h == Health.signal_lost}
+    assert lost == {"T45", "T5", "P5"} and m.counters.timeouts == 3
+    status = [codec.decode(f, choices=True)[1] for f in out if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
+    assert status and status[-1]["MonitorStatus_State"] == "degraded"
+    m.feed(quiet[3 * 150 :])
+    assert all(m.health[INDEX[ch]] != Health.signal_lost for ch in ("T45", "T5", "P5"))
+    assert m.detections == []
+
+
+def test_timestamps_backwards_and_huge_gap_never_raise(classifier: Classifier) -> None:
+    frames = flight(4.0)
+    shuffled = frames[:200] + frames[100:150] + frames[200:]
+    m = Monitor(classifier)
+    m.feed(shuffled)
+    assert m.counters.timestamps_backwards > 0 and m.counters.duplicates > 0
+    late = [can.Message(timestamp=f.timestamp + 86400.0, arbitration_id=f.arbitration_id, data=f.data,
+                        is_extended_id=False) for f in flight(4.0)]
+    out = m.feed(late)
+    assert m.counters.gaps_skipped == 1 and len(out) < 200
+    nan = can.Message(timestamp=float("nan"), arbitration_id=0x100, data=bytes(8), is_extended_id=False)
+    m.feed(nan)
+
+
+def test_config_validation(classifier: Classifier) -> None:
+    with pytest.raises(ValueError, match="hop_s"):
+        Monitor(classifier, config=MonitorConfig(hop_s=0.12))

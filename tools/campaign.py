@@ -1,0 +1,292 @@
+"""Detection campaign: many simulated flights with random faults, and fault-free flight hours.
+
+Runs the monitor core (the same code `canmon monitor` and `canmon replay` run, with the shipped
+model) over flights made by the project's engine, sensor and fault models and encoded to frames by
+the project's codec, in fast simulated time on all cores. Reports what a test rig reports:
+detection rate, isolation accuracy (confusion matrix), detection delay p50/p95 per class, false
+alarms per hour, and detection rate and delay against fault size in noise sigmas. A fault too small
+to be seen counts as missed, never excluded.
+
+    python tools/campaign.py                       # 1,008 faults + 10 fault-free hours -> docs/results.md
+    python tools/campaign.py --faults 84 --hours 0.5 --no-write   # a quick look
+
+Flights are generated in batches through the vectorised engine (``canmon.engine.Engine``), then each
+flight's readings go through ``Codec.encode_sensor_batch`` to frames and ``Monitor.feed_arrays``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import re
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from canmon.channels import DT, HI, LO, NAMES  # noqa: E402
+from canmon.engine import Engine, FlightCondition, steady_state  # noqa: E402
+from canmon.faults import Fault, random_fault  # noqa: E402
+from canmon.health import CLASS_NAMES, FAULTS, FaultClass  # noqa: E402
+from canmon.scenario import Manoeuvre  # noqa: E402
+from canmon.sensor import SensorArray, draw_sigma  # noqa: E402
+
+SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
+FAULT_FLIGHT_S = 20.0
+CLEAN_FLIGHT_S = 120.0
+START = 1_000_000.0
+
+
+@dataclass(frozen=True)
+class Case:
+    flight: int
+    seed: int
+    duration_s: float
+    fault: Fault | None
+
+
+def _flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """Readings (n, T, 9) and sigmas (n, 9) of a batch of equally long flights, faults applied."""
+    rng = np.random.default_rng(batch_seed)
+    n = len(cases)
+    T = int(round(cases[0].duration_s / DT))
+    t = np.arange(T) * DT
+    alt = rng.uniform(0.0, 6000.0, n)
+    mach = rng.uniform(0.0, 0.6, n)
+    kinds = rng.choice(["steps", "ramps", "random"], n)
+    pla = np.stack([Manoeuvre(kind=str(k), start=float(rng.uniform(20, 100)), hold_s=(1.0, 8.0),
+                              ramp_s=(0.5, 6.0), seed=c.seed).pla(t) for k, c in zip(kinds, cases)])
+    engine = Engine(alt, mach, pla0=pla[:, 0], batch=n, rng=np.random.default_rng(rng.integers(2**63)))
+    true = engine.run(pla)
+    sigma = draw_sigma(rng, n)
+    init = np.stack([steady_state(p, FlightCondition(a, m)) for p, a, m in zip(pla[:, 0], alt, mach)])
+    _, reading = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    for i, c in enumerate(cases):
+        if c.fault is not None:
+            ch = NAMES.index(c.fault.channel)
+            reading[i, :, ch] = c.fault.apply(t, reading[i, :, ch], float(sigma[i, ch]), rng)
+    np.clip(reading, LO, HI, out=reading)
+    return reading, sigma
+
+
+def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
+    """Fault size over noise sigma, as the dataset defines it; drift at the 3 s delay target."""
+    ch = NAMES.index(fault.channel)
+    onset = int(round(fault.start_s / DT))
+    before = float(np.median(reading[max(0, onset - 20) : onset, ch]))
+    at = fault.start_s + (3.0 if fault.kind is FaultClass.drift else 0.5)
+    return fault.size(at, before) / float(sigma[ch])
+
+
+def run_batch(args: tuple[list[Case], int, str | None, float, int]) -> list[dict]:
+    cases, batch_seed, model, hop_s, confirm = args
+    from canmon.classifier import Classifier
+    from canmon.codec import Codec
+    from canmon.monitor import Monitor, MonitorConfig
+
+    codec = Codec()
+    readings, sigmas = _flights(cases, batch_seed)
+    out = []
+    with Classifier.load(Path(model) if model else None) as clf:
+        for case, reading, sigma in zip(cases, readings, sigmas):
+            ids, data = codec.encode_sensor_batch(reading)
+            T = reading.shape[0]
+            ts = START + np.repeat(np.arange(T), 3) * DT
+            mon = Monitor(clf, codec, MonitorConfig(hop_s=hop_s, confirm=confirm))
+            step = 3 * 1000  # feed 10 s at a time
+            zeros = np.zeros(len(ids), bool)
+            dlc = np.full(len(ids), 8)
+            t0 = time.perf_counter()
+            for a in range(0, len(ids), step):
+                sl = slice(a, a + step)
+                mon.feed_arrays(ts[sl], ids[sl], data[sl], dlc[sl], zeros[sl], zeros[sl])
+            cpu = time.perf_counter() - t0
+            dets = [(d.time - START, d.channel, d.health.name) for d in mon.detections]
+            rec = {"flight": case.flight, "duration_s": case.duration_s, "detections": dets, "monitor_s": cpu}
+            f = case.fault
+            if f is not None:
+                rec.update(channel=f.channel, fault=f.kind.name, onset_s=f.start_s, snr=_snr(f, reading, sigma))
+            out.append(rec)
+    return out
+
+
+def make_cases(n_faults: int, hours: float, seed: int) -> list[Case]:
+    rng = np.random.default_rng(seed)
+    cases = []
+    for i in range(n_faults):
+        kind = FAULTS[i % len(FAULTS)]
+        ch = NAMES[int(rng.integers(len(NAMES)))]
+        onset = float(np.round(rng.uniform(6.0, 10.0), 2))
+        cases.append(Case(i, int(rng.integers(2**31)), FAULT_FLIGHT_S, random_fault(kind, ch, onset, rng)))
+    n_clean = int(np.ceil(hours * 3600 / CLEAN_FLIGHT_S))
+    for j in range(n_clean):
+        cases.append(Case(n_faults + j, int(rng.integers(2**31)), CLEAN_FLIGHT_S, None))
+    return cases
+
+
+def summarise(records: list[dict]) -> dict:
+    faults = [r for r in records if "fault" in r]
+    clean = [r for r in records if "fault" not in r]
+    k = len(CLASS_NAMES)
+    confusion = np.zeros((k, k + 1), dtype=int)  # last column: missed
+    per_class: dict[str, dict] = {}
+    false_alarms_fault_flights = 0
+    delays: dict[str, list[float]] = {c.name: [] for c in FAULTS}
+    detected_any = 0
+    snr_table = {c.name: [[0, 0, []] for _ in SNR_BINS] for c in FAULTS}
+    for r in faults:
+        truth = CLASS_NAMES.index(r["fault"])
+        on_ch = [d for d in r["detections"] if d[1] == r["channel"] and d[0] >= r["onset_s"]]
+        false_alarms_fault_flights += sum(1 for d in r["detections"] if d[1] != r["channel"] or d[0] < r["onset_s"])
+        b = next(i for i, (lo, hi) in enumerate(SNR_BINS) if lo <= r["snr"] < hi)
+        cell = snr_table[r["fault"]][b]
+        cell[0] += 1
+        if on_ch:
+            detected_any += 1
+            t, _, found = on_ch[0]
+            confusion[truth, CLASS_NAMES.index(found)] += 1
+            delays[r["fault"]].append(t - r["onset_s"])
+            cell[1] += 1
+            cell[2].append(t - r["onset_s"])
+        else:
+            confusion[truth, k] += 1
+    hours_clean = sum(r["duration_s"] for r in clean) / 3600
+    fa_clean = sum(len(r["detections"]) for r in clean)
+    for c in FAULTS:
+        row = confusion[int(c)]
+        n = int(row.sum())
+        d = np.array(delays[c.name]) if delays[c.name] else np.array([np.nan])
+        per_class[c.name] = {
+            "faults": n, "detected": int(n - row[k]), "correct": int(row[int(c)]),
+            "detection_rate": (n - row[k]) / n if n else float("nan"),
+            "isolation": row[int(c)] / max(1, n - row[k]),
+            "delay_p50": float(np.nanpercentile(d, 50)), "delay_p95": float(np.nanpercentile(d, 95)),
+        }
+    total = len(faults)
+    correct = int(sum(confusion[int(c), int(c)] for c in FAULTS))
+    flight_hours = sum(r["duration_s"] for r in records) / 3600
+    monitor_s = sum(r["monitor_s"] for r in records)
+    return {
+        "faults": total, "detected": detected_any, "detection_rate": detected_any / max(1, total),
+        "isolation_accuracy": correct / max(1, detected_any), "correct": correct,
+        "fault_free_hours": hours_clean, "false_alarms_fault_free": fa_clean,
+        "false_alarms_per_hour": fa_clean / hours_clean if hours_clean else float("nan"),
+        "false_alarms_in_fault_flights": false_alarms_fault_flights,
+        "per_class": per_class, "confusion": confusion.tolist(),
+        "snr": {c: [{"bin": f"{lo}-{hi}", "n": n, "detected": d,
+                     "p50": float(np.percentile(ds, 50)) if ds else None} for (lo, hi), (n, d, ds) in zip(SNR_BINS, v)]
+                for c, v in snr_table.items()},
+        "x_realtime": flight_hours * 3600 / monitor_s if monitor_s else None,
+    }
+
+
+def markdown(s: dict, meta: dict) -> str:
+    L = ["## Detection campaign (tools/campaign.py)", "",
+         f"{s['faults']} random faults (one per 20 s flight, onset 6-10 s, channel, size, slope and frequency "
+         f"drawn from the fault table; random flight condition 0-6 km / Mach 0-0.6, noise 0.2-1 % of range, "
+         f"aggressive lever steps and ramps) and {s['fault_free_hours']:.1f} fault-free flight hours (nine channels). "
+         f"Monitor: {meta['config']}. Machine: {meta['machine']}; {meta['wall_s']:.0f} s wall on "
+         f"{meta['workers']} processes. Command: `{meta['command']}`.", "",
+         "| metric | result | target |", "|---|---|---|",
+         f"| detection rate | {100 * s['detection_rate']:.2f} % ({s['detected']}/{s['faults']}) | >= 99.5 % |",
+         f"| isolation accuracy (of detected) | {100 * s['isolation_accuracy']:.2f} % | >= 99 % |",
+         f"| false alarms, fault-free | {s['false_alarms_fault_free']} in {s['fault_free_hours']:.1f} h "
+         f"({s['false_alarms_per_hour']:.2f}/h) | 0 in 10 h |",
+         "| false alarms in fault flights (other channel, or before onset) | "
+         f"{s['false_alarms_in_fault_flights']} | 0 |",
+         "", "| class | faults | detected | correct class | delay p50 (s) | delay p95 (s) | p95 target |",
+         "|---|---|---|---|---|---|---|"]
+    target = {"short_circuit": 0.5, "open_circuit": 0.5, "spike": 0.5, "bias": 1.5, "periodic_disturbance": 1.5,
+              "drift": 3.0}
+    for c, v in s["per_class"].items():
+        L.append(f"| {c} | {v['faults']} | {100 * v['detection_rate']:.1f} % | {100 * v['isolation']:.1f} % | "
+                 f"{v['delay_p50']:.2f} | {v['delay_p95']:.2f} | <= {target[c]} |")
+    L += ["", "Confusion (rows: injected; columns: first class confirmed on that channel, or missed):", "",
+          "| injected \\ found | " + " | ".join(CLASS_NAMES) + " | missed |",
+          "|---|" + "---|" * (len(CLASS_NAMES) + 1)]
+    for c in FAULTS:
+        L.append(f"| {c.name} | " + " | ".join(str(x) for x in s["confusion"][int(c)]) + " |")
+    L += ["", "Detection rate (and median delay) against fault size in noise sigmas (the model's SNR bins; drift "
+          "sized at its offset 3 s after onset, short/open circuit by the step to the rail):", "",
+          "| class | " + " | ".join(f"SNR {b[0]}-{b[1]}" for b in SNR_BINS) + " |",
+          "|---|" + "---|" * len(SNR_BINS)]
+    for c, bins in s["snr"].items():
+        cells = [("-" if b["n"] == 0 else f"{b['detected']}/{b['n']}"
+                  + (f" ({b['p50']:.2f} s)" if b["p50"] is not None else "")) for b in bins]
+        L.append(f"| {c} | " + " | ".join(cells) + " |")
+    L.append("")
+    return "\n".join(L)
+
+
+def write_section(path: Path, text: str) -> None:
+    begin, end = "<!-- campaign:begin -->", "<!-- campaign:end -->"
+    old = path.read_text() if path.exists() else ""
+    block = f"{begin}\n{text}\n{end}"
+    if begin in old and end in old:
+        new = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, old, flags=re.S)
+    else:
+        new = old.rstrip() + "\n\n" + block + "\n"
+    path.write_text(new)
+
+
+def cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--faults", type=int, default=1008)
+    p.add_argument("--hours", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=2026)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--model", help="model file (default: the shipped one)")
+    p.add_argument("--hop", type=float, default=0.25)
+    p.add_argument("--confirm", type=int, default=2)
+    p.add_argument("--batch", type=int, default=48, help="flights simulated together")
+    p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
+    p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
+    a = p.parse_args(argv)
+    cases = make_cases(a.faults, a.hours, a.seed)
+    groups: list[list[Case]] = []
+    for dur in sorted({c.duration_s for c in cases}):
+        same = [c for c in cases if c.duration_s == dur]
+        groups += [same[i : i + a.batch] for i in range(0, len(same), a.batch)]
+    jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm) for i, g in enumerate(groups)]
+    t0 = time.perf_counter()
+    records: list[dict] = []
+    with ProcessPoolExecutor(a.workers) as pool:
+        for i, res in enumerate(pool.map(run_batch, jobs)):
+            records += res
+            print(f"\r{i + 1}/{len(jobs)} batches", end="", file=sys.stderr, flush=True)
+    wall = time.perf_counter() - t0
+    print(file=sys.stderr)
+    s = summarise(records)
+    meta = {"machine": f"{cpu_model()}, {os.cpu_count()} cores", "workers": a.workers, "wall_s": wall,
+            "command": "python tools/campaign.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "config": f"hop {a.hop} s, confirm {a.confirm} hops"}
+    text = markdown(s, meta)
+    print(text)
+    if not a.no_write:
+        a.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
+        write_section(ROOT / "docs" / "results.md", text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
