@@ -120,11 +120,13 @@ def run(
     log: Callable[[can.Message], None] | None = None,
     stop: threading.Event | None = None,
     on_event: Callable[[str], None] | None = None,
+    speed: float = 1.0,
 ) -> EmulatorStats:
     """Send the emulator's frames on ``bus`` until ``duration_s`` (None: until ``stop`` is set).
 
     Realtime pacing is drift-free: sample k is due at start + k * 10 ms on the monotonic clock,
-    whatever the lateness of earlier sends. Frames received on the bus are passed to
+    whatever the lateness of earlier sends; ``speed`` > 1 runs that schedule faster (the frames'
+    timestamps stay simulated time). Frames received on the bus are passed to
     :meth:`Emulator.handle` between blocks of 0.1 s.
     """
     stop = stop or threading.Event()
@@ -133,7 +135,7 @@ def run(
     notifier = can.Notifier(bus, [reader], timeout=0.05)
     end_sample = None if duration_s is None else int(round(duration_s / DT))
     t0 = time.monotonic()
-    if realtime:
+    if realtime and speed == 1.0:
         emulator.start_time = time.time()
     try:
         while not stop.is_set() and (end_sample is None or emulator.sim.sample < end_sample):
@@ -155,7 +157,7 @@ def run(
             per = len(frames) // n
             for k in range(n):
                 if realtime:
-                    due = t0 + (first + k) * DT
+                    due = t0 + (first + k) * DT / speed
                     wait = due - time.monotonic()
                     if wait > 0:
                         stop.wait(wait)

@@ -17,9 +17,18 @@ checked the AUTOSAR E2E profile 2 way: a bad CRC or a wrong DLC rejects the fram
 counter rejects it as a duplicate; a skipped counter is counted and the lost samples (up to 3) are
 held at the last value, so the window keeps its time base. Unknown IDs are counted and ignored.
 
-Decision layer, per channel: ``confirm`` consecutive hops whose window is classified as a fault
-confirm it; the class is the fault class with the largest summed probability over those hops. A
-confirmed fault is latched until a ``MonitorReset`` frame for the channel (or a restart).
+Decision layer, per channel:
+- a range check runs beside the CNN: a hop whose median reading sits in a rail band (within 6.5 %
+  of R above lo, 4.5 % below hi; normal operation stays 9 % clear) is a short or open circuit
+  unless the CNN sees another fault there (a drift that ran into the rail stays a drift); it
+  catches a window that starts inside the fault, after a reset, which the CNN never saw;
+- ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift;
+  the class is the fault class with the largest summed probability over those hops;
+- analytical redundancy: one sensor's fault moves one channel, an engine transient moves many.
+  while ``transient_channels`` or more other channels have moved within the last
+  ``transient_hops`` hops, a channel's bias and drift votes do not count; the lever (PLA) leads the
+  engine by up to ~2 s, so its own bias or drift needs ``confirm_lever`` hops;
+- a confirmed fault is latched until a ``MonitorReset`` frame for the channel (or a restart).
 """
 
 from __future__ import annotations
@@ -32,7 +41,7 @@ from typing import Protocol
 import can
 import numpy as np
 
-from canmon.channels import DT, NAMES
+from canmon.channels import DT, LO, NAMES, RANGE
 from canmon.codec import (
     ALL_CHANNELS,
     FAULT_CLEAR,
@@ -47,6 +56,11 @@ from canmon.codec import (
 from canmon.health import FaultClass, Health
 
 TICK_S = 0.05
+SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
+MOVING = -1  # key of the per-hop set of channels whose level moved
+T1 = NAMES.index("T1")
+PLA = NAMES.index("PLA")
+RAIL_OVERRIDES = (FaultClass.normal, FaultClass.short_circuit, FaultClass.open_circuit)
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 N_CH = len(NAMES)
 
@@ -62,7 +76,14 @@ class WindowClassifier(Protocol):
 @dataclass(frozen=True)
 class MonitorConfig:
     hop_s: float = 0.25  # classify every channel this often (a multiple of 50 ms)
-    confirm: int = 2  # consecutive faulty hops that confirm a fault
+    confirm: int = 2  # consecutive faulty hops that confirm an abrupt fault (short, open, spike, periodic)
+    confirm_slow: int = 4  # ... that confirm a bias or a drift, the classes an engine transient mimics
+    confirm_lever: int = 10  # ... a bias or drift of PLA: the time the engine takes to answer a real lever move
+    transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
+    transient_hops: int = 4  # ... within this many hops (1 s)
+    transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
+    rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
+    rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
     timeout_periods: int = 10  # sensor periods (10 ms) without a valid frame -> signal_lost
     health_period_s: float = 0.1
     status_period_s: float = 1.0
@@ -151,6 +172,7 @@ class Monitor:
         self._streak = np.zeros(N_CH, np.int64)
         self._streak_prob = np.zeros((N_CH, len(FaultClass)))
         self._lost = [False] * N_CH
+        self._recent_slow: list[set[int]] = []  # per recent hop: channels voting bias/drift
         self.detections: list[Detection] = []
         self.last_class = [FaultClass.normal] * N_CH  # the latest window's class, for display
         self.last_value = np.full(N_CH, np.nan)
@@ -384,12 +406,35 @@ class Monitor:
         order = np.lexsort((chans, hop_of))  # hop-major: results do not depend on the batching
         x, hop_of, chans = x[order], hop_of[order], chans[order]
         step = self.config.batch_windows
+        rail = self._rail_check(x, chans)
+        moving = self._moving(x)
+        for h in range(len(hops)):
+            results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
         for a in range(0, len(x), step):
             cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
+            # the range check overrides the CNN where the CNN sees no other fault (a window that
+            # starts inside a short/open circuit looks flat to it); a drift into the rail stays a drift
+            r = np.where(np.isin(cls, RAIL_OVERRIDES), rail[a : a + step], -1)
+            cls = np.where(r >= 0, r, cls)
+            prob = np.where(r[:, None] >= 0, np.eye(len(FaultClass))[np.maximum(r, 0)], prob)
             for j in range(len(cls)):
                 results[int(hop_of[a + j])][int(chans[a + j])] = (int(cls[j]), prob[j])
         self.counters.windows_classified += len(x)
         return results
+
+    def _moving(self, x: np.ndarray) -> np.ndarray:
+        """Per window: did the level change over the window by more than ``transient_sigmas`` noise sigmas?"""
+        hop = self._hop_ticks * round(TICK_S / DT)
+        noise = np.median(np.abs(np.diff(x, axis=1)), axis=1) / (0.6745 * np.sqrt(2)) + 1e-9
+        step = np.abs(x[:, -hop:].mean(axis=1) - x[:, :hop].mean(axis=1))
+        return step / noise > self.config.transient_sigmas
+
+    def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> np.ndarray:
+        """Range check per window: short/open circuit class where the last hop sits on a rail, else -1."""
+        hop = self._hop_ticks * round(TICK_S / DT)
+        frac = (np.median(x[:, -hop:], axis=1) - LO[chans]) / RANGE[chans]
+        return np.where(frac < self.config.rail_short, int(FaultClass.short_circuit),
+                        np.where(frac > self.config.rail_open, int(FaultClass.open_circuit), -1))
 
     # --- decisions -------------------------------------------------------------------------------
 
@@ -414,6 +459,11 @@ class Monitor:
         return changed
 
     def _decide(self, b: float, result: dict[int, tuple[int, np.ndarray]]) -> bool:
+        cfg = self.config
+        moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type]
+        moving.discard(T1)  # the inlet temperature follows the flight, not the engine
+        self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
+        recent = set().union(*self._recent_slow)
         changed = False
         for ch in range(N_CH):
             if self._lost[ch] or ch not in result:
@@ -422,17 +472,19 @@ class Monitor:
             self.last_class[ch] = FaultClass(cls)
             if self.latched[ch] is not None:
                 continue
-            if cls == FaultClass.normal:
+            transient = len(recent - {ch}) >= cfg.transient_channels  # the rest of the engine moves too
+            if cls == FaultClass.normal or (transient and cls in SLOW):
                 self._streak[ch] = 0
                 self._streak_prob[ch] = 0
                 changed |= self._set(ch, Health.normal)
                 continue
             self._streak[ch] += 1
             self._streak_prob[ch] += prob
-            if self._streak[ch] >= self.config.confirm:
-                p = self._streak_prob[ch].copy()
-                p[FaultClass.normal] = -1.0
-                found = Health(int(np.argmax(p)))
+            p = self._streak_prob[ch].copy()
+            p[FaultClass.normal] = -1.0
+            found = Health(int(np.argmax(p)))
+            needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if ch == PLA else cfg.confirm_slow
+            if self._streak[ch] >= needed:
                 self.latched[ch] = found
                 self.detections.append(Detection(b, NAMES[ch], found, float(p[found] / self._streak[ch])))
                 changed |= self._set(ch, found)

@@ -63,11 +63,14 @@ def test_health_every_100ms_status_every_second_and_startup(classifier: Classifi
     out = Monitor(classifier).feed(flight(5.0))
     hs = health_frames(out, codec)
     t = np.array([h[0] for h in hs])
-    assert np.allclose(np.diff(t), 0.1)
+    grid = np.isclose((t * 10) % 1, 0) | np.isclose((t * 10) % 1, 1)
+    assert np.allclose(np.diff(t[grid]), 0.1) and grid.sum() == 49
+    for i in np.flatnonzero(~grid):  # an extra frame is sent at once when a state changes
+        assert hs[i][1] != hs[i - 1][1]
     assert hs[0][1] == [Health.not_available] * 9  # no full window yet
     assert hs[-1][1] == [Health.normal] * 9
     status = [m for m in out if m.arbitration_id == codec.frame_ids["MonitorStatus"]]
-    assert len(status) == 5 and all(abs(s.timestamp % 1.0) < 1e-6 or abs(s.timestamp % 1.0 - 1) < 1e-6
+    assert len(status) == 4 and all(abs(s.timestamp % 1.0) < 1e-6 or abs(s.timestamp % 1.0 - 1) < 1e-6
                                     for s in status)
     _, sig = codec.decode(status[-1], choices=True)
     assert sig["MonitorStatus_State"] == "running" and sig["FramesReceived"] == 3 * 100 * 4  # frames before t=1004
@@ -127,12 +130,12 @@ def test_corrupted_crc_skipped_counter_duplicate_unknown_and_silence(classifier:
     later.step(800)
     rest = later.step(400)
     quiet = [f for f in rest if not (f.arbitration_id == 0x102 and f.timestamp < START + 10.0)]
-    out = m.feed(quiet[: 3 * 150])
+    out = m.feed(quiet[: 2 * 190])  # up to t = 1009.9: EngineSensors3 silent since 1008.0
     lost = {NAMES[i] for i, h in enumerate(m.health) if h == Health.signal_lost}
     assert lost == {"T45", "T5", "P5"} and m.counters.timeouts == 3
     status = [codec.decode(f, choices=True)[1] for f in out if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
     assert status and status[-1]["MonitorStatus_State"] == "degraded"
-    m.feed(quiet[3 * 150 :])
+    m.feed(quiet[2 * 190 :])
     assert all(m.health[INDEX[ch]] != Health.signal_lost for ch in ("T45", "T5", "P5"))
     assert m.detections == []
 

@@ -88,8 +88,8 @@ def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
     return fault.size(at, before) / float(sigma[ch])
 
 
-def run_batch(args: tuple[list[Case], int, str | None, float, int]) -> list[dict]:
-    cases, batch_seed, model, hop_s, confirm = args
+def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> list[dict]:
+    cases, batch_seed, model, hop_s, confirm, extra = args
     from canmon.classifier import Classifier
     from canmon.codec import Codec
     from canmon.monitor import Monitor, MonitorConfig
@@ -102,7 +102,7 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int]) -> list[dict
             ids, data = codec.encode_sensor_batch(reading)
             T = reading.shape[0]
             ts = START + np.repeat(np.arange(T), 3) * DT
-            mon = Monitor(clf, codec, MonitorConfig(hop_s=hop_s, confirm=confirm))
+            mon = Monitor(clf, codec, MonitorConfig(hop_s=hop_s, confirm=confirm, **extra))
             step = 3 * 1000  # feed 10 s at a time
             zeros = np.zeros(len(ids), bool)
             dlc = np.full(len(ids), 8)
@@ -259,6 +259,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hop", type=float, default=0.25)
     p.add_argument("--confirm", type=int, default=2)
     p.add_argument("--batch", type=int, default=48, help="flights simulated together")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
     p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
     a = p.parse_args(argv)
@@ -267,7 +269,8 @@ def main(argv: list[str] | None = None) -> int:
     for dur in sorted({c.duration_s for c in cases}):
         same = [c for c in cases if c.duration_s == dur]
         groups += [same[i : i + a.batch] for i in range(0, len(same), a.batch)]
-    jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm) for i, g in enumerate(groups)]
+    extra = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm, extra) for i, g in enumerate(groups)]
     t0 = time.perf_counter()
     records: list[dict] = []
     with ProcessPoolExecutor(a.workers) as pool:
@@ -279,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     s = summarise(records)
     meta = {"machine": f"{cpu_model()}, {os.cpu_count()} cores", "workers": a.workers, "wall_s": wall,
             "command": "python tools/campaign.py " + " ".join(argv if argv is not None else sys.argv[1:]),
-            "config": f"hop {a.hop} s, confirm {a.confirm} hops"}
+            "config": f"hop {a.hop} s, confirm {a.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())}
     text = markdown(s, meta)
     print(text)
     if not a.no_write:
