@@ -12,12 +12,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from canmon.channels import DT, HI, LO, NAMES
 from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
 from canmon.faults import random_fault
+from canmon.features import engine_context
 from canmon.health import CLASS_NAMES, FaultClass
 from canmon.sensor import SensorArray, draw_sigma
 
@@ -36,24 +38,27 @@ class Dataset:
     sigma: np.ndarray  # (n,) float32 noise sigma, physical units
     seed: int
     window: int
+    context: np.ndarray | None = None  # (n, W) float32 engine context (features.engine_context)
 
     def __len__(self) -> int:
         return len(self.label)
 
     def save(self, path: str | Path) -> None:
+        extra: dict[str, Any] = {} if self.context is None else {"context": self.context}
         np.savez_compressed(path, x=self.x, channel=self.channel, label=self.label, snr=self.snr,
                             onset=self.onset, run=self.run, sigma=self.sigma, seed=self.seed,
-                            window=self.window, classes=np.array(CLASS_NAMES), channels=np.array(NAMES))
+                            window=self.window, classes=np.array(CLASS_NAMES), channels=np.array(NAMES), **extra)
 
     @classmethod
     def load(cls, path: str | Path) -> Dataset:
         with np.load(path) as z:
             return cls(z["x"], z["channel"], z["label"], z["snr"], z["onset"], z["run"], z["sigma"],
-                       int(z["seed"]), int(z["window"]))
+                       int(z["seed"]), int(z["window"]), z["context"] if "context" in z else None)
 
     def subset(self, idx: np.ndarray) -> Dataset:
         return Dataset(self.x[idx], self.channel[idx], self.label[idx], self.snr[idx], self.onset[idx],
-                       self.run[idx], self.sigma[idx], self.seed, self.window)
+                       self.run[idx], self.sigma[idx], self.seed, self.window,
+                       None if self.context is None else self.context[idx])
 
     def lo_hi(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-window channel range, for range normalisation."""
@@ -101,7 +106,7 @@ def simulate_windows(
                          dtype=np.int8)
     rng.shuffle(run_class)
     n = WARMUP + window
-    xs, chans, labels, snrs, onsets, runs, sigmas = [], [], [], [], [], [], []
+    xs, chans, labels, snrs, onsets, runs, sigmas, ctxs = [], [], [], [], [], [], [], []
     normal_budget = want_normal
     for b0 in range(0, total_runs, batch):
         cls_b = run_class[b0 : b0 + batch]
@@ -118,7 +123,7 @@ def simulate_windows(
         t = np.arange(window) * DT
         for i in range(nb):
             run_id = b0 + i
-            win = noisy[i, WARMUP:]  # (W, 9)
+            win = noisy[i, WARMUP:].copy()  # (W, 9)
             faulty = -1
             if cls_b[i] != FaultClass.normal:
                 faulty = int(rng.integers(len(NAMES)))
@@ -126,6 +131,9 @@ def simulate_windows(
                 f = random_fault(FaultClass(int(cls_b[i])), NAMES[faulty], onset * DT, rng)
                 y = np.clip(f.apply(t, win[:, faulty], float(sigma[i, faulty]), rng), LO[faulty], HI[faulty])
                 size = f.size(t[-1], float(clean[i, WARMUP + onset, faulty]))
+                win[:, faulty] = y
+                ctx = engine_context(np.clip(win, LO, HI).T[None])[0]
+                ctxs.append(ctx[faulty])
                 xs.append(y)
                 chans.append(faulty)
                 labels.append(int(cls_b[i]))
@@ -136,7 +144,10 @@ def simulate_windows(
             if normal_budget > 0:
                 healthy = [c for c in range(len(NAMES)) if c != faulty]
                 take = min(normal_budget, len(healthy) if faulty < 0 else 1)
+                if faulty < 0:
+                    ctx = engine_context(np.clip(win, LO, HI).T[None])[0]
                 for c in rng.choice(healthy, size=take, replace=False):
+                    ctxs.append(ctx[c])
                     xs.append(np.clip(win[:, c], LO[c], HI[c]))
                     chans.append(int(c))
                     labels.append(0)
@@ -150,6 +161,7 @@ def simulate_windows(
         np.asarray(xs, np.float32)[order], np.asarray(chans, np.int8)[order], np.asarray(labels, np.int8)[order],
         np.asarray(snrs, np.float32)[order], np.asarray(onsets, np.int16)[order],
         np.asarray(runs, np.int32)[order], np.asarray(sigmas, np.float32)[order], seed, window,
+        np.asarray(ctxs, np.float32)[order],
     )
 
 

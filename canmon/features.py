@@ -21,6 +21,7 @@ from canmon.errors import CanmonError, InputError
 
 __all__ = [
     "COMPACT_SCALES",
+    "ENGINE_CHANNELS",
     "FEATURES_VERSION",
     "PAPER_SCALES",
     "PLANES",
@@ -28,6 +29,7 @@ __all__ = [
     "PRESETS",
     "FeatureSpec",
     "MorletBank",
+    "engine_context",
     "feature_spec",
     "jet",
     "paper_image",
@@ -46,6 +48,7 @@ PLANES: dict[str, str] = {
     "abs_cwt_z": "|CWT| of the z-scored window",
     "jet_z": "signed CWT of the z-scored window, symmetric-normalised, jet colour map (3 planes)",
     "level": "range-normalised window, mean-pooled (or resized) to the time grid, repeated over scales",
+    "cwt_ctx": "signed CWT of the engine context (the median z-scored window of the other engine channels)",
 }
 POOLINGS: dict[str, str] = {
     "maxabs": "keep the largest-magnitude value of each cell (keeps sign, narrow spikes, 25-50 Hz)",
@@ -57,6 +60,7 @@ PRESETS: dict[str, str] = {
     "paper": "3x224x224: z-score, signed CWT at scales 1..100, symmetric jet colour map, bilinear resize",
     "compact": "3x32x64: signed CWT of range-normalised and z-scored window + level plane, maxabs pooled",
     "zabs": "1x32x64: |CWT| of the z-scored window (the paper-like ablation), max pooled",
+    "context": "4x32x64: compact + the signed CWT of the engine context (cross-channel redundancy)",
 }
 _BLOCK_POOLINGS = ("maxabs", "mean")
 _MAP_OF_PLANE = {"cwt_range": "range", "cwt_z": "z", "jet_z": "z", "abs_cwt_z": "abs"}
@@ -422,7 +426,7 @@ class FeatureSpec:
             )
 
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k != "_engine"}  # buffers stay behind
+        return {k: v for k, v in self.__dict__.items() if k not in ("_engine", "_parts")}  # buffers stay behind
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -472,14 +476,23 @@ class FeatureSpec:
             eps=float(d["eps"]),
         )
 
+    @property
+    def needs_context(self) -> bool:
+        """Whether :meth:`transform` needs the engine context (see :func:`engine_context`)."""
+        return "cwt_ctx" in self.planes
+
     def transform(
-        self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, out: np.ndarray | None = None
+        self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, out: np.ndarray | None = None,
+        context: ArrayLike | None = None,
     ) -> np.ndarray:
         """(n, window) windows in physical units, lo/hi per row (n,) or scalars -> float32 (n, P, H, W).
 
         lo/hi are checked (finite, hi > lo) even when no plane uses them. ``out``: an optional
-        float32 (n, P, H, W) array to write into. InputError names the first bad row.
+        float32 (n, P, H, W) array to write into. ``context`` (n, window): each row's engine context,
+        required by the ``cwt_ctx`` plane. InputError names the first bad row.
         """
+        if self.needs_context:
+            return self._transform_with_context(windows, lo, hi, out, context)
         x = _check_windows(windows, self.window)
         lo_, hi_ = _check_limits(lo, hi, x.shape[0])
         shape = (x.shape[0], *self.shape)
@@ -494,6 +507,78 @@ class FeatureSpec:
             j = i + _CHUNK
             engine.run(x[i:j], lo_[i:j], hi_[i:j], out[i:j])
         return out
+
+
+    def _transform_with_context(self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, out: np.ndarray | None,
+                                context: ArrayLike | None) -> np.ndarray:
+        """The planes without the context through the fast path, then the context's signed CWT."""
+        if context is None:
+            raise InputError(f"feature spec {self.name!r} has a 'cwt_ctx' plane: it needs the engine context")
+        parts = self.__dict__.get("_parts")
+        if parts is None:
+            own = tuple(p for p in self.planes if p != "cwt_ctx")
+            parts = self.__dict__["_parts"] = (
+                FeatureSpec(self.name + "-own", self.window, self.scales, own, self.out_scales, self.out_time,
+                            self.pooling, self.range_gain, self.eps),
+                FeatureSpec(self.name + "-ctx", self.window, self.scales, ("cwt_z",), self.out_scales,
+                            self.out_time, self.pooling, self.range_gain, self.eps),
+            )
+        own_spec, ctx_spec = parts
+        a = own_spec.transform(windows, lo, hi)
+        ctx = np.asarray(context, dtype=np.float64)
+        if ctx.shape != (a.shape[0], self.window):
+            raise InputError(f"context has shape {ctx.shape}: expected ({a.shape[0]}, {self.window})")
+        c = ctx_spec.transform(ctx, 0.0, 1.0)
+        shape = (a.shape[0], *self.shape)
+        if out is None:
+            out = np.empty(shape, dtype=np.float32)
+        elif out.shape != shape or out.dtype != np.float32:
+            raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
+        i = j = 0
+        for k, p in enumerate(self.planes):
+            if p == "cwt_ctx":
+                out[:, k] = c[:, 0]
+            else:
+                out[:, k] = a[:, i]
+                i += 1
+            j += 1
+        return out
+
+
+# channels that follow the engine (all but the inlet temperature T1, which follows the flight)
+ENGINE_CHANNELS: tuple[int, ...] = (0, 2, 3, 4, 5, 6, 7, 8)
+
+
+def engine_context(windows9: ArrayLike, eps: float = 1e-8) -> np.ndarray:
+    """(g, 9, W) windows of the nine channels -> (g, 9, W) engine context of each channel.
+
+    A channel's context is, per sample, the median over the OTHER engine channels of their z-scored
+    windows: what the rest of the engine did in the same seconds. An engine transient moves all of
+    them together (all rise with power); a sensor fault moves one channel and barely touches the
+    median of the others. Missing channels may be NaN rows: the median skips them (zeros if none).
+    """
+    x = np.asarray(windows9, dtype=np.float64)
+    if x.ndim != 3 or x.shape[1] != 9:
+        raise InputError(f"engine context needs (groups, 9, window) windows, got shape {x.shape}")
+    mu = x.mean(axis=2, keepdims=True)
+    sd = x.std(axis=2, keepdims=True)
+    z = np.where(sd > eps, (x - mu) / np.where(sd > eps, sd, 1.0), 0.0)
+    out = np.zeros(x.shape, dtype=np.float32)
+    eng = np.array(ENGINE_CHANNELS)
+    for c in range(9):
+        others = eng[eng != c]
+        sub = z[:, others]
+        if np.isnan(sub).any():
+            with np.errstate(all="ignore"):
+                import warnings
+
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)
+                    med = np.nanmedian(sub, axis=1)
+            out[:, c] = np.nan_to_num(med, nan=0.0)
+        else:
+            out[:, c] = np.median(sub, axis=1)
+    return out
 
 
 class _Engine:
@@ -646,6 +731,8 @@ def _preset(name: str, window: int) -> FeatureSpec:
         return FeatureSpec(name, window, PAPER_SCALES, ("jet_z",), 224, 224, "bilinear")
     if name == "compact":
         return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level"), 32, 64, "maxabs")
+    if name == "context":
+        return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level", "cwt_ctx"), 32, 64, "maxabs")
     if name == "zabs":
         return FeatureSpec(name, window, COMPACT_SCALES, ("abs_cwt_z",), 32, 64, "maxabs")
     raise CanmonError(f"unknown feature preset {name!r}: expected one of {', '.join(PRESETS)}")

@@ -9,6 +9,7 @@ backoff, then resumes.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -122,6 +123,22 @@ def run_live(
                         log(m)
                 if on_update is not None:
                     on_update()
+            # stopping: take what already arrived (in the reader and in the bus queue), then end
+            notifier.stop()
+            rest = collector.drain(0.0)
+            while (late := bus.recv(0.0)) is not None:
+                rest.append(late)
+            if rest:
+                stats.frames_in += len(rest)
+                for f in rest:
+                    if log is not None:
+                        log(f)
+                for m in monitor.feed(rest):
+                    with contextlib.suppress(can.CanError):
+                        bus.send(m)
+                        stats.frames_out += 1
+                    if log is not None:
+                        log(m)
         except Exception as e:  # the bus failed: report, close, reopen with backoff
             stats.bus_failures += 1
             monitor.bus_error = True

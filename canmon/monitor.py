@@ -56,6 +56,7 @@ from canmon.codec import (
 from canmon.health import FaultClass, Health
 
 TICK_S = 0.05
+TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
 MOVING = -1  # key of the per-hop set of channels whose level moved
 T1 = NAMES.index("T1")
@@ -103,7 +104,8 @@ class MonitorConfig:
 
 @dataclass
 class Counters:
-    frames: int = 0  # every frame fed
+    frames: int = 0  # every frame fed, but our own output frames
+    echoes: int = 0  # SensorHealth / MonitorStatus frames fed back (ignored)
     sensor_frames: int = 0  # accepted sensor frames
     crc_errors: int = 0
     dlc_errors: int = 0
@@ -162,7 +164,8 @@ class Monitor:
         ids = self.codec.frame_ids
         self._sensor_ids = {ids[n]: i for i, n in enumerate(SENSOR_MESSAGES)}
         self._reset_id = ids[MONITOR_RESET]
-        self._known_ids = {ids[n] for n in (HEALTH_MESSAGE, STATUS_MESSAGE, FAULT_INJECT, FAULT_CLEAR)}
+        self._known_ids = {ids[n] for n in (FAULT_INJECT, FAULT_CLEAR)}
+        self._output_ids = np.array([ids[HEALTH_MESSAGE], ids[STATUS_MESSAGE]])
         self.counters = Counters()
         self.clock = -math.inf  # latest frame time seen
         self._start: float | None = None
@@ -210,6 +213,13 @@ class Monitor:
     def feed_arrays(self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray,
                     is_extended: np.ndarray, ignore: np.ndarray) -> list[can.Message]:
         """Feed frames as arrays (one row per frame, arrival order); returns the frames to send."""
+        ids = np.asarray(ids, np.int64)
+        own = np.isin(ids, self._output_ids) & ~np.asarray(is_extended, bool)
+        if own.any():  # our own SensorHealth / MonitorStatus (a log of a live run holds them): not input
+            self.counters.echoes += int(own.sum())
+            keep = ~own
+            ts, ids, data, dlc = ts[keep], ids[keep], data[keep], dlc[keep]
+            is_extended, ignore = np.asarray(is_extended)[keep], np.asarray(ignore)[keep]
         n = len(ts)
         if n == 0:
             return []
@@ -311,9 +321,9 @@ class Monitor:
         out: list[can.Message] = []
         if self._start is None or not math.isfinite(new_clock):
             return out
-        last = math.floor(new_clock / TICK_S + 1e-9)
+        last = round(new_clock * 1e6) // TICK_US
         if self._tick is None:
-            self._tick = math.floor(self._start / TICK_S + 1e-9)
+            self._tick = round(self._start * 1e6) // TICK_US
         first = self._tick + 1
         if last < first:
             self._apply_resets(resets, new_clock + 1.0)
@@ -322,12 +332,13 @@ class Monitor:
         # A long silence (no frame at all) is fast-forwarded: ticks more than 2 s after the latest
         # frame are skipped, which is enough for every timeout to show.
         seen = np.concatenate([[self.clock], frame_times])
-        before = seen[np.maximum(np.searchsorted(seen, ticks * TICK_S, side="left") - 1, 0)]
-        quiet = ticks * TICK_S - before > SILENCE_S
+        tt = ticks * TICK_US / 1e6  # the same float as a frame stamped at that microsecond
+        before = seen[np.maximum(np.searchsorted(seen, tt, side="left") - 1, 0)]
+        quiet = tt - before > SILENCE_S
         if quiet.any():
             self.counters.gaps_skipped += int(np.count_nonzero(np.diff(np.concatenate([[0], quiet.astype(int)])) == 1))
             ticks = ticks[~quiet]
-        tt = ticks * TICK_S
+            tt = tt[~quiet]
         # per stream: how many samples came before each tick, and is the stream silent then
         before_tick = [np.searchsorted(st.times, tt, side="left") for st in self._streams]
         lost_stream = np.stack([self._silent(st, i, tt) for st, i in zip(self._streams, before_tick)], axis=1)
@@ -405,13 +416,19 @@ class Monitor:
         chans = np.concatenate(owners_c)
         order = np.lexsort((chans, hop_of))  # hop-major: results do not depend on the batching
         x, hop_of, chans = x[order], hop_of[order], chans[order]
+        context = self._context(x, hop_of, chans, len(hops)) if getattr(self.classifier, "needs_context", False) \
+            else None
         step = self.config.batch_windows
         rail = self._rail_check(x, chans)
         moving = self._moving(x)
         for h in range(len(hops)):
             results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
         for a in range(0, len(x), step):
-            cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
+            if context is None:
+                cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
+            else:
+                cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step],  # type: ignore[call-arg]
+                                                     context[a : a + step])
             # the range check overrides the CNN where the CNN sees no other fault (a window that
             # starts inside a short/open circuit looks flat to it); a drift into the rail stays a drift
             r = np.where(np.isin(cls, RAIL_OVERRIDES), rail[a : a + step], -1)
@@ -421,6 +438,14 @@ class Monitor:
                 results[int(hop_of[a + j])][int(chans[a + j])] = (int(cls[j]), prob[j])
         self.counters.windows_classified += len(x)
         return results
+
+    def _context(self, x: np.ndarray, hop_of: np.ndarray, chans: np.ndarray, n_hops: int) -> np.ndarray:
+        """Each window's engine context: the other channels' windows of the same hop (missing: skipped)."""
+        from canmon.features import engine_context
+
+        groups = np.full((n_hops, N_CH, x.shape[1]), np.nan)
+        groups[hop_of, chans] = x
+        return engine_context(groups)[hop_of, chans]
 
     def _moving(self, x: np.ndarray) -> np.ndarray:
         """Per window: did the level change over the window by more than ``transient_sigmas`` noise sigmas?"""
@@ -460,7 +485,7 @@ class Monitor:
 
     def _decide(self, b: float, result: dict[int, tuple[int, np.ndarray]]) -> bool:
         cfg = self.config
-        moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type]
+        moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type, assignment]
         moving.discard(T1)  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)

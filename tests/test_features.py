@@ -270,7 +270,38 @@ def test_spec_dict_round_trip(name: str) -> None:
     back = FeatureSpec.from_dict(json.loads(json.dumps(spec.to_dict())))
     assert back == spec and back.to_dict() == spec.to_dict()
     x, lo, hi = sensor_windows(2, 256, seed=6)
-    np.testing.assert_array_equal(back.transform(x, lo, hi), spec.transform(x, lo, hi))
+    ctx = x[::-1] if spec.needs_context else None
+    np.testing.assert_array_equal(back.transform(x, lo, hi, context=ctx), spec.transform(x, lo, hi, context=ctx))
+
+
+def test_engine_context_sees_the_engine_not_one_sensor() -> None:
+    from canmon.features import engine_context
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0, 1, 256)
+    ramp = np.clip((t - 0.3) * 4, 0, 1)  # an engine transient: every engine channel rises
+    engine = 50 + 10 * ramp[None, None] + rng.normal(0, 0.1, (1, 9, 256))
+    engine[:, 1] = 288 + rng.normal(0, 0.1, 256)  # T1 follows the flight, not the engine
+    ctx = engine_context(engine)
+    assert np.corrcoef(ctx[0, 4], ramp)[0, 1] > 0.95  # T25's context shows the transient
+    steady = 50 + rng.normal(0, 0.1, (1, 9, 256))
+    steady[0, 6] += 10 * ramp  # a drift-like fault on T45 alone
+    ctx = engine_context(steady)
+    assert abs(np.corrcoef(ctx[0, 6], ramp)[0, 1]) < 0.3  # its context does not follow it
+    assert abs(np.corrcoef(ctx[0, 4], ramp)[0, 1]) < 0.5  # one faulty channel barely moves the median
+    missing = engine.copy()
+    missing[0, 2:5] = np.nan  # lost channels are skipped
+    assert np.isfinite(engine_context(missing)).all()
+
+
+def test_context_plane_needs_the_context() -> None:
+    spec = feature_spec("context")
+    x, lo, hi = sensor_windows(3, 256, seed=2)
+    with pytest.raises(InputError, match="engine context"):
+        spec.transform(x, lo, hi)
+    out = spec.transform(x, lo, hi, context=x[::-1])
+    assert out.shape == (3, 4, 32, 64)
+    np.testing.assert_allclose(out[:, :3], feature_spec("compact").transform(x, lo, hi), atol=1e-6)
 
 
 def test_spec_pickles_and_copies_after_use() -> None:

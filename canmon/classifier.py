@@ -1,0 +1,231 @@
+"""The shipped classifier: an ONNX model plus its JSON model card (onnxruntime + numpy, no torch).
+
+The card (same stem as the model, ``.json``) says what the model expects: classes in order,
+window length, sample rate, the feature recipe (``FeatureSpec.to_dict()``), tensor names and
+the ONNX file's sha256. :meth:`Classifier.load` checks all of it against the file and the
+running code, so a stale, corrupt or mismatched model fails at start-up with a
+:class:`ModelError` naming the file, never later with wrong flags.
+
+    with Classifier.load(expected_window=256) as clf:
+        cls, prob = clf.classify(windows, channel_idx)   # (n,), (n, 7)
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import onnxruntime as ort
+
+from canmon.channels import HI, LO, NAMES, SAMPLE_RATE_HZ
+from canmon.errors import CanmonError, InputError, ModelError
+from canmon.features import FeatureSpec
+from canmon.health import CLASS_NAMES
+
+__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for"]
+
+MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
+DEFAULT_MODEL = MODELS_DIR / "canmon-production-int8.onnx"
+REQUIRED_CARD_KEYS = ("classes", "window", "sample_rate_hz", "feature_spec", "input", "output", "onnx")
+
+
+def card_path_for(model_path: str | Path) -> Path:
+    """The card next to a model: same stem, ``.json``."""
+    return Path(model_path).with_suffix(".json")
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+class Classifier:
+    """An onnxruntime session over one model and its card. Close it (or use ``with``)."""
+
+    def __init__(self, session: ort.InferenceSession, card: dict[str, Any], spec: FeatureSpec,
+                 model_path: Path) -> None:
+        self._session: ort.InferenceSession | None = session
+        self.card = card
+        self.spec = spec
+        self.model_path = model_path
+        self.window: int = int(card["window"])
+        self.classes: tuple[str, ...] = tuple(card["classes"])
+        self.input_name: str = card["input"]["name"]
+        self.output_name: str = card["output"]["name"]
+
+    # ---- loading
+
+    @classmethod
+    def load(
+        cls,
+        model_path: str | Path | None = None,
+        card_path: str | Path | None = None,
+        *,
+        expected_window: int | None = None,
+        threads: int = 1,
+    ) -> Classifier:
+        """Load a model and its card (default: the shipped model in ``models/``) and check them.
+
+        ``expected_window``: the window length the caller feeds (the monitor's); a model built
+        for another length is refused. ``threads``: onnxruntime intra-op threads (default 1).
+        """
+        path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+        cpath = Path(card_path) if card_path is not None else card_path_for(path)
+        if not path.is_file():
+            raise ModelError(f"model file {path}: not found")
+        if not cpath.is_file():
+            raise ModelError(f"model card {cpath} (for {path.name}): not found")
+        card = cls._read_card(cpath)
+        data = path.read_bytes()
+        try:
+            so = ort.SessionOptions()
+            so.intra_op_num_threads = int(threads)
+            so.inter_op_num_threads = 1
+            session = ort.InferenceSession(data, so, providers=["CPUExecutionProvider"])
+        except Exception as e:  # onnxruntime raises its own exception types
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise ModelError(f"model file {path}: not a valid ONNX model ({first})") from None
+        want = card["onnx"].get("sha256") if isinstance(card["onnx"], dict) else None
+        got = _sha256(data)
+        if want != got:
+            session = None
+            raise ModelError(f"model file {path}: sha256 {got[:12]}... does not match its card {cpath.name} "
+                             f"({str(want)[:12]}...): the model or the card is stale")
+        try:
+            spec = FeatureSpec.from_dict(card["feature_spec"])
+        except CanmonError as e:
+            raise ModelError(f"model card {cpath}: bad feature_spec: {e}") from None
+        clf = cls(session, card, spec, path)
+        clf._check(cpath, expected_window)
+        return clf
+
+    @staticmethod
+    def _read_card(cpath: Path) -> dict[str, Any]:
+        try:
+            card = json.loads(cpath.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ModelError(f"model card {cpath}: not readable JSON ({e})") from None
+        if not isinstance(card, dict):
+            raise ModelError(f"model card {cpath}: must be a JSON object")
+        missing = [k for k in REQUIRED_CARD_KEYS if k not in card]
+        if missing:
+            raise ModelError(f"model card {cpath}: missing keys {', '.join(missing)}")
+        for k in ("input", "output", "onnx"):
+            if not isinstance(card[k], dict):
+                raise ModelError(f"model card {cpath}: {k!r} must be an object")
+        for k, sub in (("input", "name"), ("output", "name"), ("onnx", "sha256")):
+            if sub not in card[k]:
+                raise ModelError(f"model card {cpath}: missing key {k}.{sub}")
+        return card
+
+    def _check(self, cpath: Path, expected_window: int | None) -> None:
+        """The card, the ONNX graph and the running code must agree."""
+        card, spec, name = self.card, self.spec, self.model_path
+        if list(self.classes) != list(CLASS_NAMES):
+            raise ModelError(f"model card {cpath}: classes {list(self.classes)} differ from canmon's "
+                             f"{list(CLASS_NAMES)}")
+        if self.window != spec.window:
+            raise ModelError(f"model card {cpath}: window {self.window} differs from its feature spec's "
+                             f"{spec.window}")
+        if float(card["sample_rate_hz"]) != SAMPLE_RATE_HZ:
+            raise ModelError(f"model card {cpath}: sample rate {card['sample_rate_hz']} Hz, canmon samples "
+                             f"at {SAMPLE_RATE_HZ} Hz")
+        if expected_window is not None and int(expected_window) != self.window:
+            raise ModelError(f"model {name}: built for windows of {self.window} samples, the caller "
+                             f"uses {expected_window}")
+        assert self._session is not None
+        inputs = {i.name: i for i in self._session.get_inputs()}
+        outputs = {o.name: o for o in self._session.get_outputs()}
+        if self.input_name not in inputs:
+            raise ModelError(f"model file {name}: no input {self.input_name!r} (has {sorted(inputs)})")
+        if self.output_name not in outputs:
+            raise ModelError(f"model file {name}: no output {self.output_name!r} (has {sorted(outputs)})")
+        shape = list(inputs[self.input_name].shape)
+        if len(shape) != 4 or [int(s) if isinstance(s, int) else -1 for s in shape[1:]] != list(spec.shape):
+            raise ModelError(f"model file {name}: input shape {shape} does not match the feature spec "
+                             f"(batch, {', '.join(map(str, spec.shape))})")
+        oshape = list(outputs[self.output_name].shape)
+        if len(oshape) != 2 or oshape[1] != len(CLASS_NAMES):
+            raise ModelError(f"model file {name}: output shape {oshape}, expected (batch, {len(CLASS_NAMES)})")
+
+    # ---- resource handling
+
+    @property
+    def closed(self) -> bool:
+        return self._session is None
+
+    def close(self) -> None:
+        """Release the session; calling it again does nothing."""
+        self._session = None
+
+    def __enter__(self) -> Classifier:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        state = "closed" if self.closed else "open"
+        return f"Classifier({self.model_path.name!r}, window={self.window}, {state})"
+
+    # ---- inference
+
+    def check_input(self, windows: Any, channel_idx: Any) -> tuple[np.ndarray, np.ndarray]:
+        """-> (n, W) float64 windows and (n,) int channel indices; InputError names the bad row."""
+        rows = windows if isinstance(windows, np.ndarray) and windows.dtype != object else None
+        if rows is None:  # a list of rows, perhaps of different lengths
+            seq = list(windows)
+            for i, r in enumerate(seq):
+                if np.ndim(r) != 1 or len(r) != self.window:
+                    raise InputError(f"row {i}: window has shape {np.shape(r)}, the model expects "
+                                     f"{self.window} samples")
+            rows = np.asarray(seq, dtype=np.float64).reshape(len(seq), self.window)
+        x = np.asarray(rows, dtype=np.float64)
+        if x.ndim != 2:
+            raise InputError(f"windows have shape {x.shape}: expected (rows, {self.window})")
+        if x.shape[1] != self.window:
+            raise InputError(f"row 0: window has {x.shape[1]} samples, the model expects {self.window}")
+        ch = np.asarray(channel_idx)
+        if ch.ndim != 1 or len(ch) != len(x):
+            raise InputError(f"channel indices have shape {ch.shape}: expected ({len(x)},), one per window")
+        if ch.dtype.kind not in "iu":
+            raise InputError(f"channel indices have dtype {ch.dtype}: expected integers 0..{len(NAMES) - 1}")
+        bad = np.flatnonzero((ch < 0) | (ch >= len(NAMES)))
+        if bad.size:
+            raise InputError(f"row {bad[0]}: unknown channel index {int(ch[bad[0]])}: expected 0..{len(NAMES) - 1} "
+                             f"({', '.join(NAMES)})")
+        finite = np.isfinite(x).all(axis=1)
+        if not finite.all():
+            i = int(np.argmin(finite))
+            raise InputError(f"row {i}: window contains NaN or inf: every sample must be finite")
+        return x, ch.astype(np.intp)
+
+    @property
+    def needs_context(self) -> bool:
+        """Whether the model also takes each window's engine context (``features.engine_context``)."""
+        return self.spec.needs_context
+
+    def features(self, windows: Any, channel_idx: Any, context: Any = None) -> np.ndarray:
+        """Feature tensor (n, P, H, W) float32 of physical windows on the given channels."""
+        x, ch = self.check_input(windows, channel_idx)
+        return self.spec.transform(x, LO[ch], HI[ch], context=context)
+
+    def predict_features(self, feats: np.ndarray) -> np.ndarray:
+        """Probabilities (n, 7) of a feature tensor: one batched ONNX call."""
+        if self._session is None:
+            raise ModelError(f"model {self.model_path}: the classifier is closed")
+        if len(feats) == 0:
+            return np.zeros((0, len(self.classes)), np.float32)
+        return self._session.run([self.output_name], {self.input_name: np.ascontiguousarray(feats, np.float32)})[0]
+
+    def classify(self, windows: Any, channel_idx: Any, context: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Class indices (n,) and probabilities (n, 7) of windows (n, W) in physical units.
+
+        ``context`` (n, W): each window's engine context, for a model whose features need it.
+        """
+        prob = self.predict_features(self.features(windows, channel_idx, context))
+        return prob.argmax(axis=1).astype(np.int64), prob

@@ -1,0 +1,57 @@
+"""``canmon classify FILE.npz``: one class name per window, from the shipped (or another) model."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from canmon.errors import InputError
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("classify", help="classify sensor windows from an .npz file (arrays x and channel)")
+    p.add_argument("input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names")
+    p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one); its card is the same "
+                   "stem + .json")
+    p.add_argument("--probabilities", action="store_true", help="print the class probabilities after the name")
+    p.set_defaults(func=_do_classify)
+
+
+def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """x (n, W) and channel indices (n,) from an .npz; InputError names the file or the row."""
+    from canmon.channels import INDEX, NAMES
+
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in ("x", "channel") if k not in z.files]
+            if missing:
+                raise InputError(f"{path}: missing array(s) {', '.join(missing)} (has {', '.join(z.files) or 'none'})")
+            x, names = z["x"], z["channel"]
+    except (OSError, ValueError) as e:
+        raise InputError(f"{path}: not a readable .npz file ({e})") from None
+    if x.ndim != 2:
+        raise InputError(f"{path}: x has shape {x.shape}: expected (windows, samples)")
+    if names.ndim != 1 or len(names) != len(x):
+        raise InputError(f"{path}: channel has shape {names.shape}: expected ({len(x)},), one name per row of x")
+    idx = np.empty(len(names), np.intp)
+    for i, name in enumerate(names.tolist()):
+        if str(name) not in INDEX:
+            raise InputError(f"row {i}: unknown channel {name!r}: expected one of {', '.join(NAMES)}")
+        idx[i] = INDEX[str(name)]
+    return x, idx
+
+
+def _do_classify(args: argparse.Namespace) -> int:
+    from canmon.classifier import Classifier
+
+    x, ch = read_windows(args.input)
+    with Classifier.load(args.model) as clf:
+        cls, prob = clf.classify(x, ch)
+        for k, p in zip(cls, prob):
+            line = clf.classes[int(k)]
+            if args.probabilities:
+                line += " " + " ".join(f"{v:.4f}" for v in p)
+            print(line)
+    return 0

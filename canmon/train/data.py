@@ -1,0 +1,62 @@
+"""Data preparation, a separate step from training: simulated splits and their feature tensors.
+
+Every split comes from its own simulator seed, so no run is in two of them. The paper's setting
+is one 500-per-class set split 70/30 by run (``split_by_run``); the large test set (seed
+``TEST_SEED``, >= 1000 windows per class) resolves 0.5 % per class.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from canmon.dataset import Dataset, simulate_windows, split_by_run
+from canmon.features import FeatureSpec
+
+# Simulator seeds of the splits: every one different.
+PAPER_SEED = 500  # the paper's 500 per class, split 70/30 by run
+TRAIN_SEED = 1000  # production training set
+VAL_SEED = 2000  # validation (early stopping)
+TEST_SEED = 3000  # the large test set
+SPLIT_SEED = 0  # the 70/30 run split
+
+
+@dataclass
+class Splits:
+    train: Dataset
+    val: Dataset
+    test: Dataset  # may be empty-sized when not wanted
+
+
+def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 100) -> Splits:
+    """The paper's data: ``per_class`` windows per class, 70 % of runs to train, 30 % to test;
+    plus a validation set from its own seed for early stopping."""
+    full = simulate_windows(per_class, window=window, seed=PAPER_SEED)
+    train, test = split_by_run(full, 0.7, seed=SPLIT_SEED)
+    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED)
+    return Splits(train, val, test)
+
+
+def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300) -> Splits:
+    """Our training data: simulation is cheap, so many more windows; the test split is left to
+    :func:`large_test`."""
+    train = simulate_windows(per_class, window=window, seed=TRAIN_SEED)
+    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED)
+    return Splits(train, val, val.subset(np.arange(0)))
+
+
+def large_test(window: int = 256, per_class: int = 2000) -> Dataset:
+    return simulate_windows(per_class, window=window, seed=TEST_SEED)
+
+
+def features(ds: Dataset, spec: FeatureSpec, chunk: int = 2048) -> np.ndarray:
+    """Feature tensors (n, P, H, W) float32 of a whole dataset, in chunks (bounded temporaries)."""
+    lo, hi = ds.lo_hi()
+    out = np.empty((len(ds), *spec.shape), np.float32)
+    if spec.needs_context and ds.context is None:
+        raise ValueError(f"feature spec {spec.name!r} needs the engine context: the dataset has none")
+    for i in range(0, len(ds), chunk):
+        ctx = ds.context[i : i + chunk] if spec.needs_context and ds.context is not None else None
+        out[i : i + chunk] = spec.transform(ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], context=ctx)
+    return out

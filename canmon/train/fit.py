@@ -1,0 +1,211 @@
+"""Training, read top to bottom: config, seeds, features, model, eval, LR schedule, the loop.
+
+``fit(cfg, splits)`` returns the trained network (the best validation epoch's weights: early
+stopping) and its history; ``save_checkpoint`` writes weights together with the configs that
+rebuild them (``load_checkpoint``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+from torch.nn import functional as F
+from tqdm import tqdm
+
+from canmon.dataset import Dataset
+from canmon.features import FeatureSpec, feature_spec
+from canmon.train.data import Splits, features
+from canmon.train.nets import NetConfig, RBFNet, build_net, fit_rbf
+
+COMPACT16: dict[str, Any] = {"name": "compact16", "out_scales": 16,
+                             "scales": tuple(float(v) for v in np.geomspace(1.0, 100.0, 16))}
+
+
+@dataclass
+class TrainConfig:
+    model: str = "production"  # paper | rbf | production
+    features: str = "compact"  # a canmon.features preset
+    feature_overrides: dict[str, Any] = field(default_factory=dict)  # FeatureSpec fields to replace
+    window: int = 256
+    epochs: int = 40
+    batch_size: int = 128
+    optimizer: str = "adamw"  # adam | adamw
+    lr: float = 3e-3
+    weight_decay: float = 1e-4
+    schedule: str = "cosine"  # cosine | constant
+    warmup_epochs: float = 1.0
+    patience: int = 10  # epochs without a better validation accuracy before stopping
+    label_smoothing: float = 0.0
+    seed: int = 0
+    threads: int = 2
+    net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides (widths, dropout, ...)
+    progress: bool = True
+
+    @classmethod
+    def preset(cls, model: str, **overrides: Any) -> TrainConfig:
+        """The settings each model is trained with; overrides replace single fields."""
+        base: dict[str, dict[str, Any]] = {
+            # the paper: Adam, lr 4e-5, cross-entropy, on the 3x224x224 colour scalograms
+            "paper": dict(model="paper", features="paper", optimizer="adam", lr=4e-5, weight_decay=0.0,
+                          schedule="constant", warmup_epochs=0.0, batch_size=32, epochs=40, patience=8),
+            "rbf": dict(model="rbf", features="paper", epochs=0),
+            # ours: the compact planes at 16 Morlet scales (3x16x64: measured -0.2 % against 32 scales
+            # for 40 % less feature time), stride-2 stem, 16-32-64-128 conv + BN, global pooling
+            "production": dict(model="production", features="compact", feature_overrides=COMPACT16,
+                               net={"stem_stride": 2, "widths": (16, 32, 64, 128)}),
+        }
+        if model not in base:
+            raise ValueError(f"unknown model {model!r}: expected one of {', '.join(base)}")
+        return cls(**{**base[model], **overrides})
+
+
+@dataclass
+class FitResult:
+    net: nn.Module
+    net_cfg: NetConfig
+    spec: FeatureSpec
+    history: dict[str, list[float]]
+    best_epoch: int
+    seconds: float
+
+
+def lr_at(step: int, total: int, warmup: int, cfg: TrainConfig) -> float:
+    """Linear warm-up, then constant or cosine decay to 1 % of the peak."""
+    if warmup and step < warmup:
+        return cfg.lr * (step + 1) / warmup
+    if cfg.schedule == "constant":
+        return cfg.lr
+    p = (step - warmup) / max(1, total - warmup)
+    return cfg.lr * (0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * min(1.0, p))))
+
+
+@torch.no_grad()
+def predict_logits(net: nn.Module, x: np.ndarray, batch: int = 512) -> np.ndarray:
+    net.eval()
+    out = [net(torch.from_numpy(x[i : i + batch])).numpy() for i in range(0, len(x), batch)]
+    return np.concatenate(out) if out else np.zeros((0, 7), np.float32)
+
+
+def evaluate(net: nn.Module, x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """(mean cross-entropy, accuracy)."""
+    logits = torch.from_numpy(predict_logits(net, x))
+    t = torch.from_numpy(y.astype(np.int64))
+    return float(F.cross_entropy(logits, t)), float((logits.argmax(1) == t).float().mean())
+
+
+def fit(cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None,
+        val_x: np.ndarray | None = None) -> FitResult:
+    t0 = time.perf_counter()
+    # -- setup and seeds
+    torch.manual_seed(cfg.seed)
+    np.random.seed(cfg.seed)
+    rng = np.random.default_rng(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+
+    # -- features (the monitor's own code) and labels
+    spec = feature_spec(cfg.features, cfg.window)
+    if cfg.feature_overrides:
+        spec = replace(spec, **cfg.feature_overrides)
+    xtr = features(splits.train, spec) if train_x is None else train_x
+    xva = features(splits.val, spec) if val_x is None else val_x
+    ytr = splits.train.label.astype(np.int64)
+    yva = splits.val.label.astype(np.int64)
+
+    # -- model
+    net_cfg = NetConfig(cfg.model, *spec.shape)
+    net_cfg = NetConfig.from_dict({**net_cfg.to_dict(), **cfg.net})
+    net = build_net(net_cfg)
+    history: dict[str, list[float]] = {k: [] for k in ("train_loss", "train_acc", "val_loss", "val_acc", "lr")}
+
+    if isinstance(net, RBFNet):  # closed form: k-means centres, least-squares read-out
+        fit_rbf(net, torch.from_numpy(xtr), ytr, seed=cfg.seed)
+        net_cfg.n_centres = int(net.centres.shape[0])
+        for name, (x, y) in {"train": (xtr, ytr), "val": (xva, yva)}.items():
+            loss, acc = evaluate(net, x, y)
+            history[f"{name}_loss"].append(loss)
+            history[f"{name}_acc"].append(acc)
+        history["lr"].append(0.0)
+        return FitResult(net, net_cfg, spec, history, 0, time.perf_counter() - t0)
+
+    # -- optimiser and schedule
+    opt_cls = torch.optim.AdamW if cfg.optimizer == "adamw" else torch.optim.Adam
+    opt = opt_cls(net.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    steps_per_epoch = max(1, len(xtr) // cfg.batch_size)
+    total = steps_per_epoch * cfg.epochs
+    warmup = int(cfg.warmup_epochs * steps_per_epoch)
+
+    # -- the loop, with early stopping on validation accuracy
+    best_acc, best_epoch, best_state = -1.0, -1, None
+    step = 0
+    bar = tqdm(range(cfg.epochs), desc=f"train {cfg.model}", disable=not cfg.progress, unit="epoch")
+    for epoch in bar:
+        net.train()
+        order = rng.permutation(len(xtr))
+        run_loss, run_correct, seen = 0.0, 0, 0
+        for b in range(steps_per_epoch):
+            idx = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
+            xb, yb = torch.from_numpy(xtr[idx]), torch.from_numpy(ytr[idx])
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step, total, warmup, cfg)
+            logits = net(xb)
+            loss = F.cross_entropy(logits, yb, label_smoothing=cfg.label_smoothing)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            step += 1
+            run_loss += float(loss.detach()) * len(idx)
+            run_correct += int((logits.argmax(1) == yb).sum())
+            seen += len(idx)
+        val_loss, val_acc = evaluate(net, xva, yva)
+        history["train_loss"].append(run_loss / seen)
+        history["train_acc"].append(run_correct / seen)
+        history["val_loss"].append(val_loss)
+        history["val_acc"].append(val_acc)
+        history["lr"].append(opt.param_groups[0]["lr"])
+        bar.set_postfix(loss=f"{run_loss / seen:.3f}", val_acc=f"{val_acc:.4f}")
+        if val_acc > best_acc:
+            best_acc, best_epoch = val_acc, epoch
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+        elif epoch - best_epoch >= cfg.patience:
+            break
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    net.eval()
+    return FitResult(net, net_cfg, spec, history, best_epoch, time.perf_counter() - t0)
+
+
+# -- checkpoints carry the configs that rebuild the model
+
+
+def save_checkpoint(path: str | Path, result: FitResult, cfg: TrainConfig, data: dict[str, Any]) -> None:
+    torch.save({
+        "train_config": asdict(cfg),
+        "net_config": result.net_cfg.to_dict(),
+        "feature_spec": result.spec.to_dict(),
+        "state_dict": result.net.state_dict(),
+        "history": result.history,
+        "best_epoch": result.best_epoch,
+        "seconds": result.seconds,
+        "data": data,
+    }, path)
+
+
+def load_checkpoint(path: str | Path) -> tuple[nn.Module, FeatureSpec, dict[str, Any]]:
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    net_cfg = NetConfig.from_dict(ck["net_config"])
+    net = build_net(net_cfg)
+    net.load_state_dict(ck["state_dict"])
+    net.eval()
+    return net, FeatureSpec.from_dict(ck["feature_spec"]), ck
+
+
+def dataset_info(ds: Dataset) -> dict[str, Any]:
+    return {"seed": int(ds.seed), "windows": len(ds), "runs": int(len(np.unique(ds.run))),
+            "per_class": np.bincount(ds.label, minlength=7).tolist()}

@@ -1,0 +1,105 @@
+"""``canmon classify`` and ``canmon info``: golden output through canmon.cli.main, and errors that
+name the row."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canmon.channels import NAMES
+from canmon.classifier import DEFAULT_MODEL, Classifier, card_path_for
+from canmon.cli import main
+from canmon.dataset import simulate_windows
+from canmon.health import CLASS_NAMES
+
+
+@pytest.fixture(scope="module")
+def windows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two clear windows of each class (high SNR), in physical units with channel names."""
+    ds = simulate_windows(12, seed=777)
+    idx = np.concatenate([np.flatnonzero((ds.label == c) & ((ds.snr >= 20) | (c == 0)))[:2] for c in range(7)])
+    names = np.array([NAMES[c] for c in ds.channel[idx]])
+    return ds.x[idx], names, ds.label[idx]
+
+
+def _write(path: Path, x: np.ndarray, channel: np.ndarray) -> Path:
+    np.savez(path, x=x, channel=channel)
+    return path
+
+
+def test_classify_golden_output(tmp_path: Path, capsys, windows) -> None:
+    x, names, label = windows
+    f = _write(tmp_path / "w.npz", x, names)
+    assert main(["classify", str(f)]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    with Classifier.load() as clf:
+        cls, _ = clf.classify(x, np.array([NAMES.index(n) for n in names]))
+    assert lines == [CLASS_NAMES[k] for k in cls]  # one class name per window, in order
+    assert all(line in CLASS_NAMES for line in lines)
+    assert np.mean([line == CLASS_NAMES[y] for line, y in zip(lines, label)]) >= 0.85
+
+
+def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, windows) -> None:
+    x, names, _ = windows
+    other = tmp_path / "other.onnx"
+    shutil.copyfile(DEFAULT_MODEL, other)
+    shutil.copyfile(card_path_for(DEFAULT_MODEL), other.with_suffix(".json"))
+    f = _write(tmp_path / "w.npz", x[:3], names[:3])
+    assert main(["classify", str(f), "--model", str(other), "--probabilities"]) == 0
+    for line in capsys.readouterr().out.splitlines():
+        name, *probs = line.split()
+        assert name in CLASS_NAMES and len(probs) == 7
+        assert abs(sum(map(float, probs)) - 1.0) < 1e-3
+
+
+@pytest.mark.parametrize("case, message", [
+    ("nan", "row 2: window contains NaN"),
+    ("length", "row 0: window has 200 samples, the model expects 256"),
+    ("channel", "row 1: unknown channel 'XYZ'"),
+    ("missing", "missing array"),
+])
+def test_classify_errors_name_the_row(tmp_path: Path, capsys, windows, case: str, message: str) -> None:
+    x, names, _ = windows
+    x, names = x[:4].copy(), names[:4].copy().astype("<U8")
+    if case == "nan":
+        x[2, 5] = np.nan
+    elif case == "length":
+        x = x[:, :200]
+    elif case == "channel":
+        names[1] = "XYZ"
+    f = tmp_path / "bad.npz"
+    if case == "missing":
+        np.savez(f, x=x)
+    else:
+        _write(f, x, names)
+    assert main(["classify", str(f)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("canmon classify: error:") and message in err
+
+
+def test_classify_missing_model(tmp_path: Path, capsys, windows) -> None:
+    x, names, _ = windows
+    f = _write(tmp_path / "w.npz", x, names)
+    assert main(["classify", str(f), "--model", str(tmp_path / "gone.onnx")]) == 1
+    assert "gone.onnx: not found" in capsys.readouterr().err
+
+
+def test_info_prints_the_card_as_json(capsys) -> None:
+    assert main(["info"]) == 0
+    card = json.loads(capsys.readouterr().out)
+    assert card == json.loads(card_path_for(DEFAULT_MODEL).read_text())
+    assert card["classes"] == list(CLASS_NAMES) and card["window"] == 256
+
+
+def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:
+    other = tmp_path / "m.onnx"
+    shutil.copyfile(DEFAULT_MODEL, other)
+    c = json.loads(card_path_for(DEFAULT_MODEL).read_text())
+    c["onnx"]["sha256"] = "f" * 64
+    other.with_suffix(".json").write_text(json.dumps(c))
+    assert main(["info", "--model", str(other)]) == 1
+    assert "stale" in capsys.readouterr().err

@@ -1,0 +1,148 @@
+"""Training, export and quantization with real parts: a tiny production model end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+pytest.importorskip("onnx")
+
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.dataset import simulate_windows  # noqa: E402
+from canmon.features import FeatureSpec, feature_spec  # noqa: E402
+from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.train import export as ex  # noqa: E402
+from canmon.train.data import Splits, features  # noqa: E402
+from canmon.train.fit import TrainConfig, fit, load_checkpoint, lr_at, predict_logits, save_checkpoint  # noqa: E402
+from canmon.train.metrics import Scores  # noqa: E402
+from canmon.train.nets import NetConfig, PaperCNN, RBFNet, build_net, fit_rbf, n_params  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny() -> tuple:
+    torch.set_num_threads(2)
+    train = simulate_windows(12, seed=101)
+    val = simulate_windows(4, seed=102)
+    cfg = TrainConfig.preset("production", epochs=2, batch_size=32, progress=False)
+    return cfg, fit(cfg, Splits(train, val, val)), train, val
+
+
+def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
+    cfg, result, train, val = tiny
+    assert len(result.history["val_acc"]) >= 1
+    fp32 = ex.export_onnx(result.net, result.spec, tmp_path / "m-fp32.onnx")
+    assert not (tmp_path / "m-fp32.onnx.data").exists()  # one file, no external data
+    x = features(val, result.spec)
+    expected = torch.softmax(torch.from_numpy(predict_logits(result.net, x)), 1).numpy()
+    int8 = ex.quantize_int8(fp32, tmp_path / "m-int8.onnx", features(train, result.spec), op_types=("Conv", "Gemm"))
+    for path in (fp32, int8):
+        card = ex.make_card(path, result.spec, name=path.stem, quantization={}, training={}, data={}, metrics={})
+        ex.write_card(card, path.with_suffix(".json"))
+    with Classifier.load(fp32, expected_window=256) as clf:
+        cls, prob = clf.classify(val.x, val.channel)
+        np.testing.assert_allclose(prob, expected, atol=1e-4)  # ONNX fp32 == torch
+        assert clf.classes == CLASS_NAMES
+    with Classifier.load(int8) as clf:
+        cls8, prob8 = clf.classify(val.x, val.channel)
+    for c, p in ((cls, prob), (cls8, prob8)):
+        assert c.shape == (len(val),) and p.shape == (len(val), 7)
+        assert ((c >= 0) & (c < 7)).all()
+        np.testing.assert_allclose(p.sum(1), 1.0, atol=1e-5)
+    # the dynamic batch axis: a single window works too
+    with Classifier.load(int8) as clf:
+        assert clf.classify(val.x[:1], val.channel[:1])[1].shape == (1, 7)
+
+
+def test_checkpoint_carries_the_config_that_rebuilds_the_model(tiny, tmp_path) -> None:
+    cfg, result, _, val = tiny
+    save_checkpoint(tmp_path / "m.pt", result, cfg, {"note": "test"})
+    net, spec, ck = load_checkpoint(tmp_path / "m.pt")
+    assert spec == result.spec and ck["train_config"]["model"] == "production"
+    x = features(val, spec)
+    np.testing.assert_allclose(predict_logits(net, x), predict_logits(result.net, x), atol=1e-6)
+
+
+def test_training_is_deterministic() -> None:
+    train = simulate_windows(5, seed=7)
+    val = simulate_windows(2, seed=8)
+    cfg = TrainConfig.preset("production", epochs=1, batch_size=16, progress=False)
+    a = fit(cfg, Splits(train, val, val))
+    b = fit(cfg, Splits(train, val, val))
+    for (ka, va), (_, vb) in zip(a.net.state_dict().items(), b.net.state_dict().items()):
+        assert torch.equal(va, vb), ka
+
+
+def test_paper_net_is_table_3() -> None:
+    spec = feature_spec("paper")
+    net = PaperCNN(NetConfig("paper", *spec.shape))
+    assert spec.shape == (3, 224, 224)
+    assert (net.c1.out_channels, net.c1.kernel_size, net.c2.out_channels, net.c2.kernel_size) == (6, (5, 5), 16, (5, 5))
+    assert net.f1.in_features == 16 * 53 * 53 == 44944
+    assert (net.f1.out_features, net.f2.out_features, net.f3.out_features) == (120, 84, 7)
+    assert 5.3e6 < n_params(net) < 5.5e6
+    assert net(torch.zeros(2, 3, 224, 224)).shape == (2, 7)
+    assert TrainConfig.preset("paper").lr == 4e-5
+
+
+def test_rbf_network_fits_separable_data() -> None:
+    rng = np.random.default_rng(0)
+    y = np.repeat(np.arange(7), 20)
+    x = (rng.normal(size=(140, 1, 8, 8)) * 0.3 + y[:, None, None, None]).astype(np.float32)
+    net = build_net(NetConfig("rbf", 1, 8, 8, pool=(4, 4), n_centres=14))
+    assert isinstance(net, RBFNet)
+    fit_rbf(net, torch.from_numpy(x), y)
+    pred = predict_logits(net, x).argmax(1)
+    assert (pred == y).mean() > 0.95
+
+
+def test_cosine_schedule_warms_up_and_decays() -> None:
+    cfg = TrainConfig(lr=1.0)
+    assert lr_at(0, 100, 10, cfg) == pytest.approx(0.1)
+    assert lr_at(10, 100, 10, cfg) == pytest.approx(1.0)
+    assert lr_at(100, 100, 10, cfg) == pytest.approx(0.01)
+
+
+def test_scores_per_class_snr_and_prf() -> None:
+    y = np.array([0, 0, 1, 1, 5, 5])
+    pred = np.array([0, 5, 1, 1, 5, 0])
+    snr = np.array([0, 0, 12.0, 3.0, 1.0, 7.0])
+    s = Scores("t", y, pred, snr)
+    pc = s.per_class()
+    assert pc[0] == 0.5 and pc[1] == 1.0 and pc[5] == 0.5 and np.isnan(pc[2])
+    table = s.snr_table()
+    assert table[5, 0] == 1.0 and table[5, 2] == 0.0 and table[1, 3] == 1.0
+    p, r, f = s.prf()
+    assert p[0] == 0.5 and r[0] == 0.5 and f[1] == 1.0
+    assert s.confusion().sum() == 6
+
+
+def test_card_round_trips_feature_spec(tiny, tmp_path) -> None:
+    _, result, _, _ = tiny
+    path = ex.export_onnx(result.net, result.spec, tmp_path / "m.onnx")
+    card = ex.make_card(path, result.spec, name="m", quantization={}, training={}, data={}, metrics={})
+    card = json.loads(json.dumps(card))
+    assert FeatureSpec.from_dict(card["feature_spec"]) == result.spec
+    assert card["onnx"]["sha256"] == ex.sha256(path) and card["onnx"]["opset"] == ex.OPSET
+
+
+def test_canmon_train_cli_writes_a_loadable_model(tmp_path, capsys) -> None:
+    from canmon.cli import main
+
+    out = tmp_path / "run"
+    assert main(["train", "--model", "production", "--per-class", "6", "--epochs", "1", "--out", str(out),
+                 "--no-progress"]) == 0
+    assert "best validation accuracy" in capsys.readouterr().out
+    for name in ("production.pt", "production-fp32.onnx", "production-fp32.json", "production-int8.onnx",
+                 "production-int8.json", "training-production.png"):
+        assert (out / name).is_file(), name
+    ds = simulate_windows(1, seed=3)
+    f = tmp_path / "w.npz"
+    from canmon.channels import NAMES
+
+    np.savez(f, x=ds.x, channel=np.array([NAMES[c] for c in ds.channel]))
+    assert main(["classify", str(f), "--model", str(out / "production-int8.onnx")]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert len(lines) == len(ds) and set(lines) <= set(CLASS_NAMES)
