@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test lint bench model clean venv dev
+.PHONY: demo test test-slow lint bench model campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -28,10 +28,16 @@ lint: $(VENV)/.dev
 	$(VENV)/bin/mypy
 
 test: lint
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -m "not slow"
+
+test-slow: $(VENV)/.dev
+	$(PY) -m pytest -q -m slow
 
 model: $(VENV)/.dev
 	$(PY) tools/build_model.py
+
+campaign: $(VENV)/.dev
+	$(PY) tools/campaign.py
 
 bench: $(VENV)/.dev
 	$(PY) tools/bench.py

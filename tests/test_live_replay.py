@@ -58,9 +58,10 @@ def test_live_on_a_virtual_bus_then_replay_gives_the_same_flags(classifier: Clas
             stop.wait(0.3)
             stop.set()
 
+        monitor_bus = can.Bus(**kw)  # open before the ECU starts sending, as a monitor on a real bus would be
         ecu_thread.start()
         threading.Thread(target=finish).start()
-        stats = run_live(monitor, lambda: can.Bus(**kw), stop=stop, log=writer.write)
+        stats = run_live(monitor, lambda: monitor_bus, stop=stop, log=writer.write)
         rig_reader.stop()
     assert stats.frames_in == 2400 and stats.bus_failures == 0
     assert [d.channel for d in monitor.detections] == ["T5"] and monitor.detections[0].health.name == "open_circuit"

@@ -1,0 +1,50 @@
+"""Replay speed: the monitor core (decode, windows, features, INT8 CNN, decisions) over a log.
+
+Simulates a nine-channel 100 Hz flight (default 600 s), writes it as a candump log, then times
+`canmon.replay.replay` over it with the shipped model, on one thread. Reports x real time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.emulator import Emulator  # noqa: E402
+from canmon.logs import open_writer  # noqa: E402
+from canmon.monitor import Monitor  # noqa: E402
+from canmon.replay import replay  # noqa: E402
+from canmon.scenario import parse_scenario  # noqa: E402
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seconds", type=float, default=600.0)
+    a = p.parse_args()
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "flight.log"
+        em = Emulator(parse_scenario({"seed": 4, "manoeuvre": {"kind": "random"}}), start_time=1e6)
+        with open_writer(path) as w:
+            for _ in range(int(a.seconds / 10)):
+                w.write_messages(em.step(1000))
+        with Classifier.load() as clf:
+            mon = Monitor(clf)
+            t0 = time.perf_counter()
+            res = replay(mon, path)
+            wall = time.perf_counter() - t0
+    print("| log | frames | wall (s) | x real time | windows classified |")
+    print("|---|---|---|---|---|")
+    print(f"| {a.seconds:.0f} s, 9 channels, 100 Hz | {res.stats.frames} | {wall:.2f} | {a.seconds / wall:.0f}x | "
+          f"{mon.counters.windows_classified} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
