@@ -115,6 +115,7 @@ def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: 
         # the emulator stamps frames with simulated time; at speed 1 it uses the wall clock
         if realtime:
             emulator.start_time = start
+        monitor_bus = can.Bus(**kwargs)  # listening before the ECU sends its first frame
         ecu.start()
 
         def watch() -> None:
@@ -123,7 +124,8 @@ def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: 
             stop.set()
 
         threading.Thread(target=watch, daemon=True).start()
-        live = run_live(monitor, lambda: can.Bus(**kwargs), stop=stop, log=writer.write, on_update=on_update)
+        live = run_live(monitor, lambda: monitor_bus if not monitor_bus._is_shutdown else can.Bus(**kwargs),
+                        stop=stop, log=writer.write, on_update=on_update)
         rig_notifier.stop()
     report = {"scenario": SCENARIO, "speed": "realtime" if realtime else f"{speed:g}x",
               **evaluate(monitor, start, rig.sent),

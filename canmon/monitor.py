@@ -59,6 +59,7 @@ TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
 MOVING = -1  # key of the per-hop set of channels whose level moved
+ABRUPT = -2  # key of the per-hop set of channels with a jump no engine can make
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
 RAIL_OVERRIDES = (FaultClass.normal, FaultClass.short_circuit, FaultClass.open_circuit)
@@ -83,6 +84,7 @@ class MonitorConfig:
     transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
     transient_hops: int = 4  # ... within this many hops (1 s)
     transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
+    jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
     rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
     rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
     timeout_periods: int = 10  # sensor periods (10 ms) without a valid frame -> signal_lost
@@ -420,9 +422,10 @@ class Monitor:
             else None
         step = self.config.batch_windows
         rail = self._rail_check(x, chans)
-        moving = self._moving(x)
+        moving, abrupt = self._moving(x)
         for h in range(len(hops)):
             results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
+            results[h][ABRUPT] = set(chans[(hop_of == h) & abrupt].tolist())  # type: ignore[assignment]
         for a in range(0, len(x), step):
             if context is None:
                 cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
@@ -447,12 +450,20 @@ class Monitor:
         groups[hop_of, chans] = x
         return engine_context(groups)[hop_of, chans]
 
-    def _moving(self, x: np.ndarray) -> np.ndarray:
-        """Per window: did the level change over the window by more than ``transient_sigmas`` noise sigmas?"""
+    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per window: (did its level change by more than ``transient_sigmas`` noise sigmas,
+        does it hold a one-sample jump of more than ``jump_sigmas`` sigmas of the sample differences).
+
+        Every real signal reaches us through the sensor's G(s) (overdamped, poles at 4.5 and 18 rad/s):
+        its sample-to-sample change is a few per cent of its step at most, so a jump far above the
+        noise is the sensor's own doing, never the engine's.
+        """
         hop = self._hop_ticks * round(TICK_S / DT)
-        noise = np.median(np.abs(np.diff(x, axis=1)), axis=1) / (0.6745 * np.sqrt(2)) + 1e-9
+        d = np.abs(np.diff(x, axis=1))
+        sd_diff = np.median(d, axis=1) / 0.6745 + 1e-9
+        noise = sd_diff / np.sqrt(2)
         step = np.abs(x[:, -hop:].mean(axis=1) - x[:, :hop].mean(axis=1))
-        return step / noise > self.config.transient_sigmas
+        return step / noise > self.config.transient_sigmas, d.max(axis=1) / sd_diff > self.config.jump_sigmas
 
     def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> np.ndarray:
         """Range check per window: short/open circuit class where the last hop sits on a rail, else -1."""
@@ -486,6 +497,7 @@ class Monitor:
     def _decide(self, b: float, result: dict[int, tuple[int, np.ndarray]]) -> bool:
         cfg = self.config
         moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type, assignment]
+        abrupt: set[int] = result.pop(ABRUPT, set())  # type: ignore[arg-type, assignment]
         moving.discard(T1)  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
@@ -497,7 +509,8 @@ class Monitor:
             self.last_class[ch] = FaultClass(cls)
             if self.latched[ch] is not None:
                 continue
-            transient = len(recent - {ch}) >= cfg.transient_channels  # the rest of the engine moves too
+            # the rest of the engine moves too, and this channel's change is smooth like the engine's
+            transient = len(recent - {ch}) >= cfg.transient_channels and not (cls == FaultClass.bias and ch in abrupt)
             if cls == FaultClass.normal or (transient and cls in SLOW):
                 self._streak[ch] = 0
                 self._streak_prob[ch] = 0

@@ -263,7 +263,12 @@ def main(argv: list[str] | None = None) -> int:
                    help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
     p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
+    p.add_argument("--render", action="store_true", help="rewrite the docs/results.md section from --json only")
     a = p.parse_args(argv)
+    if a.render:
+        saved = json.loads(a.json.read_text())
+        write_section(ROOT / "docs" / "results.md", markdown(saved["summary"], saved["meta"]))
+        return 0
     cases = make_cases(a.faults, a.hours, a.seed)
     groups: list[list[Case]] = []
     for dur in sorted({c.duration_s for c in cases}):
