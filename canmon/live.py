@@ -1,7 +1,7 @@
 """Live monitoring on a python-can bus: Notifier -> the monitor core -> flags back on the bus.
 
-The core gets frames in small batches (whatever arrived within ``poll_s``); its results do not
-depend on the batching. When the bus falls silent the runner lets frame time pass by the wall
+The core gets frames in small batches (whatever arrived within ``poll_s``, 50 ms: flags leave at
+most that much later than their decision time); its results do not depend on the batching. When the bus falls silent the runner lets frame time pass by the wall
 clock (``Monitor.advance_to``), so ``signal_lost`` still shows. When the bus fails, the runner
 reports it (``MonitorStatus_State = bus_error``), closes it, and reopens it with exponential
 backoff, then resumes.
@@ -90,6 +90,7 @@ def run_live(
         delay = backoff_s[0]
         collector = _Collector()
         notifier = can.Notifier(bus, [collector], timeout=0.1)
+        next_poll = time.monotonic()
         try:
             while not stop.is_set():
                 if duration_s is not None and time.monotonic() - t_wall0 >= duration_s:
@@ -97,7 +98,12 @@ def run_live(
                     break
                 if collector.error is not None:
                     raise collector.error
-                frames = collector.drain(poll_s)
+                # batch what arrives within poll_s: one numpy pass per batch instead of per frame
+                next_poll += poll_s
+                stop.wait(max(0.0, next_poll - time.monotonic()))
+                if time.monotonic() - next_poll > poll_s:
+                    next_poll = time.monotonic()  # fell behind (a slow hop): do not try to catch up
+                frames = collector.drain(0.0)
                 if frames:
                     stats.frames_in += len(frames)
                     last_frame_wall = time.monotonic()
