@@ -21,6 +21,7 @@ BENCHES = [
     ("Morlet CWT and features vs pywt.cwt", ["tools/bench_features.py"]),
     ("Emulator timing", ["tools/measure_emulator.py", "--seconds", "20"]),
     ("Replay: monitor core over a simulated log", ["tools/bench_replay.py"]),
+    ("Live: CPU share at 400 frames/s, peak RSS", ["tools/measure_live.py", "--seconds", "30"]),
 ]
 
 

@@ -82,6 +82,7 @@ def main(argv: list[str] | None = None) -> int:
     out = {"note": f"Production model trained {args.epochs} epochs on {args.per_class} windows per class at each W "
                    f"(seeds {SEEDS}), tested on {args.test_per_class} per class; batch-9 features + ONNX on one "
                    "thread. Per class order: " + ", ".join(CLASS_NAMES) + ".",
+           "features": f"{r.spec.name} {'x'.join(map(str, r.spec.shape))} ({len(r.spec.scales)} scales)",
            "rows": rows, "chosen": chosen, "why": why}
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1) + "\n")

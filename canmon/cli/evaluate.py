@@ -15,6 +15,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--figures", type=Path, help="figure folder (default: docs/figures)")
     p.add_argument("--test-per-class", type=int, default=2000, help="large test set size (default: 2000)")
     p.add_argument("--minirocket-python", type=Path, help="Python with aeon (default: build/aeon-venv/bin/python)")
+    p.add_argument("--paper-epochs", type=int, help="maximum epochs of the paper's LeNet when it is trained "
+                   "(default: 40, early stopping on validation)")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_do_evaluate)
 
@@ -27,6 +29,8 @@ def _do_evaluate(args: argparse.Namespace) -> int:
     except ImportError as e:
         raise CanmonError(f"canmon evaluate needs the train extra (pip install -e '.[train]'): {e}") from None
     cfg = EvalConfig(test_per_class=args.test_per_class, progress=not args.no_progress)
+    if args.paper_epochs:
+        cfg.epochs["paper"] = args.paper_epochs
     if args.models_dir:
         cfg.models_dir = args.models_dir
     if args.model:

@@ -302,7 +302,7 @@ def write_report(cfg: EvalConfig, entries: list[Entry], splits: Splits, large: D
     ws = extra.get("window_study")
     if ws:
         L += ["", "## Window length W", "",
-              ws.get("note", ""), "",
+              ws.get("note", "") + (f" Features: {ws['features']}." if ws.get("features") else ""), "",
               "| W | overall | worst class | per class | batch 9 features + ONNX (ms) | train s |",
               "|---:|---:|---|---|---:|---:|"]
         for r in ws["rows"]:
