@@ -1,8 +1,9 @@
 """Live monitoring on a python-can bus: Notifier -> the monitor core -> flags back on the bus.
 
 The core gets frames in small batches (whatever arrived within ``poll_s``, 50 ms: flags leave at
-most that much later than their decision time); its results do not depend on the batching. When the bus falls silent the runner lets frame time pass by the wall
-clock (``Monitor.advance_to``), so ``signal_lost`` still shows. When the bus fails, the runner
+most that much later than their decision time); its results do not depend on the batching. When
+the bus falls silent the runner lets frame time pass by the wall clock (``Monitor.advance_to``), so
+``signal_lost`` still shows. When the bus fails, the runner
 reports it (``MonitorStatus_State = bus_error``), closes it, and reopens it with exponential
 backoff, then resumes.
 """
