@@ -45,8 +45,9 @@ def _sha256(data: bytes) -> str:
 class Classifier:
     """An onnxruntime session over one model and its card. Close it (or use ``with``)."""
 
-    def __init__(self, session: ort.InferenceSession, card: dict[str, Any], spec: FeatureSpec,
-                 model_path: Path) -> None:
+    def __init__(
+        self, session: ort.InferenceSession, card: dict[str, Any], spec: FeatureSpec, model_path: Path
+    ) -> None:
         self._session: ort.InferenceSession | None = session
         self.card = card
         self.spec = spec
@@ -92,8 +93,10 @@ class Classifier:
         got = _sha256(data)
         if want != got:
             session = None
-            raise ModelError(f"model file {path}: sha256 {got[:12]}... does not match its card {cpath.name} "
-                             f"({str(want)[:12]}...): the model or the card is stale")
+            raise ModelError(
+                f"model file {path}: sha256 {got[:12]}... does not match its card {cpath.name} "
+                f"({str(want)[:12]}...): the model or the card is stale"
+            )
         try:
             spec = FeatureSpec.from_dict(card["feature_spec"])
         except CanmonError as e:
@@ -125,17 +128,22 @@ class Classifier:
         """The card, the ONNX graph and the running code must agree."""
         card, spec, name = self.card, self.spec, self.model_path
         if list(self.classes) != list(CLASS_NAMES):
-            raise ModelError(f"model card {cpath}: classes {list(self.classes)} differ from canmon's "
-                             f"{list(CLASS_NAMES)}")
+            raise ModelError(
+                f"model card {cpath}: classes {list(self.classes)} differ from canmon's {list(CLASS_NAMES)}"
+            )
         if self.window != spec.window:
-            raise ModelError(f"model card {cpath}: window {self.window} differs from its feature spec's "
-                             f"{spec.window}")
+            raise ModelError(
+                f"model card {cpath}: window {self.window} differs from its feature spec's {spec.window}"
+            )
         if float(card["sample_rate_hz"]) != SAMPLE_RATE_HZ:
-            raise ModelError(f"model card {cpath}: sample rate {card['sample_rate_hz']} Hz, canmon samples "
-                             f"at {SAMPLE_RATE_HZ} Hz")
+            raise ModelError(
+                f"model card {cpath}: sample rate {card['sample_rate_hz']} Hz, canmon samples "
+                f"at {SAMPLE_RATE_HZ} Hz"
+            )
         if expected_window is not None and int(expected_window) != self.window:
-            raise ModelError(f"model {name}: built for windows of {self.window} samples, the caller "
-                             f"uses {expected_window}")
+            raise ModelError(
+                f"model {name}: built for windows of {self.window} samples, the caller uses {expected_window}"
+            )
         assert self._session is not None
         inputs = {i.name: i for i in self._session.get_inputs()}
         outputs = {o.name: o for o in self._session.get_outputs()}
@@ -145,11 +153,15 @@ class Classifier:
             raise ModelError(f"model file {name}: no output {self.output_name!r} (has {sorted(outputs)})")
         shape = list(inputs[self.input_name].shape)
         if len(shape) != 4 or [int(s) if isinstance(s, int) else -1 for s in shape[1:]] != list(spec.shape):
-            raise ModelError(f"model file {name}: input shape {shape} does not match the feature spec "
-                             f"(batch, {', '.join(map(str, spec.shape))})")
+            raise ModelError(
+                f"model file {name}: input shape {shape} does not match the feature spec "
+                f"(batch, {', '.join(map(str, spec.shape))})"
+            )
         oshape = list(outputs[self.output_name].shape)
         if len(oshape) != 2 or oshape[1] != len(CLASS_NAMES):
-            raise ModelError(f"model file {name}: output shape {oshape}, expected (batch, {len(CLASS_NAMES)})")
+            raise ModelError(
+                f"model file {name}: output shape {oshape}, expected (batch, {len(CLASS_NAMES)})"
+            )
 
     # ---- resource handling
 
@@ -164,8 +176,9 @@ class Classifier:
     def __enter__(self) -> Classifier:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
         self.close()
 
     def __repr__(self) -> str:
@@ -181,8 +194,9 @@ class Classifier:
             seq = list(windows)
             for i, r in enumerate(seq):
                 if np.ndim(r) != 1 or len(r) != self.window:
-                    raise InputError(f"row {i}: window has shape {np.shape(r)}, the model expects "
-                                     f"{self.window} samples")
+                    raise InputError(
+                        f"row {i}: window has shape {np.shape(r)}, the model expects {self.window} samples"
+                    )
             rows = np.asarray(seq, dtype=np.float64).reshape(len(seq), self.window)
         x = np.asarray(rows, dtype=np.float64)
         if x.ndim != 2:
@@ -196,8 +210,10 @@ class Classifier:
             raise InputError(f"channel indices have dtype {ch.dtype}: expected integers 0..{len(NAMES) - 1}")
         bad = np.flatnonzero((ch < 0) | (ch >= len(NAMES)))
         if bad.size:
-            raise InputError(f"row {bad[0]}: unknown channel index {int(ch[bad[0]])}: expected 0..{len(NAMES) - 1} "
-                             f"({', '.join(NAMES)})")
+            raise InputError(
+                f"row {bad[0]}: unknown channel index {int(ch[bad[0]])}: expected 0..{len(NAMES) - 1} "
+                f"({', '.join(NAMES)})"
+            )
         finite = np.isfinite(x).all(axis=1)
         if not finite.all():
             i = int(np.argmin(finite))
@@ -220,7 +236,9 @@ class Classifier:
             raise ModelError(f"model {self.model_path}: the classifier is closed")
         if len(feats) == 0:
             return np.zeros((0, len(self.classes)), np.float32)
-        return self._session.run([self.output_name], {self.input_name: np.ascontiguousarray(feats, np.float32)})[0]
+        return self._session.run(
+            [self.output_name], {self.input_name: np.ascontiguousarray(feats, np.float32)}
+        )[0]
 
     def classify(self, windows: Any, channel_idx: Any, context: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Class indices (n,) and probabilities (n, 7) of windows (n, W) in physical units.

@@ -217,13 +217,22 @@ class Monitor:
         """Feed frames as arrays (one row per frame, arrival order); returns the frames to send."""
         ids = np.asarray(ids, np.int64)
         own = np.isin(ids, self._output_ids) & ~np.asarray(is_extended, bool)
-        if own.any():  # our own SensorHealth / MonitorStatus (a log of a live run holds them): not input
+        echo_ts = np.empty(0)
+        if own.any():
+            # our own SensorHealth / MonitorStatus (a log of a live run holds them): not input, but
+            # their times still let time pass, as the live runner's wall clock did when they were sent
             self.counters.echoes += int(own.sum())
+            echo_ts = np.round(np.asarray(ts, np.float64)[own] * 1e6) / 1e6
+            echo_ts = np.sort(echo_ts[np.isfinite(echo_ts)])
             keep = ~own
             ts, ids, data, dlc = ts[keep], ids[keep], data[keep], dlc[keep]
             is_extended, ignore = np.asarray(is_extended)[keep], np.asarray(ignore)[keep]
         n = len(ts)
         if n == 0:
+            if echo_ts.size and echo_ts[-1] > self.clock:
+                out = self._advance(float(echo_ts[-1]), [], echo_ts)
+                self.clock = float(echo_ts[-1])
+                return out
             return []
         c = self.counters
         base = (c.frames, c.crc_errors + c.dlc_errors, c.counter_errors + c.duplicates)
@@ -249,8 +258,8 @@ class Monitor:
         c.dlc_errors += int((sensor & ~dec.dlc_ok).sum())
         c.crc_errors += int((sensor & dec.dlc_ok & ~dec.crc_ok).sum())
         good = dec.ok
-        if self._start is None:
-            self._start = float(mono[0]) if np.isfinite(mono[0]) else None
+        if self._start is None and good.any():  # the clock starts with the first valid sensor frame
+            self._start = float(mono[np.argmax(good)])
         seq_err = np.zeros(n, bool)
         for m, stream in enumerate(self._streams):
             rows = np.flatnonzero(good & (dec.index == m))
@@ -261,7 +270,11 @@ class Monitor:
         self._cum = (mono, base, (np.arange(1, n + 1), np.cumsum(rejected), np.cumsum(seq_err)))
         reset_list = [(float(mono[i]), int(data[i, 0])) for i in np.flatnonzero(resets) if dlc[i] >= 1]
         new_clock = float(mono[-1])
-        out = self._advance(new_clock, reset_list, mono)
+        times = mono
+        if echo_ts.size:
+            new_clock = max(new_clock, float(echo_ts[-1]))
+            times = np.sort(np.concatenate([mono, echo_ts]))
+        out = self._advance(new_clock, reset_list, times)
         self.clock = max(self.clock, new_clock)
         return out
 

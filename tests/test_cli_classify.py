@@ -21,7 +21,9 @@ from canmon.health import CLASS_NAMES
 def windows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Two clear windows of each class (high SNR), in physical units with channel names."""
     ds = simulate_windows(12, seed=777)
-    idx = np.concatenate([np.flatnonzero((ds.label == c) & ((ds.snr >= 20) | (c == 0)))[:2] for c in range(7)])
+    idx = np.concatenate(
+        [np.flatnonzero((ds.label == c) & ((ds.snr >= 20) | (c == 0)))[:2] for c in range(7)]
+    )
     names = np.array([NAMES[c] for c in ds.channel[idx]])
     return ds.x[idx], names, ds.label[idx]
 
@@ -56,12 +58,15 @@ def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, w
         assert abs(sum(map(float, probs)) - 1.0) < 1e-3
 
 
-@pytest.mark.parametrize("case, message", [
-    ("nan", "row 2: window contains NaN"),
-    ("length", "row 0: window has 200 samples, the model expects 256"),
-    ("channel", "row 1: unknown channel 'XYZ'"),
-    ("missing", "missing array"),
-])
+@pytest.mark.parametrize(
+    "case, message",
+    [
+        ("nan", "row 2: window contains NaN"),
+        ("length", "row 0: window has 200 samples, the model expects 256"),
+        ("channel", "row 1: unknown channel 'XYZ'"),
+        ("missing", "missing array"),
+    ],
+)
 def test_classify_errors_name_the_row(tmp_path: Path, capsys, windows, case: str, message: str) -> None:
     x, names, _ = windows
     x, names = x[:4].copy(), names[:4].copy().astype("<U8")

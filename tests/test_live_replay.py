@@ -67,12 +67,11 @@ def test_live_on_a_virtual_bus_then_replay_gives_the_same_flags(classifier: Clas
     assert [d.channel for d in monitor.detections] == ["T5"] and monitor.detections[0].health.name == "open_circuit"
     live_flags = _flags(heard)
     assert live_flags and live_flags == _flags(read_log(log_path).frames.to_messages())
-    # the replay of the recorded log gives the same output, bit for bit, up to the last input frame
-    # (after it, the live runner let time pass by the wall clock, which a log cannot carry)
-    end = max(m.timestamp for m in read_log(log_path).frames.to_messages() if m.arbitration_id not in OUTPUT_IDS)
+    # the replay of the recorded log gives the same output, bit for bit, the live runner's silence
+    # at the end included (its own frames in the log carry the times the wall clock gave it)
     out: list[can.Message] = []
     result = replay(Monitor(classifier), log_path, on_output=out.extend)
-    assert _flags(out) == [f for f in live_flags if f[0] <= end]
+    assert _flags(out) == live_flags
     assert len(_flags(out)) > 80
     assert result.stats.malformed_count == 0 and result.summary["counters"]["unknown_ids"] == 0
 

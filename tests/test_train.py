@@ -37,9 +37,13 @@ def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
     assert not (tmp_path / "m-fp32.onnx.data").exists()  # one file, no external data
     x = features(val, result.spec)
     expected = torch.softmax(torch.from_numpy(predict_logits(result.net, x)), 1).numpy()
-    int8 = ex.quantize_int8(fp32, tmp_path / "m-int8.onnx", features(train, result.spec), op_types=("Conv", "Gemm"))
+    int8 = ex.quantize_int8(
+        fp32, tmp_path / "m-int8.onnx", features(train, result.spec), op_types=("Conv", "Gemm")
+    )
     for path in (fp32, int8):
-        card = ex.make_card(path, result.spec, name=path.stem, quantization={}, training={}, data={}, metrics={})
+        card = ex.make_card(
+            path, result.spec, name=path.stem, quantization={}, training={}, data={}, metrics={}
+        )
         ex.write_card(card, path.with_suffix(".json"))
     with Classifier.load(fp32, expected_window=256) as clf:
         cls, prob = clf.classify(val.x, val.channel)
@@ -79,7 +83,12 @@ def test_paper_net_is_table_3() -> None:
     spec = feature_spec("paper")
     net = PaperCNN(NetConfig("paper", *spec.shape))
     assert spec.shape == (3, 224, 224)
-    assert (net.c1.out_channels, net.c1.kernel_size, net.c2.out_channels, net.c2.kernel_size) == (6, (5, 5), 16, (5, 5))
+    assert (net.c1.out_channels, net.c1.kernel_size, net.c2.out_channels, net.c2.kernel_size) == (
+        6,
+        (5, 5),
+        16,
+        (5, 5),
+    )
     assert net.f1.in_features == 16 * 53 * 53 == 44944
     assert (net.f1.out_features, net.f2.out_features, net.f3.out_features) == (120, 84, 7)
     assert 5.3e6 < n_params(net) < 5.5e6
@@ -132,11 +141,32 @@ def test_canmon_train_cli_writes_a_loadable_model(tmp_path, capsys) -> None:
     from canmon.cli import main
 
     out = tmp_path / "run"
-    assert main(["train", "--model", "production", "--per-class", "6", "--epochs", "1", "--out", str(out),
-                 "--no-progress"]) == 0
+    assert (
+        main(
+            [
+                "train",
+                "--model",
+                "production",
+                "--per-class",
+                "6",
+                "--epochs",
+                "1",
+                "--out",
+                str(out),
+                "--no-progress",
+            ]
+        )
+        == 0
+    )
     assert "best validation accuracy" in capsys.readouterr().out
-    for name in ("production.pt", "production-fp32.onnx", "production-fp32.json", "production-int8.onnx",
-                 "production-int8.json", "training-production.png"):
+    for name in (
+        "production.pt",
+        "production-fp32.onnx",
+        "production-fp32.json",
+        "production-int8.onnx",
+        "production-int8.json",
+        "training-production.png",
+    ):
         assert (out / name).is_file(), name
     ds = simulate_windows(1, seed=3)
     f = tmp_path / "w.npz"

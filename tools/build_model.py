@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import shutil
 import sys
 import time
@@ -53,8 +55,13 @@ MIN_AGREEMENT = 0.995
 MAX_BYTES = 500 * 1024
 # The head is two products (mean-pooled and max-pooled features, each with its own INT8 scale): the
 # one with the bias exports as Gemm, the other as MatMul.
-CANDIDATES: tuple[tuple[str, ...], ...] = (("MatMul",), ("Gemm",), ("Gemm", "MatMul"), ("Conv",),
-                                           ("Conv", "Gemm", "MatMul"))
+CANDIDATES: tuple[tuple[str, ...], ...] = (
+    ("MatMul",),
+    ("Gemm",),
+    ("Gemm", "MatMul"),
+    ("Conv",),
+    ("Conv", "Gemm", "MatMul"),
+)
 TIE = 0.05  # latencies within 5 % of the fastest are a tie, broken by agreement with fp32
 
 
@@ -67,8 +74,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=int, default=256)
     p.add_argument("--seed", type=int, default=0, help="torch/numpy seed of training")
     p.add_argument("--test-per-class", type=int, help="large test set windows per class (default 2000)")
-    p.add_argument("--checkpoint", type=Path, help="skip training: export this checkpoint of a previous run "
-                   "(its training data must be the one given by --per-class)")
+    p.add_argument(
+        "--checkpoint",
+        type=Path,
+        help="skip training: export this checkpoint of a previous run "
+        "(its training data must be the one given by --per-class)",
+    )
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     quick = args.quick
@@ -85,21 +96,31 @@ def main(argv: list[str] | None = None) -> int:
     splits = production_splits(args.window, per_class=per_class, val_per_class=20 if quick else 300)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
-    print(f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
-          f"({time.perf_counter() - t0:.0f} s)", flush=True)
+    print(
+        f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
+        f"({time.perf_counter() - t0:.0f} s)",
+        flush=True,
+    )
 
     # -- train (or reuse a checkpoint of this script)
     if args.checkpoint:
         net, spec, ck = load_checkpoint(args.checkpoint)
         cfg = TrainConfig(**ck["train_config"])
-        result = FitResult(net, NetConfig.from_dict(ck["net_config"]), spec, ck["history"], ck["best_epoch"],
-                           ck["seconds"])
+        result = FitResult(
+            net, NetConfig.from_dict(ck["net_config"]), spec, ck["history"], ck["best_epoch"], ck["seconds"]
+        )
     else:
         result = fit(cfg, Splits(splits.train, splits.val, test))
-    print(f"trained: best epoch {result.best_epoch + 1}, {result.seconds:.0f} s, {n_params(result.net)} params",
-          flush=True)
-    data_info = {"train": dataset_info(splits.train), "val": dataset_info(splits.val), "test": dataset_info(test),
-                 "seeds": {"train": TRAIN_SEED, "val": VAL_SEED, "test": TEST_SEED}}
+    print(
+        f"trained: best epoch {result.best_epoch + 1}, {result.seconds:.0f} s, {n_params(result.net)} params",
+        flush=True,
+    )
+    data_info = {
+        "train": dataset_info(splits.train),
+        "val": dataset_info(splits.val),
+        "test": dataset_info(test),
+        "seeds": {"train": TRAIN_SEED, "val": VAL_SEED, "test": TEST_SEED},
+    }
     if not args.checkpoint:
         save_checkpoint(work / "production.pt", result, cfg, data_info)
     plots.training_curves(result.history, "production", figures / "training-production.png")
@@ -116,17 +137,35 @@ def main(argv: list[str] | None = None) -> int:
     diff = float(np.abs(prob32 - prob_torch).max())
     assert diff < 1e-4, f"ONNX fp32 and torch differ by {diff}"
     pred32 = prob32.argmax(1)
-    calib = features(splits.train.subset(np.random.default_rng(0).permutation(len(splits.train))[:1024]), spec)
+    calib = features(
+        splits.train.subset(np.random.default_rng(0).permutation(len(splits.train))[:1024]), spec
+    )
     lat32 = ex.onnx_latency(fp32, xte)
-    candidates = [{"op_types": [], "bytes": fp32.stat().st_size, "b1_ms": lat32[1], "b9_ms": lat32[9],
-                   "agreement": 1.0, "accuracy": float((pred32 == test.label).mean())}]
+    candidates = [
+        {
+            "op_types": [],
+            "bytes": fp32.stat().st_size,
+            "b1_ms": lat32[1],
+            "b9_ms": lat32[9],
+            "agreement": 1.0,
+            "accuracy": float((pred32 == test.label).mean()),
+        }
+    ]
     for ops in CANDIDATES:
         path = work / f"int8-{'-'.join(ops)}.onnx"
         ex.quantize_int8(fp32, path, calib, op_types=ops)
         pred = ex.run_onnx(ex.session(path), xte).argmax(1)
         lat = ex.onnx_latency(path, xte)
-        candidates.append({"op_types": list(ops), "bytes": path.stat().st_size, "b1_ms": lat[1], "b9_ms": lat[9],
-                           "agreement": float((pred == pred32).mean()), "accuracy": float((pred == test.label).mean())})
+        candidates.append(
+            {
+                "op_types": list(ops),
+                "bytes": path.stat().st_size,
+                "b1_ms": lat[1],
+                "b9_ms": lat[9],
+                "agreement": float((pred == pred32).mean()),
+                "accuracy": float((pred == test.label).mean()),
+            }
+        )
         print(f"  INT8 {'+'.join(ops):10s} {candidates[-1]}", flush=True)
     ok = [c for c in candidates[1:] if c["agreement"] >= MIN_AGREEMENT and c["bytes"] <= MAX_BYTES]
     if quick and not ok:  # a smoke run's barely trained model: report, do not fail
@@ -142,38 +181,68 @@ def main(argv: list[str] | None = None) -> int:
     shutil.copyfile(fp32, fp32_out)
 
     # -- test metrics of the shipped file, through the monitor's own loading code
-    quant = {"format": "QDQ", "per_channel": True, "weights": "int8 (symmetric)", "activations": "int8",
-             "calibration": f"{len(calib)} training feature tensors, min-max", "op_types": chosen["op_types"],
-             "rule": f"fastest batch-9 variant with agreement >= {MIN_AGREEMENT:.1%} and file <= 500 KB "
-                     f"(within {TIE:.0%} of the fastest: the higher agreement)",
-             "candidates": candidates}
-    training = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-                "net": result.net_cfg.to_dict(), "params": n_params(result.net),
-                "best_epoch": result.best_epoch + 1, "epochs_run": len(result.history["train_loss"]),
-                "seconds": round(result.seconds, 1)}
+    quant = {
+        "format": "QDQ",
+        "per_channel": True,
+        "weights": "int8 (symmetric)",
+        "activations": "int8",
+        "calibration": f"{len(calib)} training feature tensors, min-max",
+        "op_types": chosen["op_types"],
+        "rule": f"fastest batch-9 variant with agreement >= {MIN_AGREEMENT:.1%} and file <= 500 KB "
+        f"(within {TIE:.0%} of the fastest: the higher agreement)",
+        "candidates": candidates,
+    }
+    training = {
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "net": result.net_cfg.to_dict(),
+        "params": n_params(result.net),
+        "best_epoch": result.best_epoch + 1,
+        "epochs_run": len(result.history["train_loss"]),
+        "seconds": round(result.seconds, 1),
+    }
     for path, name in ((fp32_out, "canmon-production-fp32"), (int8, "canmon-production-int8")):
-        card = ex.make_card(path, spec, name=name, quantization=quant if path == int8 else {"format": "none"},
-                            training=training, data=data_info, metrics={})
+        card = ex.make_card(
+            path,
+            spec,
+            name=name,
+            quantization=quant if path == int8 else {"format": "none"},
+            training=training,
+            data=data_info,
+            metrics={},
+        )
         card_file = path.with_suffix(".json")
         ex.write_card(card, card_file)
         with Classifier.load(path, expected_window=args.window) as clf:
             prob = clf.classify(test.x, test.channel)[1]
-            lat = {f"b{b}_ms": ex.median_ms(lambda b=b: clf.classify(test.x[:b], test.channel[:b]), reps=200)
-                   for b in (1, 9)}
+            lat = {
+                f"b{b}_ms": ex.median_ms(lambda b=b: clf.classify(test.x[:b], test.channel[:b]), reps=200)
+                for b in (1, 9)
+            }
         s = Scores(name, test.label.astype(int), prob.argmax(1), test.snr)
         card["metrics"] = {
             "test_set": f"seed {TEST_SEED}, {test_per_class} windows per class",
             "overall": round(s.overall, 5),
             "per_class": dict(zip(CLASS_NAMES, np.round(s.per_class(), 5).tolist())),
-            "per_class_snr_ge_5": dict(zip(CLASS_NAMES, np.round(s.per_class(s.high_snr_mask()), 5).tolist())),
+            "per_class_snr_ge_5": dict(
+                zip(CLASS_NAMES, np.round(s.per_class(s.high_snr_mask()), 5).tolist())
+            ),
             "agreement_with_fp32": round(float((prob.argmax(1) == pred32).mean()), 5),
             "latency_one_thread_features_included": lat,
         }
-        card["build"] = {"seconds": round(time.perf_counter() - t0, 1), "machine": machine(),
-                         "command": "make model (tools/build_model.py)" + (" --quick" if quick else "")}
+        usage = resource.getrusage(resource.RUSAGE_SELF)
+        card["build"] = {
+            "seconds": round(time.perf_counter() - t0, 1),
+            "machine": machine(),
+            "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
+            "load_average": [round(v, 2) for v in os.getloadavg()],
+            "command": "make model (tools/build_model.py)" + (" --quick" if quick else ""),
+        }
         ex.write_card(card, card_file)
-        print(f"{path.name}: {path.stat().st_size / 1024:.0f} KB, overall {s.overall:.4f}, worst class "
-              f"{np.nanmin(s.per_class()):.4f}, batch 9 {lat['b9_ms']:.3f} ms", flush=True)
+        print(
+            f"{path.name}: {path.stat().st_size / 1024:.0f} KB, overall {s.overall:.4f}, worst class "
+            f"{np.nanmin(s.per_class()):.4f}, batch 9 {lat['b9_ms']:.3f} ms",
+            flush=True,
+        )
     print(json.dumps(card["metrics"], indent=1))
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min")
     return 0

@@ -32,8 +32,9 @@ def main(argv: list[str]) -> int:
     clf.fit(train_x[:, None, :].astype(np.float64), train_y)
     fit_s = time.perf_counter() - t
     small = clf.predict(small_x[:, None, :].astype(np.float64))
-    large = np.concatenate([clf.predict(large_x[i : i + 2000, None, :].astype(np.float64))
-                            for i in range(0, len(large_x), 2000)])
+    large = np.concatenate(
+        [clf.predict(large_x[i : i + 2000, None, :].astype(np.float64)) for i in range(0, len(large_x), 2000)]
+    )
     import numba
 
     numba.set_num_threads(1)  # latency on one core
@@ -48,8 +49,15 @@ def main(argv: list[str]) -> int:
             clf.predict(xb)
             ts.append(time.perf_counter() - t)
         times[b] = float(np.median(ts) * 1e3)
-    np.savez(dst, small_pred=small.astype(int), large_pred=large.astype(int), fit_s=fit_s, b1_ms=times[1],
-             b9_ms=times[9], aeon_version=aeon.__version__)
+    np.savez(
+        dst,
+        small_pred=small.astype(int),
+        large_pred=large.astype(int),
+        fit_s=fit_s,
+        b1_ms=times[1],
+        b9_ms=times[9],
+        aeon_version=aeon.__version__,
+    )
     print(f"MiniRocket: fit {fit_s:.1f} s, predict b1 {times[1]:.2f} ms b9 {times[9]:.2f} ms")
     return 0
 

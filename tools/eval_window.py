@@ -35,16 +35,22 @@ def choose(rows: list[dict], budget_ms: float = 1.0, margin: float = 0.005) -> t
     fast = [r for r in rows if r["b9_ms"] <= budget_ms] or rows
     best = max(fast, key=lambda r: r["overall"])
     at256 = next((r for r in rows if r["window"] == 256), best)
-    slow = [f"W={r['window']} ({r['overall'] * 100:.2f} %, {r['b9_ms']:.2f} ms)" for r in rows if r not in fast]
-    why = (f"Rule: the most accurate W whose batch of 9 (features + ONNX) fits the {budget_ms:g} ms budget, and "
-           f"W = 256 unless that W beats it by >= {margin:.1%} overall. ")
+    slow = [
+        f"W={r['window']} ({r['overall'] * 100:.2f} %, {r['b9_ms']:.2f} ms)" for r in rows if r not in fast
+    ]
+    why = (
+        f"Rule: the most accurate W whose batch of 9 (features + ONNX) fits the {budget_ms:g} ms budget, and "
+        f"W = 256 unless that W beats it by >= {margin:.1%} overall. "
+    )
     if slow:
         why += f"Over the budget: {', '.join(slow)}; a longer window also delays detection. "
     if best["overall"] - at256["overall"] >= margin:
         gain = (best["overall"] - at256["overall"]) * 100
         return int(best["window"]), why + f"W={best['window']} wins by {gain:.2f} %."
-    return 256, why + (f"Best within budget W={best['window']} is {(best['overall'] - at256['overall']) * 100:+.2f} % "
-                       "against W=256: within the spread, so 256 stays.")
+    return 256, why + (
+        f"Best within budget W={best['window']} is {(best['overall'] - at256['overall']) * 100:+.2f} % "
+        "against W=256: within the spread, so 256 stays."
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -74,16 +80,29 @@ def main(argv: list[str] | None = None) -> int:
 
             b9 = ex.median_ms(call, reps=300)
         pc = s.per_class()
-        rows.append({"window": w, "seconds_of_data": w / 100.0, "overall": s.overall, "per_class": pc.tolist(),
-                     "worst": f"{CLASS_NAMES[int(np.nanargmin(pc))]} {np.nanmin(pc) * 100:.1f}",
-                     "b9_ms": b9, "seconds": r.seconds})
+        rows.append(
+            {
+                "window": w,
+                "seconds_of_data": w / 100.0,
+                "overall": s.overall,
+                "per_class": pc.tolist(),
+                "worst": f"{CLASS_NAMES[int(np.nanargmin(pc))]} {np.nanmin(pc) * 100:.1f}",
+                "b9_ms": b9,
+                "seconds": r.seconds,
+            }
+        )
         print(rows[-1], flush=True)
     chosen, why = choose(rows)
-    out = {"note": f"Production model trained {args.epochs} epochs on {args.per_class} windows per class at each W "
-                   f"(seeds {SEEDS}), tested on {args.test_per_class} per class; batch-9 features + ONNX on one "
-                   "thread. Per class order: " + ", ".join(CLASS_NAMES) + ".",
-           "features": f"{r.spec.name} {'x'.join(map(str, r.spec.shape))} ({len(r.spec.scales)} scales)",
-           "rows": rows, "chosen": chosen, "why": why}
+    out = {
+        "note": f"Production model trained {args.epochs} epochs on {args.per_class} windows per class "
+        "at each W "
+        f"(seeds {SEEDS}), tested on {args.test_per_class} per class; batch-9 features + ONNX on one "
+        "thread. Per class order: " + ", ".join(CLASS_NAMES) + ".",
+        "features": f"{r.spec.name} {'x'.join(map(str, r.spec.shape))} ({len(r.spec.scales)} scales)",
+        "rows": rows,
+        "chosen": chosen,
+        "why": why,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(out, indent=1) + "\n")
     print(f"chosen W = {chosen}; wrote {args.out}")

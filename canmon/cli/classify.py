@@ -12,10 +12,15 @@ from canmon.errors import InputError
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classify", help="classify sensor windows from an .npz file (arrays x and channel)")
-    p.add_argument("input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names")
-    p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one); its card is the same "
-                   "stem + .json")
-    p.add_argument("--probabilities", action="store_true", help="print the class probabilities after the name")
+    p.add_argument(
+        "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names"
+    )
+    p.add_argument(
+        "--model", type=Path, help="ONNX model (default: the shipped one); its card is the same stem + .json"
+    )
+    p.add_argument(
+        "--probabilities", action="store_true", help="print the class probabilities after the name"
+    )
     p.set_defaults(func=_do_classify)
 
 
@@ -27,14 +32,18 @@ def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
         with np.load(path, allow_pickle=False) as z:
             missing = [k for k in ("x", "channel") if k not in z.files]
             if missing:
-                raise InputError(f"{path}: missing array(s) {', '.join(missing)} (has {', '.join(z.files) or 'none'})")
+                raise InputError(
+                    f"{path}: missing array(s) {', '.join(missing)} (has {', '.join(z.files) or 'none'})"
+                )
             x, names = z["x"], z["channel"]
     except (OSError, ValueError) as e:
         raise InputError(f"{path}: not a readable .npz file ({e})") from None
     if x.ndim != 2:
         raise InputError(f"{path}: x has shape {x.shape}: expected (windows, samples)")
     if names.ndim != 1 or len(names) != len(x):
-        raise InputError(f"{path}: channel has shape {names.shape}: expected ({len(x)},), one name per row of x")
+        raise InputError(
+            f"{path}: channel has shape {names.shape}: expected ({len(x)},), one name per row of x"
+        )
     idx = np.empty(len(names), np.intp)
     for i, name in enumerate(names.tolist()):
         if str(name) not in INDEX:

@@ -7,16 +7,27 @@ from pathlib import Path
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("evaluate", help="evaluate paper, rbf, production and MiniRocket; write docs/results.md")
-    p.add_argument("--models-dir", type=Path, help="checkpoints of paper/rbf (missing ones are trained; "
-                   "default: build/models)")
+    p = sub.add_parser(
+        "evaluate", help="evaluate paper, rbf, production and MiniRocket; write docs/results.md"
+    )
+    p.add_argument(
+        "--models-dir",
+        type=Path,
+        help="checkpoints of paper/rbf (missing ones are trained; default: build/models)",
+    )
     p.add_argument("--model", type=Path, help="production INT8 model (default: the shipped one)")
     p.add_argument("--results", type=Path, help="markdown output (default: docs/results.md)")
     p.add_argument("--figures", type=Path, help="figure folder (default: docs/figures)")
     p.add_argument("--test-per-class", type=int, default=2000, help="large test set size (default: 2000)")
-    p.add_argument("--minirocket-python", type=Path, help="Python with aeon (default: build/aeon-venv/bin/python)")
-    p.add_argument("--paper-epochs", type=int, help="maximum epochs of the paper's LeNet when it is trained "
-                   "(default: 40, early stopping on validation)")
+    p.add_argument(
+        "--minirocket-python", type=Path, help="Python with aeon (default: build/aeon-venv/bin/python)"
+    )
+    p.add_argument(
+        "--paper-epochs",
+        type=int,
+        help="maximum epochs of the paper's LeNet when it is trained "
+        "(default: 40, early stopping on validation)",
+    )
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(func=_do_evaluate)
 

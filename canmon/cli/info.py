@@ -9,7 +9,9 @@ from pathlib import Path
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("info", help="print the model card of the shipped (or another) model as JSON")
-    p.add_argument("--model", type=Path, help="ONNX model (default: the shipped one); card = same stem + .json")
+    p.add_argument(
+        "--model", type=Path, help="ONNX model (default: the shipped one); card = same stem + .json"
+    )
     p.set_defaults(func=_do_info)
 
 

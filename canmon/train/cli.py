@@ -13,8 +13,16 @@ from canmon.train.fit import TrainConfig, dataset_info, fit, save_checkpoint
 from canmon.train.nets import n_params
 
 
-def train_command(model: str, *, per_class: int | None, epochs: int | None, window: int, seed: int, out: Path,
-                  progress: bool = True) -> int:
+def train_command(
+    model: str,
+    *,
+    per_class: int | None,
+    epochs: int | None,
+    window: int,
+    seed: int,
+    out: Path,
+    progress: bool = True,
+) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if model == "production":
         splits = production_splits(window, per_class=per_class or 6000)
@@ -37,12 +45,22 @@ def train_command(model: str, *, per_class: int | None, epochs: int | None, wind
 
         calib = features(splits.train.subset(np.arange(min(1024, len(splits.train)))), result.spec)
         paths.append(ex.quantize_int8(onnx_path, out / f"{model}-int8.onnx", calib, op_types=("Gemm",)))
-    training = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
-                "net": result.net_cfg.to_dict(), "params": n_params(result.net), "best_epoch": result.best_epoch + 1}
+    training = {
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
+        "net": result.net_cfg.to_dict(),
+        "params": n_params(result.net),
+        "best_epoch": result.best_epoch + 1,
+    }
     for p in paths:
-        card = ex.make_card(p, result.spec, name=p.stem, quantization={"op_types": ["Gemm"]} if "int8" in p.name
-                            else {"format": "none"}, training=training, data=data,
-                            metrics={"val_acc": max(result.history["val_acc"])})
+        card = ex.make_card(
+            p,
+            result.spec,
+            name=p.stem,
+            quantization={"op_types": ["Gemm"]} if "int8" in p.name else {"format": "none"},
+            training=training,
+            data=data,
+            metrics={"val_acc": max(result.history["val_acc"])},
+        )
         ex.write_card(card, p.with_suffix(".json"))
     best = max(result.history["val_acc"]) if result.history["val_acc"] else float("nan")
     written = ", ".join(str(p) for p in paths)

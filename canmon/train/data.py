@@ -58,5 +58,7 @@ def features(ds: Dataset, spec: FeatureSpec, chunk: int = 2048) -> np.ndarray:
         raise ValueError(f"feature spec {spec.name!r} needs the engine context: the dataset has none")
     for i in range(0, len(ds), chunk):
         ctx = ds.context[i : i + chunk] if spec.needs_context and ds.context is not None else None
-        out[i : i + chunk] = spec.transform(ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], context=ctx)
+        out[i : i + chunk] = spec.transform(
+            ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], context=ctx
+        )
     return out

@@ -97,9 +97,11 @@ def torch_latency(net: torch.nn.Module, spec: FeatureSpec, ds: Dataset, reps: in
     threads = torch.get_num_threads()
     torch.set_num_threads(1)
     try:
+
         def call(b: int) -> None:
             with torch.no_grad():
                 net(torch.from_numpy(spec.transform(ds.x[:b], lo[:b], hi[:b])))
+
         return {f"b{b}": median_ms(lambda b=b: call(b), reps=reps, warmup=5) for b in (1, 9)}
     finally:
         torch.set_num_threads(threads)
@@ -133,8 +135,12 @@ def trained(model: str, cfg: EvalConfig, splits: Splits, tag: str | None = None)
     tcfg = TrainConfig.preset(model, **overrides)
     print(f"training {tag} ({model}) on {len(splits.train)} windows ...", flush=True)
     result = fit(tcfg, splits)
-    data = {"train": dataset_info(splits.train), "val": dataset_info(splits.val),
-            "note": f"paper split: seed {PAPER_SEED}, 70/30 by run (split seed {SPLIT_SEED}); val seed {VAL_SEED}"}
+    data = {
+        "train": dataset_info(splits.train),
+        "val": dataset_info(splits.val),
+        "note": f"paper split: seed {PAPER_SEED}, 70/30 by run (split seed {SPLIT_SEED}); "
+        f"val seed {VAL_SEED}",
+    }
     save_checkpoint(path, result, tcfg, data)
     return path
 
@@ -145,9 +151,11 @@ def trained(model: str, cfg: EvalConfig, splits: Splits, tag: str | None = None)
 def minirocket(cfg: EvalConfig, splits: Splits, large: Dataset) -> tuple[dict[str, np.ndarray] | None, str]:
     py = cfg.minirocket_python
     if py is None or not Path(py).exists():
-        return None, (f"not run: no Python with aeon at {py} (make one: python3 -m venv build/aeon-venv && "
-                      "build/aeon-venv/bin/pip install aeon==1.6.0; aeon 1.6 pins numba < 0.64, which needs "
-                      "numpy < 2.4, so it cannot go into .venv without downgrading numpy)")
+        return None, (
+            f"not run: no Python with aeon at {py} (make one: python3 -m venv build/aeon-venv && "
+            "build/aeon-venv/bin/pip install aeon==1.6.0; aeon 1.6 pins numba < 0.64, which needs "
+            "numpy < 2.4, so it cannot go into .venv without downgrading numpy)"
+        )
     work = cfg.models_dir / "minirocket"
     work.mkdir(parents=True, exist_ok=True)
 
@@ -155,13 +163,23 @@ def minirocket(cfg: EvalConfig, splits: Splits, large: Dataset) -> tuple[dict[st
         lo, hi = ds.lo_hi()
         return ((ds.x - lo[:, None]) / (hi - lo)[:, None]).astype(np.float32)
 
-    np.savez(work / "in.npz", train_x=rn(splits.train), train_y=splits.train.label,
-             small_x=rn(splits.test), large_x=rn(large))
+    np.savez(
+        work / "in.npz",
+        train_x=rn(splits.train),
+        train_y=splits.train.label,
+        small_x=rn(splits.test),
+        large_x=rn(large),
+    )
     t = time.perf_counter()
     script = ROOT / "tools" / "eval_minirocket.py"
     env = {**os.environ, "NUMBA_NUM_THREADS": "2"}
-    r = subprocess.run([str(py), str(script), str(work / "in.npz"), str(work / "out.npz")], env=env,
-                       capture_output=True, text=True, check=False)
+    r = subprocess.run(
+        [str(py), str(script), str(work / "in.npz"), str(work / "out.npz")],
+        env=env,
+        capture_output=True,
+        text=True,
+        check=False,
+    )
     if r.returncode != 0:
         return None, f"failed: {r.stderr.strip().splitlines()[-1] if r.stderr.strip() else r.returncode}"
     with np.load(work / "out.npz", allow_pickle=False) as z:
@@ -196,69 +214,117 @@ def table4(entries: list[Entry], which: str, mask_snr: bool = False) -> list[str
         m = s.high_snr_mask() if mask_snr else np.ones(len(s.y), bool)
         overall.append(float((s.pred[m] == s.y[m]).mean()))
     lines.append("| **overall** | " + " | ".join(f"**{v * 100:.2f}**" for v in overall) + " |")
-    lines.append("| worst class | " + " | ".join(
-        f"{CLASS_NAMES[int(np.nanargmin(col))]} {np.nanmin(col) * 100:.2f}" for col in cols) + " |")
+    lines.append(
+        "| worst class | "
+        + " | ".join(f"{CLASS_NAMES[int(np.nanargmin(col))]} {np.nanmin(col) * 100:.2f}" for col in cols)
+        + " |"
+    )
     return lines
 
 
-def write_report(cfg: EvalConfig, entries: list[Entry], splits: Splits, large: Dataset, extra: dict[str, Any]) -> str:
+def write_report(
+    cfg: EvalConfig, entries: list[Entry], splits: Splits, large: Dataset, extra: dict[str, Any]
+) -> str:
     card = extra.get("card", {})
     prod = next(e for e in entries if e.name == "production INT8")
     worst_all = np.nanmin(prod.large.per_class())
     worst_hi = np.nanmin(prod.large.per_class(prod.large.high_snr_mask()))
     size = prod.size_bytes or 0
     L: list[str] = []
-    L += ["# Results", "",
-          "Written by `canmon evaluate` (canmon/train/evaluate.py); do not edit by hand.", "",
-          f"Measured on: {machine()} (`lscpu` model name); Python {platform.python_version()}, "
-          f"torch {torch.__version__}; "
-          f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.", "",
-          "Data (every split its own simulator seed, so no run is in two splits):", "",
-          f"- paper split: {len(splits.train) + len(splits.test)} windows ({cfg.paper_per_class} per class, "
-          f"seed {PAPER_SEED}), "
-          f"70/30 by run: {len(splits.train)} train / {len(splits.test)} test ('small test');",
-          f"- validation (early stopping): {len(splits.val)} windows, seed {VAL_SEED};",
-          f"- large test: {len(large)} windows ({cfg.test_per_class} per class), seed {TEST_SEED};",
-          f"- production training set: {extra.get('production_train', '?')}.", "",
-          f"Paper's own figures: {PAPER_TABLE4}. The paper's per-class numbers are not reproduced here "
-          "beyond that range.", ""]
-    L += ["## Targets (production INT8, large test)", "",
-          "| target | measured | met |", "|---|---|---|",
-          f"| every class >= 99.5 % on windows with SNR >= 5 (normal: all) | worst {worst_hi * 100:.2f} % | "
-          f"{'yes' if worst_hi >= 0.995 else 'no'} |",
-          f"| every class >= 97 % over all windows | worst {worst_all * 100:.2f} % | "
-          f"{'yes' if worst_all >= 0.97 else 'no'} |",
-          f"| batch of 9, features included, <= 1 ms on one core | {prod.latency['b9']:.3f} ms | "
-          f"{'yes' if prod.latency['b9'] <= 1.0 else 'no'} |",
-          f"| model file <= 500 KB | {size / 1024:.0f} KB | {'yes' if size <= 500 * 1024 else 'no'} |", ""]
-    L += ["## Per-class accuracy (%), the paper's Table 4 layout", "",
-          f"### Large test ({len(large)} windows)", ""] + table4(entries, "large") + [""]
-    L += [f"### Small test (the paper's 30 %, {len(splits.test)} windows)", ""] + table4(entries, "small") + [""]
+    L += [
+        "# Results",
+        "",
+        "Written by `canmon evaluate` (canmon/train/evaluate.py); do not edit by hand.",
+        "",
+        f"Measured on: {machine()} (`lscpu` model name); Python {platform.python_version()}, "
+        f"torch {torch.__version__}; "
+        f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+        "",
+        "Data (every split its own simulator seed, so no run is in two splits):",
+        "",
+        f"- paper split: {len(splits.train) + len(splits.test)} windows ({cfg.paper_per_class} per class, "
+        f"seed {PAPER_SEED}), "
+        f"70/30 by run: {len(splits.train)} train / {len(splits.test)} test ('small test');",
+        f"- validation (early stopping): {len(splits.val)} windows, seed {VAL_SEED};",
+        f"- large test: {len(large)} windows ({cfg.test_per_class} per class), seed {TEST_SEED};",
+        f"- production training set: {extra.get('production_train', '?')}.",
+        "",
+        f"Paper's own figures: {PAPER_TABLE4}. The paper's per-class numbers are not reproduced here "
+        "beyond that range.",
+        "",
+    ]
+    L += [
+        "## Targets (production INT8, large test)",
+        "",
+        "| target | measured | met |",
+        "|---|---|---|",
+        f"| every class >= 99.5 % on windows with SNR >= 5 (normal: all) | worst {worst_hi * 100:.2f} % | "
+        f"{'yes' if worst_hi >= 0.995 else 'no'} |",
+        f"| every class >= 97 % over all windows | worst {worst_all * 100:.2f} % | "
+        f"{'yes' if worst_all >= 0.97 else 'no'} |",
+        f"| batch of 9, features included, <= 1 ms on one core | {prod.latency['b9']:.3f} ms | "
+        f"{'yes' if prod.latency['b9'] <= 1.0 else 'no'} |",
+        f"| model file <= 500 KB | {size / 1024:.0f} KB | {'yes' if size <= 500 * 1024 else 'no'} |",
+        "",
+    ]
+    L += (
+        [
+            "## Per-class accuracy (%), the paper's Table 4 layout",
+            "",
+            f"### Large test ({len(large)} windows)",
+            "",
+        ]
+        + table4(entries, "large")
+        + [""]
+    )
+    L += (
+        [f"### Small test (the paper's 30 %, {len(splits.test)} windows)", ""]
+        + table4(entries, "small")
+        + [""]
+    )
     L += ["### Large test, fault windows with SNR >= 5 (and all normal windows)", ""]
     L += table4(entries, "large", mask_snr=True) + [""]
-    L += ["Models: `paper` = Table 3 LeNet on the 3x224x224 jet scalogram of the z-scored window, Adam "
-          "lr 4e-5, trained on the paper split; `rbf` = Gaussian RBF network (k-means centres per class "
-          "on the paper image average-pooled to 3x16x16, ridge least-squares read-out), paper split; "
-          "`production (paper data)` = our architecture trained on the paper split only; `production "
-          "fp32` / `production INT8` = the shipped model (large simulated training set); `MiniRocket` = "
-          "aeon MiniRocketClassifier on the range-normalised window, paper split.", ""]
+    L += [
+        "Models: `paper` = Table 3 LeNet on the 3x224x224 jet scalogram of the z-scored window, Adam "
+        "lr 4e-5, trained on the paper split; `rbf` = Gaussian RBF network (k-means centres per class "
+        "on the paper image average-pooled to 3x16x16, ridge least-squares read-out), paper split; "
+        "`production (paper data)` = our architecture trained on the paper split only; `production "
+        "fp32` / `production INT8` = the shipped model (large simulated training set); `MiniRocket` = "
+        "aeon MiniRocketClassifier on the range-normalised window, paper split.",
+        "",
+    ]
     if extra.get("minirocket_note"):
         L += [f"MiniRocket: {extra['minirocket_note']}.", ""]
-    L += ["## Accuracy (%) against SNR, large test", "",
-          "SNR = fault size / noise sigma of the channel (`canmon.dataset`). Counts per bin are those of "
-          "the large test set.", ""]
+    L += [
+        "## Accuracy (%) against SNR, large test",
+        "",
+        "SNR = fault size / noise sigma of the channel (`canmon.dataset`). Counts per bin are those of "
+        "the large test set.",
+        "",
+    ]
     counts = entries[0].large.snr_counts()
     for e in entries:
         t = e.large.snr_table()
-        L += [f"**{e.name}**", "", "| class | " + " | ".join(SNR_LABELS) + " |",
-              "|---|" + "---:|" * len(SNR_LABELS)]
+        L += [
+            f"**{e.name}**",
+            "",
+            "| class | " + " | ".join(SNR_LABELS) + " |",
+            "|---|" + "---:|" * len(SNR_LABELS),
+        ]
         for c in range(1, len(CLASS_NAMES)):
-            L.append(f"| {CLASS_NAMES[c]} | " + " | ".join(
-                f"{_pct(t[c, j])} ({counts[c, j]})" for j in range(len(SNR_LABELS))) + " |")
+            L.append(
+                f"| {CLASS_NAMES[c]} | "
+                + " | ".join(f"{_pct(t[c, j])} ({counts[c, j]})" for j in range(len(SNR_LABELS)))
+                + " |"
+            )
         L.append("")
     L += ["![accuracy against SNR](figures/snr.png)", ""]
-    L += ["## Precision, recall, F1 (large test)", "", "| model | class | precision | recall | F1 |",
-          "|---|---|---:|---:|---:|"]
+    L += [
+        "## Precision, recall, F1 (large test)",
+        "",
+        "| model | class | precision | recall | F1 |",
+        "|---|---|---:|---:|---:|",
+    ]
     for e in entries:
         p, r, f = e.large.prf()
         for c, name in enumerate(CLASS_NAMES):
@@ -267,48 +333,81 @@ def write_report(cfg: EvalConfig, entries: list[Entry], splits: Splits, large: D
     L += ["", "## Confusion matrices (large test)", ""]
     for e in entries:
         L.append(f"![{e.name}](figures/confusion-{_slug(e.name)}.png)")
-    L += ["", "## Latency on one core", "",
-          "Median ms per call, features included (onnxruntime `intra_op_num_threads=1`, "
-          "`torch.set_num_threads(1)`, MiniRocket `NUMBA_NUM_THREADS=1`).", "",
-          "| model | params | file | batch 1 | batch 9 | per window in a batch of 9 |",
-          "|---|---:|---:|---:|---:|---:|"]
+    L += [
+        "",
+        "## Latency on one core",
+        "",
+        "Median ms per call, features included (onnxruntime `intra_op_num_threads=1`, "
+        "`torch.set_num_threads(1)`, MiniRocket `NUMBA_NUM_THREADS=1`).",
+        "",
+        "| model | params (+ buffers) | file | batch 1 | batch 9 | per window in a batch of 9 |",
+        "|---|---:|---:|---:|---:|---:|",
+    ]
     for e in entries:
         size_s = f"{e.size_bytes / 1024:.0f} KB" if e.size_bytes else "-"
         par = f"{e.params:,}" if e.params else "-"
         b1, b9 = e.latency.get("b1", np.nan), e.latency.get("b9", np.nan)
         L.append(f"| {e.name} | {par} | {size_s} | {b1:.3f} | {b9:.3f} | {b9 / 9:.3f} |")
     if "b9_features" in prod.latency:
-        L += ["", f"Production INT8, batch of 9: features {prod.latency['b9_features']:.3f} ms + ONNX "
-              f"{prod.latency['b9_onnx']:.3f} ms."]
+        L += [
+            "",
+            f"Production INT8, batch of 9: features {prod.latency['b9_features']:.3f} ms + ONNX "
+            f"{prod.latency['b9_onnx']:.3f} ms.",
+        ]
     q = card.get("quantization", {})
     if q.get("candidates"):
-        L += ["", "## INT8 quantization choices (tools/build_model.py)", "",
-              "Static QDQ, per-channel signed INT8 weights, calibrated on training feature tensors. "
-              "ONNX-only latency, one thread, median ms; agreement = same class as fp32 on the large test.", "",
-              "| quantized op types | file | batch 1 | batch 9 | agreement with fp32 | accuracy |",
-              "|---|---:|---:|---:|---:|---:|"]
+        L += [
+            "",
+            "## INT8 quantization choices (tools/build_model.py)",
+            "",
+            "Static QDQ, per-channel signed INT8 weights, calibrated on training feature tensors. "
+            "ONNX-only latency, one thread, median ms; agreement = same class as fp32 on the large test.",
+            "",
+            "| quantized op types | file | batch 1 | batch 9 | agreement with fp32 | accuracy |",
+            "|---|---:|---:|---:|---:|---:|",
+        ]
         for c in q["candidates"]:
             mark = " (chosen)" if c["op_types"] == q.get("op_types") else ""
-            L.append(f"| {'+'.join(c['op_types']) or 'none (fp32)'}{mark} | {c['bytes'] / 1024:.0f} KB | "
-                     f"{c['b1_ms']:.3f} | {c['b9_ms']:.3f} | {c['agreement'] * 100:.2f} % | "
-                     f"{c['accuracy'] * 100:.2f} % |")
+            L.append(
+                f"| {'+'.join(c['op_types']) or 'none (fp32)'}{mark} | {c['bytes'] / 1024:.0f} KB | "
+                f"{c['b1_ms']:.3f} | {c['b9_ms']:.3f} | {c['agreement'] * 100:.2f} % | "
+                f"{c['accuracy'] * 100:.2f} % |"
+            )
     build = card.get("build", {})
     if build:
-        L += ["", "## `make model`", "",
-              f"`tools/build_model.py` took {build.get('seconds', 0) / 60:.1f} min wall time on "
-              f"{build.get('machine', '?')} (budget 30 min); model "
-              f"{card.get('onnx', {}).get('bytes', 0) / 1024:.0f} KB, "
-              f"sha256 `{card.get('onnx', {}).get('sha256', '')[:16]}...`."]
+        L += [
+            "",
+            "## `make model`",
+            "",
+            f"`tools/build_model.py` took {build.get('seconds', 0) / 60:.1f} min wall time on "
+            f"{build.get('machine', '?')} (budget 30 min)"
+            + (f", {build['cpu_seconds'] / 60:.1f} min of CPU time" if "cpu_seconds" in build else "")
+            + (
+                f", load average {build['load_average']} at the end (other work sharing the cores)"
+                if "load_average" in build
+                else ""
+            )
+            + "; model "
+            f"{card.get('onnx', {}).get('bytes', 0) / 1024:.0f} KB, "
+            f"sha256 `{card.get('onnx', {}).get('sha256', '')[:16]}...`.",
+        ]
     ws = extra.get("window_study")
     if ws:
-        L += ["", "## Window length W", "",
-              ws.get("note", "") + (f" Features: {ws['features']}." if ws.get("features") else ""), "",
-              "| W | overall | worst class | per class | batch 9 features + ONNX (ms) | train s |",
-              "|---:|---:|---|---|---:|---:|"]
+        L += [
+            "",
+            "## Window length W",
+            "",
+            ws.get("note", "") + (f" Features: {ws['features']}." if ws.get("features") else ""),
+            "",
+            "| W | overall | worst class | per class | batch 9 features + ONNX (ms) | train s |",
+            "|---:|---:|---|---|---:|---:|",
+        ]
         for r in ws["rows"]:
             pc = " / ".join(f"{v * 100:.1f}" for v in r["per_class"])
-            L.append(f"| {r['window']} | {r['overall'] * 100:.2f} | {r['worst']} | {pc} | {r['b9_ms']:.3f} | "
-                     f"{r['seconds']:.0f} |")
+            L.append(
+                f"| {r['window']} | {r['overall'] * 100:.2f} | {r['worst']} | {pc} | {r['b9_ms']:.3f} | "
+                f"{r['seconds']:.0f} |"
+            )
         L += ["", f"Chosen: W = {ws.get('chosen')}. {ws.get('why', '')}"]
     L += ["", "## Figures", "", "![scalograms per class (paper Figure 4)](figures/scalograms.png)", ""]
     for tag in ("paper", "production-paperdata", "production"):
@@ -327,36 +426,59 @@ def _slug(name: str) -> str:
 def run(cfg: EvalConfig) -> list[Entry]:
     torch.set_num_threads(2)
     cfg.figures.mkdir(parents=True, exist_ok=True)
-    splits = paper_splits(cfg.window, per_class=cfg.paper_per_class,
-                          val_per_class=100 if cfg.paper_per_class >= 100 else 5)
+    splits = paper_splits(
+        cfg.window, per_class=cfg.paper_per_class, val_per_class=100 if cfg.paper_per_class >= 100 else 5
+    )
     large = large_test(cfg.window, cfg.test_per_class)
     entries: list[Entry] = []
 
-    for model, tag, label in (("paper", "paper", "paper"), ("rbf", "rbf", "rbf"),
-                              ("production", "production-paperdata", "production (paper data)")):
+    for model, tag, label in (
+        ("paper", "paper", "paper"),
+        ("rbf", "rbf", "rbf"),
+        ("production", "production-paperdata", "production (paper data)"),
+    ):
         net, spec, ck = load_checkpoint(trained(model, cfg, splits, tag))
         if model != "rbf":
             plots.training_curves(ck["history"], label, cfg.figures / f"training-{tag}.png")
         print(f"scoring {label} ...", flush=True)
-        entries.append(Entry(label, scores(label, splits.test, torch_probs(net, spec, splits.test)),
-                             scores(label, large, torch_probs(net, spec, large)),
-                             torch_latency(net, spec, large, reps=max(10, cfg.reps // 5)), params=n_params(net)))
+        entries.append(
+            Entry(
+                label,
+                scores(label, splits.test, torch_probs(net, spec, splits.test)),
+                scores(label, large, torch_probs(net, spec, large)),
+                torch_latency(net, spec, large, reps=max(10, cfg.reps // 5)),
+                params=n_params(net) + sum(b.numel() for b in net.buffers()),
+            )
+        )
 
     card: dict[str, Any] = {}
     for label, path in (("production fp32", cfg.production_fp32), ("production INT8", cfg.production)):
         print(f"scoring {label} ...", flush=True)
         with Classifier.load(path, expected_window=cfg.window) as clf:
             card = clf.card
-            entries.append(Entry(label, scores(label, splits.test, clf.classify(splits.test.x, splits.test.channel)[1]),
-                                 scores(label, large, clf.classify(large.x, large.channel)[1]),
-                                 classifier_latency(clf, large, cfg.reps), size_bytes=path.stat().st_size))
+            entries.append(
+                Entry(
+                    label,
+                    scores(label, splits.test, clf.classify(splits.test.x, splits.test.channel)[1]),
+                    scores(label, large, clf.classify(large.x, large.channel)[1]),
+                    classifier_latency(clf, large, cfg.reps),
+                    size_bytes=path.stat().st_size,
+                    params=card.get("training", {}).get("params"),
+                )
+            )
 
     print("MiniRocket ...", flush=True)
     mr, note = minirocket(cfg, splits, large)
     if mr is not None:
-        entries.append(Entry("MiniRocket", scores("MiniRocket", splits.test, mr["small_pred"]),
-                             scores("MiniRocket", large, mr["large_pred"]),
-                             {"b1": float(mr["b1_ms"]), "b9": float(mr["b9_ms"])}, params=None))
+        entries.append(
+            Entry(
+                "MiniRocket",
+                scores("MiniRocket", splits.test, mr["small_pred"]),
+                scores("MiniRocket", large, mr["large_pred"]),
+                {"b1": float(mr["b1_ms"]), "b9": float(mr["b9_ms"])},
+                params=None,
+            )
+        )
 
     for e in entries:
         plots.confusion(e.large, cfg.figures / f"confusion-{_slug(e.name)}.png")
@@ -373,9 +495,15 @@ def run(cfg: EvalConfig) -> list[Entry]:
         "notes": notes(entries),
     }
     write_report(cfg, entries, splits, large, extra)
-    summary = {e.name: {"large_per_class": e.large.per_class().tolist(),
-                        "small_per_class": e.small.per_class().tolist(),
-                        "large_overall": e.large.overall, "latency_ms": e.latency} for e in entries}
+    summary = {
+        e.name: {
+            "large_per_class": e.large.per_class().tolist(),
+            "small_per_class": e.small.per_class().tolist(),
+            "large_overall": e.large.overall,
+            "latency_ms": e.latency,
+        }
+        for e in entries
+    }
     (cfg.figures / "results.json").write_text(json.dumps(summary, indent=1) + "\n")
     return entries
 
@@ -385,13 +513,20 @@ def notes(entries: list[Entry]) -> list[str]:
     prod = next(e for e in entries if e.name == "production INT8")
     cm = prod.large.confusion()
     pairs = sorted(((cm[i, j], i, j) for i in range(7) for j in range(7) if i != j), reverse=True)[:4]
-    out.append("Largest confusions of production INT8 (true -> predicted, large test): " + "; ".join(
-        f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in pairs if n) + ".")
-    out.append("One channel alone cannot always tell a sensor drift from an engine ramp (the nine channels move "
-               "together through the engine, a sensor fault moves one): the normal <-> drift errors are the "
-               "classifier's limit, left to the monitor's cross-channel check.")
-    out.append(f"Channels: {', '.join(NAMES)}; range normalisation uses each channel's [lo, hi] "
-               f"({LO.tolist()} .. {HI.tolist()}).")
+    out.append(
+        "Largest confusions of production INT8 (true -> predicted, large test): "
+        + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in pairs if n)
+        + "."
+    )
+    out.append(
+        "One channel alone cannot always tell a sensor drift from an engine ramp (the nine channels move "
+        "together through the engine, a sensor fault moves one): the normal <-> drift errors are the "
+        "classifier's limit, left to the monitor's cross-channel check."
+    )
+    out.append(
+        f"Channels: {', '.join(NAMES)}; range normalisation uses each channel's [lo, hi] "
+        f"({LO.tolist()} .. {HI.tolist()})."
+    )
     return out
 
 

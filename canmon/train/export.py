@@ -65,8 +65,13 @@ def export_onnx(net: nn.Module, spec: FeatureSpec, path: str | Path, opset: int 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         torch.onnx.export(
-            model, (dummy,), str(path), input_names=[INPUT_NAME], output_names=[OUTPUT_NAME],
-            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}}, opset_version=opset,
+            model,
+            (dummy,),
+            str(path),
+            input_names=[INPUT_NAME],
+            output_names=[OUTPUT_NAME],
+            dynamic_axes={INPUT_NAME: {0: "batch"}, OUTPUT_NAME: {0: "batch"}},
+            opset_version=opset,
             dynamo=False,
         )
     onnx.checker.check_model(str(path))
@@ -106,13 +111,22 @@ def quantize_int8(
     fp32_path, int8_path = Path(fp32_path), Path(int8_path)
     pre = int8_path.with_suffix(".pre.onnx")
     quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
-    methods = {"minmax": CalibrationMethod.MinMax, "entropy": CalibrationMethod.Entropy,
-               "percentile": CalibrationMethod.Percentile}
+    methods = {
+        "minmax": CalibrationMethod.MinMax,
+        "entropy": CalibrationMethod.Entropy,
+        "percentile": CalibrationMethod.Percentile,
+    }
     try:
         quantize_static(
-            str(pre), str(int8_path), FeatureReader(calibration), quant_format=QuantFormat.QDQ,
-            per_channel=True, activation_type=QuantType.QInt8, weight_type=QuantType.QInt8,
-            op_types_to_quantize=list(op_types), nodes_to_exclude=list(nodes_to_exclude),
+            str(pre),
+            str(int8_path),
+            FeatureReader(calibration),
+            quant_format=QuantFormat.QDQ,
+            per_channel=True,
+            activation_type=QuantType.QInt8,
+            weight_type=QuantType.QInt8,
+            op_types_to_quantize=list(op_types),
+            nodes_to_exclude=list(nodes_to_exclude),
             calibrate_method=methods[method],
             extra_options={"ActivationSymmetric": False, "WeightSymmetric": True},
         )
@@ -145,7 +159,9 @@ def median_ms(fn: Any, reps: int = 200, warmup: int = 20) -> float:
     return float(np.median(ts) * 1e3)
 
 
-def onnx_latency(path: str | Path, x: np.ndarray, batches: Sequence[int] = (1, 9), reps: int = 200) -> dict[int, float]:
+def onnx_latency(
+    path: str | Path, x: np.ndarray, batches: Sequence[int] = (1, 9), reps: int = 200
+) -> dict[int, float]:
     """Median ms per call of the ONNX model at each batch size, one intra-op thread."""
     sess = session(path, threads=1)
     return {b: median_ms(lambda b=b: sess.run(None, {INPUT_NAME: x[:b]}), reps=reps) for b in batches}
@@ -159,9 +175,15 @@ def tool_versions() -> dict[str, str]:
     import onnxruntime.quantization  # noqa: F401  (same package as ort)
     import scipy
 
-    return {"canmon": __version__, "python": platform.python_version(), "torch": torch.__version__,
-            "onnx": onnx.__version__, "onnxruntime": ort.__version__, "numpy": np.__version__,
-            "scipy": scipy.__version__}
+    return {
+        "canmon": __version__,
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "onnx": onnx.__version__,
+        "onnxruntime": ort.__version__,
+        "numpy": np.__version__,
+        "scipy": scipy.__version__,
+    }
 
 
 def make_card(
@@ -188,10 +210,18 @@ def make_card(
         "sample_rate_hz": SAMPLE_RATE_HZ,
         "feature_spec": spec.to_dict(),
         "input": {"name": INPUT_NAME, "shape": ["batch", *spec.shape], "dtype": "float32"},
-        "output": {"name": OUTPUT_NAME, "shape": ["batch", len(CLASS_NAMES)], "dtype": "float32",
-                   "meaning": "class probabilities (softmax), columns in the order of 'classes'"},
-        "onnx": {"file": onnx_path.name, "sha256": sha256(onnx_path), "bytes": onnx_path.stat().st_size,
-                 "opset": opset},
+        "output": {
+            "name": OUTPUT_NAME,
+            "shape": ["batch", len(CLASS_NAMES)],
+            "dtype": "float32",
+            "meaning": "class probabilities (softmax), columns in the order of 'classes'",
+        },
+        "onnx": {
+            "file": onnx_path.name,
+            "sha256": sha256(onnx_path),
+            "bytes": onnx_path.stat().st_size,
+            "opset": opset,
+        },
         "quantization": quantization,
         "training": training,
         "data": data,

@@ -24,8 +24,11 @@ from canmon.features import FeatureSpec, feature_spec
 from canmon.train.data import Splits, features
 from canmon.train.nets import NetConfig, RBFNet, build_net, fit_rbf
 
-COMPACT16: dict[str, Any] = {"name": "compact16", "out_scales": 16,
-                             "scales": tuple(float(v) for v in np.geomspace(1.0, 100.0, 16))}
+COMPACT16: dict[str, Any] = {
+    "name": "compact16",
+    "out_scales": 16,
+    "scales": tuple(float(v) for v in np.geomspace(1.0, 100.0, 16)),
+}
 
 
 @dataclass
@@ -53,13 +56,27 @@ class TrainConfig:
         """The settings each model is trained with; overrides replace single fields."""
         base: dict[str, dict[str, Any]] = {
             # the paper: Adam, lr 4e-5, cross-entropy, on the 3x224x224 colour scalograms
-            "paper": dict(model="paper", features="paper", optimizer="adam", lr=4e-5, weight_decay=0.0,
-                          schedule="constant", warmup_epochs=0.0, batch_size=32, epochs=40, patience=8),
+            "paper": dict(
+                model="paper",
+                features="paper",
+                optimizer="adam",
+                lr=4e-5,
+                weight_decay=0.0,
+                schedule="constant",
+                warmup_epochs=0.0,
+                batch_size=32,
+                epochs=40,
+                patience=8,
+            ),
             "rbf": dict(model="rbf", features="paper", epochs=0),
             # ours: the compact planes at 16 Morlet scales (3x16x64: measured -0.2 % against 32 scales
             # for 40 % less feature time), stride-2 stem, 16-32-64-128 conv + BN, global pooling
-            "production": dict(model="production", features="compact", feature_overrides=COMPACT16,
-                               net={"stem_stride": 2, "widths": (16, 32, 64, 128)}),
+            "production": dict(
+                model="production",
+                features="compact",
+                feature_overrides=COMPACT16,
+                net={"stem_stride": 2, "widths": (16, 32, 64, 128)},
+            ),
         }
         if model not in base:
             raise ValueError(f"unknown model {model!r}: expected one of {', '.join(base)}")
@@ -100,8 +117,9 @@ def evaluate(net: nn.Module, x: np.ndarray, y: np.ndarray) -> tuple[float, float
     return float(F.cross_entropy(logits, t)), float((logits.argmax(1) == t).float().mean())
 
 
-def fit(cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None,
-        val_x: np.ndarray | None = None) -> FitResult:
+def fit(
+    cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None, val_x: np.ndarray | None = None
+) -> FitResult:
     t0 = time.perf_counter()
     # -- setup and seeds
     torch.manual_seed(cfg.seed)
@@ -122,7 +140,9 @@ def fit(cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None,
     net_cfg = NetConfig(cfg.model, *spec.shape)
     net_cfg = NetConfig.from_dict({**net_cfg.to_dict(), **cfg.net})
     net = build_net(net_cfg)
-    history: dict[str, list[float]] = {k: [] for k in ("train_loss", "train_acc", "val_loss", "val_acc", "lr")}
+    history: dict[str, list[float]] = {
+        k: [] for k in ("train_loss", "train_acc", "val_loss", "val_acc", "lr")
+    }
 
     if isinstance(net, RBFNet):  # closed form: k-means centres, least-squares read-out
         fit_rbf(net, torch.from_numpy(xtr), ytr, seed=cfg.seed)
@@ -185,16 +205,19 @@ def fit(cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None,
 
 
 def save_checkpoint(path: str | Path, result: FitResult, cfg: TrainConfig, data: dict[str, Any]) -> None:
-    torch.save({
-        "train_config": asdict(cfg),
-        "net_config": result.net_cfg.to_dict(),
-        "feature_spec": result.spec.to_dict(),
-        "state_dict": result.net.state_dict(),
-        "history": result.history,
-        "best_epoch": result.best_epoch,
-        "seconds": result.seconds,
-        "data": data,
-    }, path)
+    torch.save(
+        {
+            "train_config": asdict(cfg),
+            "net_config": result.net_cfg.to_dict(),
+            "feature_spec": result.spec.to_dict(),
+            "state_dict": result.net.state_dict(),
+            "history": result.history,
+            "best_epoch": result.best_epoch,
+            "seconds": result.seconds,
+            "data": data,
+        },
+        path,
+    )
 
 
 def load_checkpoint(path: str | Path) -> tuple[nn.Module, FeatureSpec, dict[str, Any]]:
@@ -207,5 +230,9 @@ def load_checkpoint(path: str | Path) -> tuple[nn.Module, FeatureSpec, dict[str,
 
 
 def dataset_info(ds: Dataset) -> dict[str, Any]:
-    return {"seed": int(ds.seed), "windows": len(ds), "runs": int(len(np.unique(ds.run))),
-            "per_class": np.bincount(ds.label, minlength=7).tolist()}
+    return {
+        "seed": int(ds.seed),
+        "windows": len(ds),
+        "runs": int(len(np.unique(ds.run))),
+        "per_class": np.bincount(ds.label, minlength=7).tolist(),
+    }

@@ -72,5 +72,7 @@ class Scores:
         tp = np.diag(cm)
         precision = np.divide(tp, cm.sum(0), out=np.zeros(N), where=cm.sum(0) > 0)
         recall = np.divide(tp, cm.sum(1), out=np.zeros(N), where=cm.sum(1) > 0)
-        f1 = np.divide(2 * precision * recall, precision + recall, out=np.zeros(N), where=precision + recall > 0)
+        f1 = np.divide(
+            2 * precision * recall, precision + recall, out=np.zeros(N), where=precision + recall > 0
+        )
         return precision, recall, f1

@@ -77,8 +77,11 @@ class PaperCNN(nn.Module):
 
 class ConvBlock(nn.Sequential):
     def __init__(self, cin: int, cout: int, pool: bool, stride: int = 1) -> None:
-        layers: list[nn.Module] = [nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
-                                   nn.BatchNorm2d(cout), nn.ReLU()]
+        layers: list[nn.Module] = [
+            nn.Conv2d(cin, cout, 3, stride=stride, padding=1, bias=False),
+            nn.BatchNorm2d(cout),
+            nn.ReLU(),
+        ]
         if pool:
             layers.append(nn.MaxPool2d(2))
         super().__init__(*layers)
@@ -94,7 +97,9 @@ class ProductionCNN(nn.Module):
         blocks = []
         cin = cfg.in_planes
         for i, w in enumerate(cfg.widths):
-            blocks.append(ConvBlock(cin, w, pool=i < len(cfg.widths) - 1, stride=cfg.stem_stride if i == 0 else 1))
+            blocks.append(
+                ConvBlock(cin, w, pool=i < len(cfg.widths) - 1, stride=cfg.stem_stride if i == 0 else 1)
+            )
             cin = w
         self.features = nn.Sequential(*blocks)
         self.drop = nn.Dropout(cfg.dropout)

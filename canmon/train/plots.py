@@ -45,8 +45,15 @@ def confusion(scores: Scores, path: str | Path) -> None:
     for i in range(cm.shape[0]):
         for j in range(cm.shape[1]):
             if cm[i, j]:
-                ax.text(j, i, str(cm[i, j]), ha="center", va="center", fontsize=7,
-                        color="white" if frac[i, j] > 0.5 else "black")
+                ax.text(
+                    j,
+                    i,
+                    str(cm[i, j]),
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if frac[i, j] > 0.5 else "black",
+                )
     ax.set_xticks(range(len(SHORT)), SHORT, rotation=45, ha="right")
     ax.set_yticks(range(len(SHORT)), SHORT)
     ax.set(xlabel="predicted", ylabel="true", title=f"{scores.name} ({scores.overall * 100:.2f} %)")
