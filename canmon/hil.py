@@ -47,11 +47,7 @@ from canmon.channels import DT, INDEX, NAMES
 from canmon.codec import HEALTH_MESSAGE, SENSOR_MESSAGES, STATUS_MESSAGE, Codec, FaultCommand, health_signal
 from canmon.errors import CanmonError, ScenarioError
 from canmon.health import FAULTS, FaultClass, Health
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from canmon.scenario import read_toml
 
 __all__ = [
     "LOAD_ID",
@@ -288,16 +284,7 @@ def parse_hil_scenario(data: dict[str, Any], source: str = "<string>") -> HilSce
 
 
 def load_hil_scenario(path: str | os.PathLike[str]) -> HilScenario:
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as e:
-        raise ScenarioError(f"{path}: cannot read scenario file: {e.strerror or e}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    return parse_hil_scenario(data, str(path))
+    return parse_hil_scenario(read_toml(Path(path)), str(path))
 
 
 def find_scenarios(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:

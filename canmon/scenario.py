@@ -269,14 +269,18 @@ def parse_scenario(data: dict[str, Any], source: str = "<string>") -> Scenario:
     return sc
 
 
-def load_scenario(path: str | Path) -> Scenario:
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A scenario-like TOML file as a dict; ScenarioError naming the file if unreadable or not TOML."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise ScenarioError(f"{path}: cannot read scenario file: {e.strerror or e}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
-    return parse_scenario(data, str(path))
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    return parse_scenario(read_toml(path), str(path))
