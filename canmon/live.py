@@ -10,7 +10,6 @@ backoff, then resumes.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -56,6 +55,19 @@ class _Collector(can.Listener):
         while (m := self.reader.get_message(0.0)) is not None:
             out.append(m)
         return out
+
+
+def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats,
+          log: Callable[[can.Message], None] | None) -> None:
+    """Put the monitor's frames on the bus (a failed send is counted, not fatal) and in the log."""
+    for m in frames:
+        try:
+            bus.send(m)
+            stats.frames_out += 1
+        except can.CanError:
+            stats.send_errors += 1
+        if log is not None:
+            log(m)
 
 
 def run_live(
@@ -120,14 +132,7 @@ def run_live(
                     out = monitor.advance_to(last_frame_clock + time.monotonic() - last_frame_wall)
                 else:
                     out = []
-                for m in out:
-                    try:
-                        bus.send(m)
-                        stats.frames_out += 1
-                    except can.CanError:
-                        stats.send_errors += 1
-                    if log is not None:
-                        log(m)
+                _send(bus, out, stats, log)
                 if on_update is not None:
                     on_update()
             # stopping: take what already arrived (in the reader and in the bus queue), then end
@@ -140,12 +145,7 @@ def run_live(
                 for f in rest:
                     if log is not None:
                         log(f)
-                for m in monitor.feed(rest):
-                    with contextlib.suppress(can.CanError):
-                        bus.send(m)
-                        stats.frames_out += 1
-                    if log is not None:
-                        log(m)
+                _send(bus, monitor.feed(rest), stats, log)
         except Exception as e:  # the bus failed: report, close, reopen with backoff
             stats.bus_failures += 1
             monitor.bus_error = True

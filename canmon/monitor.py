@@ -34,7 +34,7 @@ Decision layer, per channel:
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -590,11 +590,3 @@ class Monitor:
             "detections": [{"time": d.time, "channel": d.channel, "class": d.health.name,
                             "probability": d.probability} for d in self.detections],
         }
-
-
-def run_frames(monitor: Monitor, frames: Iterable[can.Message]) -> list[can.Message]:
-    """Feed every frame, one by one, and collect the output (a reference for tests)."""
-    out: list[can.Message] = []
-    for f in frames:
-        out.extend(monitor.feed(f))
-    return out

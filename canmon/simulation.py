@@ -13,7 +13,6 @@ import numpy as np
 from canmon.channels import DT, HI, INDEX, LO, NAMES, RANGE
 from canmon.engine import Engine, steady_state
 from canmon.faults import Fault
-from canmon.health import FaultClass
 from canmon.scenario import Scenario
 from canmon.sensor import SensorArray, draw_sigma
 
@@ -92,4 +91,4 @@ def run_scenario(scenario: Scenario, duration_s: float | None = None, seed: int 
     return Simulator(scenario, seed).advance(int(round(duration / DT)))
 
 
-__all__ = ["Chunk", "Simulator", "run_scenario", "FaultClass"]
+__all__ = ["Chunk", "Simulator", "run_scenario"]
