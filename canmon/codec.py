@@ -261,7 +261,8 @@ class SensorBatch:
     ``index`` is the position in ``Codec.sensor_names`` (-1: not a sensor frame). ``counter`` is
     the raw E2E counter, meaningful only where ``dlc_ok``. ``values`` (n, 3) are the physical
     values in signal order (``Codec.channel_index`` maps them to channels), NaN where the frame is
-    unknown or too short; a frame with a bad CRC is still decoded.
+    unknown or too short; a frame with a bad CRC is still decoded. ``range_ok``: every value lies
+    within its signal's [minimum, maximum] (16 bits reach past the maximum: such a frame is invalid).
     """
 
     index: np.ndarray  # (n,) int8
@@ -269,11 +270,12 @@ class SensorBatch:
     crc_ok: np.ndarray  # (n,) bool
     dlc_ok: np.ndarray  # (n,) bool
     values: np.ndarray  # (n, 3) float64
+    range_ok: np.ndarray  # (n,) bool
 
     @property
     def ok(self) -> np.ndarray:
-        """Frames that are sensor frames of the right length with a good CRC."""
-        return self.crc_ok & self.dlc_ok & (self.index >= 0)
+        """Frames that are sensor frames of the right length with a good CRC and values in range."""
+        return self.crc_ok & self.dlc_ok & self.range_ok & (self.index >= 0)
 
 
 def frames_to_arrays(frames: Iterable[can.Message]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -327,6 +329,11 @@ class Codec:
         self._offset = np.array([[float(s.offset) for s in row] for row in sigs] + [[np.nan] * 3])
         self._lo = np.array([[float(s.minimum) for s in row] for row in sigs])  # type: ignore[arg-type]
         self._hi = np.array([[float(s.maximum) for s in row] for row in sigs])  # type: ignore[arg-type]
+        # raw 16-bit bounds of each signal's [minimum, maximum] (the encoder's rounding); row -1: no sensor
+        raw_lo = np.rint((self._lo - self._offset[:-1]) / self._factor[:-1])
+        raw_hi = np.rint((self._hi - self._offset[:-1]) / self._factor[:-1])
+        self._raw_lo = np.vstack([raw_lo, np.zeros(3)]).astype(np.int64)
+        self._raw_hi = np.vstack([raw_hi, np.full(3, 0xFFFF)]).astype(np.int64)
         words = {tuple(s.start // 16 for s in row) for row in sigs}
         if len(words) != 1:
             raise DbcError(
@@ -561,7 +568,8 @@ class Codec:
         """Decode many frames at once: ids (n,), data (n, >= 8) uint8, dlc (n,) -> SensorBatch.
 
         Frames that are not sensor frames (other ids, negative ids, extended frames when
-        ``is_extended`` is given) get index -1. Only DLC 8 is ``dlc_ok``.
+        ``is_extended`` is given) get index -1. Only DLC 8 is ``dlc_ok``; a raw value beyond its
+        signal's range is not ``range_ok`` (and so not ``ok``).
         """
         ids = np.asarray(ids)
         data = np.asarray(data)
@@ -584,8 +592,12 @@ class Codec:
         crc = _crc_batch(d8, (ids & 0xFF).astype(np.uint8), 8)
         crc_ok = dlc_ok & (crc == d8[:, 0])
         rows = index.astype(np.intp)
-        values = d8.view("<u2")[:, self._words].astype(np.float64)
+        raw = d8.view("<u2")[:, self._words]
+        in_range = (raw >= np.take(self._raw_lo, rows, axis=0)) & (raw <= np.take(self._raw_hi, rows, axis=0))
+        range_ok = dlc_ok & in_range.all(axis=1)
+        values = raw.astype(np.float64)
         values *= np.take(self._factor, rows, axis=0)  # row -1: NaN
         values += np.take(self._offset, rows, axis=0)
         values[~dlc_ok] = np.nan
-        return SensorBatch(index=index, counter=counter, crc_ok=crc_ok, dlc_ok=dlc_ok, values=values)
+        return SensorBatch(index=index, counter=counter, crc_ok=crc_ok, dlc_ok=dlc_ok, values=values,
+                           range_ok=range_ok)

@@ -4,12 +4,14 @@ The core gets frames in small batches (whatever arrived within ``poll_s``, 50 ms
 most that much later than their decision time); its results do not depend on the batching. When
 the bus falls silent the runner lets frame time pass by the wall clock (``Monitor.advance_to``), so
 ``signal_lost`` still shows. When the bus fails, the runner
-reports it (``MonitorStatus_State = bus_error``), closes it, and reopens it with exponential
-backoff, then resumes.
+reports it (``MonitorStatus_State = bus_error``, an event), closes it, and reopens it with
+exponential backoff, then resumes. Closing a failed bus never raises or hangs the runner
+(python-can-remote's close handshake with a server that died does both).
 """
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 from collections.abc import Callable
@@ -17,9 +19,11 @@ from dataclasses import dataclass, field
 
 import can
 
+from canmon.errors import CanmonError
 from canmon.monitor import Monitor
 
 SILENCE_S = 0.2  # no frame at all for this long: let time pass by the wall clock
+CLOSE_TIMEOUT_S = 2.0  # a bus that takes longer to shut down is left behind (marked shut down)
 
 
 @dataclass
@@ -70,6 +74,27 @@ def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats,
             log(m)
 
 
+def _shutdown(bus: can.BusABC, event: Callable[[str], None]) -> None:
+    """Shut a bus down, in a thread with a timeout: an error or a hang is reported, not raised, and
+    the bus is marked shut down so that python-can does not try again (and warn) at exit."""
+    error: list[Exception] = []
+
+    def close() -> None:
+        try:
+            bus.shutdown()
+        except Exception as e:
+            error.append(e)
+
+    closer = threading.Thread(target=close, name="canmon-bus-close", daemon=True)
+    closer.start()
+    closer.join(CLOSE_TIMEOUT_S)
+    if error or closer.is_alive():
+        event("closing the bus failed: " + (f"{type(error[0]).__name__}: {error[0]}" if error
+                                            else f"no answer within {CLOSE_TIMEOUT_S:g} s"))
+        with contextlib.suppress(Exception):
+            can.BusABC.shutdown(bus)
+
+
 def run_live(
     monitor: Monitor,
     open_bus: Callable[[], can.BusABC],
@@ -77,11 +102,20 @@ def run_live(
     stop: threading.Event,
     log: Callable[[can.Message], None] | None = None,
     on_update: Callable[[], None] | None = None,
+    on_event: Callable[[str], None] | None = None,
     poll_s: float = 0.05,
     backoff_s: tuple[float, float] = (0.5, 10.0),
     duration_s: float | None = None,
 ) -> LiveStats:
+    """Monitor the bus ``open_bus()`` gives until ``stop`` is set (or ``duration_s``); ``on_event``
+    hears each bus failure, retry and reopen as it happens (they are kept in ``LiveStats.events``)."""
     stats = LiveStats()
+
+    def event(text: str) -> None:
+        stats.events.append(text)
+        if on_event is not None:
+            on_event(text)
+
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     delay = backoff_s[0]
     last_frame_wall = time.monotonic()
@@ -91,14 +125,15 @@ def run_live(
             bus = open_bus()
         except Exception as e:
             stats.bus_failures += 1
-            stats.events.append(f"cannot open bus: {e}; retrying in {delay:.1f} s")
+            what = str(e) if isinstance(e, CanmonError) else f"cannot open bus: {type(e).__name__}: {e}"
+            event(f"{what}; retrying in {delay:.1f} s")
             monitor.bus_error = True
             stop.wait(delay)
             delay = min(delay * 2, backoff_s[1])
             continue
         if stats.bus_failures:
             stats.reconnects += 1
-            stats.events.append("bus reopened")
+            event("bus reopened")
         monitor.bus_error = False
         delay = backoff_s[0]
         collector = _Collector()
@@ -146,15 +181,17 @@ def run_live(
                     if log is not None:
                         log(f)
                 _send(bus, monitor.feed(rest), stats, log)
+        except CanmonError:
+            raise  # ours, not the bus's (the log cannot be written): retrying would not help
         except Exception as e:  # the bus failed: report, close, reopen with backoff
             stats.bus_failures += 1
             monitor.bus_error = True
-            stats.events.append(f"bus failed: {type(e).__name__}: {e}; retrying in {delay:.1f} s")
+            event(f"bus failed: {type(e).__name__}: {e}; retrying in {delay:.1f} s")
             stop.wait(delay)
             delay = min(delay * 2, backoff_s[1])
         finally:
             notifier.stop()
-            bus.shutdown()
+            _shutdown(bus, event)
     stats.wall_s = time.monotonic() - t_wall0
     stats.cpu_s = time.process_time() - t_cpu0
     return stats

@@ -11,7 +11,9 @@ Reading yields `FrameBatch`es, numpy arrays over one chunk of frames that conver
   read so far are kept and the error recorded; text readers are restarted after the bad line.
 
 Bad input never raises out of iteration: every line is a frame, skipped (blank, comment, ``DROPCOUNT``)
-or malformed (a `BadLine` with its 1-based line number, the reason and the text).
+or malformed (a `BadLine` with its 1-based line number, the reason and the text). A file cut mid-line
+(its last line has no newline) or a BLF file shorter than its header says is reported as such; a
+frame on a cut line is not used, whatever it parses to.
 
 Timestamps of candump lines are parsed as integers (seconds and fraction digits) and divided once, so
 each is the float64 nearest to the logged decimal, identical to ``float("sec.usec")``. float64 resolves
@@ -65,6 +67,7 @@ CLASSIC_MAX_LEN: Final = 8
 FD_MAX_LEN: Final = 64
 DEFAULT_CHUNK_LINES: Final = 65536
 TEXT_LIMIT: Final = 80  # characters of a bad line kept in its record
+CUT_LINE: Final = "last line has no newline: the file was cut here (truncated?)"
 
 _PYCAN_READERS: Final[dict[str, type[MessageReader]]] = {
     ".asc": can.ASCReader,
@@ -580,6 +583,8 @@ def _parse_chunk(
     ends[nonempty] -= arr[ends[nonempty] - 1] == 0x0D  # CRLF
     lengths = ends - starts
     candidate = (lengths >= _MIN_FAST_LEN) & (arr[np.minimum(starts, len(arr) - 1)] == 0x28) & fast
+    if unterminated:
+        candidate[-1] = False  # a cut line: the per-line parser reports it
 
     parts: list[FrameBatch] = []
     slow: list[npt.NDArray[np.intp]] = [np.flatnonzero(~candidate)]
@@ -624,8 +629,11 @@ def _parse_chunk(
         except _Malformed as exc:
             reason = str(exc)
             if unterminated and i == n_lines - 1:
-                reason += " (last line has no newline: truncated file?)"
+                reason += f" ({CUT_LINE})"
             malformed.append(BadLine(first_line + i, reason, text[:TEXT_LIMIT]))
+            continue
+        if frame is not None and unterminated and i == n_lines - 1:  # its last bytes may be missing
+            malformed.append(BadLine(first_line + i, f"{CUT_LINE}; its frame is not used", text[:TEXT_LIMIT]))
             continue
         if frame is None:
             skipped += 1
@@ -804,6 +812,7 @@ class _CountingLines:
 
 
 _MAX_CONSECUTIVE_ERRORS = 1000
+_BLF_OPEN_HEADER_SIZE: Final = 144  # python-can's BLFWriter puts this file size in the header until it closes
 
 
 class _TextFrames:
@@ -832,11 +841,16 @@ class _TextFrames:
                     if lines.header is not None:
                         header, lines.header = lines.header[:-1], None
                     failures = 0
+                    if not lines.last.endswith("\n"):  # a cut last line: its frame may lack bytes
+                        text = lines.last.strip()[:TEXT_LIMIT]
+                        self.bad.append(BadLine(lines.line_number, f"{CUT_LINE}; its frame is not used", text))
+                        continue
                     yield msg, lines.line_number
                 break
             except Exception as exc:  # a bad line or a reader bug: keep what was read, go on after it
                 at = lines.line_number
-                self.bad.append(BadLine(at, f"{type(exc).__name__}: {exc}", lines.last.strip()[:TEXT_LIMIT]))
+                cut = "" if lines.last.endswith("\n") else f" ({CUT_LINE})"
+                self.bad.append(BadLine(at, f"{type(exc).__name__}: {exc}{cut}", lines.last.strip()[:TEXT_LIMIT]))
                 failures += 1
                 if at == last_failed_at or failures >= _MAX_CONSECUTIVE_ERRORS:
                     self.bad.append(
@@ -857,8 +871,9 @@ class _TextFrames:
 class _BinaryFrames:
     """(message, 0) pairs of a python-can binary reader; an error ends the file but keeps what was read."""
 
-    def __init__(self, reader: MessageReader) -> None:
+    def __init__(self, reader: MessageReader, size: int | None = None) -> None:
         self._reader = reader
+        self._size = size  # of the file on disk, where known
         self.bad: list[BadLine] = []
 
     def line_count(self) -> int:
@@ -880,6 +895,15 @@ class _BinaryFrames:
                 break
             count += 1
             yield msg, 0
+        self._check_size(count)
+
+    def _check_size(self, count: int) -> None:
+        """A closed BLF file's header holds its size: a shorter file was cut (python-can stops silently)."""
+        promised = getattr(self._reader, "file_size", 0) if isinstance(self._reader, can.BLFReader) else 0
+        actual = self._size
+        if actual is not None and promised > _BLF_OPEN_HEADER_SIZE and actual < promised:
+            self.bad.append(BadLine(0, f"file has {actual} bytes, its BLF header says {promised}: truncated "
+                                       f"after {count} frames; the rest is lost"))
 
     def _where(self) -> str:
         try:
@@ -968,7 +992,8 @@ class LogFile:
             else:
                 self._stream = _open_binary(self.path)
                 self._reader = reader_cls(self._stream, **kwargs)  # type: ignore[call-arg, arg-type]
-                source = _BinaryFrames(self._reader)
+                size = None if self.format.endswith(".gz") else self.path.stat().st_size
+                source = _BinaryFrames(self._reader, size)
         except LogFormatError:
             self.close()
             raise

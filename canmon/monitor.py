@@ -15,7 +15,9 @@ received before b:
 Frame intake: the three sensor messages are decoded in numpy (``Codec.decode_sensor_batch``) and
 checked the AUTOSAR E2E profile 2 way: a bad CRC or a wrong DLC rejects the frame; a repeated
 counter rejects it as a duplicate; a skipped counter is counted and the lost samples (up to 3) are
-held at the last value, so the window keeps its time base. Unknown IDs are counted and ignored.
+held at the last value, so the window keeps its time base. A value beyond its signal's range, or a
+timestamp that is not finite or beyond ``MAX_TIME_S``, rejects the frame. Unknown IDs are counted
+and ignored. Every frame fed lands in exactly one of the counters ``Counters.intake`` sums.
 
 Decision layer, per channel:
 - a range check runs beside the CNN: a hop whose median reading sits in a rail band (within 6.5 %
@@ -64,6 +66,8 @@ T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
 RAIL_OVERRIDES = (FaultClass.normal, FaultClass.short_circuit, FaultClass.open_circuit)
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
+DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
+MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
 N_CH = len(NAMES)
 
 
@@ -110,17 +114,27 @@ class Counters:
     echoes: int = 0  # SensorHealth / MonitorStatus frames fed back (ignored)
     sensor_frames: int = 0  # accepted sensor frames
     crc_errors: int = 0
-    dlc_errors: int = 0
-    counter_errors: int = 0  # skipped counters (frames lost upstream)
+    dlc_errors: int = 0  # sensor or MonitorReset frames too short (or long) for their message
+    range_errors: int = 0  # sensor frames with a value beyond its signal's range (rejected)
+    counter_errors: int = 0  # skipped counters (frames lost upstream; the frame itself is accepted)
     duplicates: int = 0  # repeated counters (rejected)
     unknown_ids: int = 0
+    commands: int = 0  # FaultInject / FaultClear (the emulator's, ignored)
+    reset_frames: int = 0  # MonitorReset frames obeyed
     ignored: int = 0  # remote, error, CAN FD and extended frames
-    timestamps_backwards: int = 0
+    bad_timestamps: int = 0  # not finite or beyond MAX_TIME_S (rejected)
+    timestamps_backwards: int = 0  # earlier than a frame before (placed at that frame's time, not rejected)
     timeouts: int = 0  # channel transitions into signal_lost
     resets: int = 0
     hops: int = 0
     windows_classified: int = 0
     gaps_skipped: int = 0  # long silences fast-forwarded
+
+    @property
+    def intake(self) -> int:
+        """The frames accounted for: accepted or rejected for one reason each; equals ``frames``."""
+        return (self.sensor_frames + self.duplicates + self.crc_errors + self.dlc_errors + self.range_errors
+                + self.unknown_ids + self.commands + self.reset_frames + self.ignored + self.bad_timestamps)
 
 
 @dataclass(frozen=True)
@@ -222,8 +236,8 @@ class Monitor:
             # our own SensorHealth / MonitorStatus (a log of a live run holds them): not input, but
             # their times still let time pass, as the live runner's wall clock did when they were sent
             self.counters.echoes += int(own.sum())
-            echo_ts = np.round(np.asarray(ts, np.float64)[own] * 1e6) / 1e6
-            echo_ts = np.sort(echo_ts[np.isfinite(echo_ts)])
+            echo_ts = np.asarray(ts, np.float64)[own]
+            echo_ts = np.sort(np.round(echo_ts[np.abs(echo_ts) <= MAX_TIME_S] * 1e6) / 1e6)  # NaN: False
             keep = ~own
             ts, ids, data, dlc = ts[keep], ids[keep], data[keep], dlc[keep]
             is_extended, ignore = np.asarray(is_extended)[keep], np.asarray(ignore)[keep]
@@ -235,28 +249,32 @@ class Monitor:
                 return out
             return []
         c = self.counters
-        base = (c.frames, c.crc_errors + c.dlc_errors, c.counter_errors + c.duplicates)
+        base = (c.frames, c.crc_errors + c.dlc_errors + c.range_errors, c.counter_errors + c.duplicates)
         c.frames += n
+        ts = np.asarray(ts, np.float64)
+        bad_ts = ~(np.abs(ts) <= MAX_TIME_S)  # NaN too
+        if bad_ts.any():  # cannot be placed in time: rejected like a bad frame
+            c.bad_timestamps += int(bad_ts.sum())
+            ts = np.where(bad_ts, -np.inf, ts)
         # microsecond time base: what every log format keeps, so a live run and the replay of its
         # log see the same times
-        ts = np.round(np.asarray(ts, np.float64) * 1e6) / 1e6
-        bad_ts = ~np.isfinite(ts)
-        if bad_ts.any():  # cannot be placed in time: rejected like a bad frame
-            c.timestamps_backwards += int(bad_ts.sum())
-            ts = np.where(bad_ts, -np.inf, ts)
+        ts = np.round(ts * 1e6) / 1e6
         mono = np.maximum.accumulate(np.concatenate([[self.clock], ts]))[1:]
         c.timestamps_backwards += int((ts < mono).sum() - bad_ts.sum())
-        ignore = np.asarray(ignore, bool) | bad_ts
         ext = np.asarray(is_extended, bool)
-        c.ignored += int((ignore | ext).sum())
-        std = ~(ignore | ext)
+        c.ignored += int(((np.asarray(ignore, bool) | ext) & ~bad_ts).sum())
+        std = ~(np.asarray(ignore, bool) | ext | bad_ts)
         dec = self.codec.decode_sensor_batch(np.where(std, ids, -1), data, dlc)
         sensor = dec.index >= 0
         resets = std & (ids == self._reset_id)
+        short_resets = resets & (np.asarray(dlc) < 1)
         known = np.isin(ids, list(self._known_ids)) & std
         c.unknown_ids += int((std & ~sensor & ~resets & ~known).sum())
-        c.dlc_errors += int((sensor & ~dec.dlc_ok).sum())
+        c.commands += int(known.sum())
+        c.reset_frames += int((resets & ~short_resets).sum())
+        c.dlc_errors += int((sensor & ~dec.dlc_ok).sum() + short_resets.sum())
         c.crc_errors += int((sensor & dec.dlc_ok & ~dec.crc_ok).sum())
+        c.range_errors += int((sensor & dec.dlc_ok & dec.crc_ok & ~dec.range_ok).sum())
         good = dec.ok
         if self._start is None and good.any():  # the clock starts with the first valid sensor frame
             self._start = float(mono[np.argmax(good)])
@@ -266,9 +284,9 @@ class Monitor:
             if len(rows):
                 seq_err[rows] = self._append(stream, mono[rows], dec.counter[rows].astype(np.int64), dec.values[rows])
         # running counts per frame, so that a MonitorStatus at time b reports the frames before b
-        rejected = sensor & ~(dec.dlc_ok & dec.crc_ok)
+        rejected = (sensor & ~dec.ok) | short_resets
         self._cum = (mono, base, (np.arange(1, n + 1), np.cumsum(rejected), np.cumsum(seq_err)))
-        reset_list = [(float(mono[i]), int(data[i, 0])) for i in np.flatnonzero(resets) if dlc[i] >= 1]
+        reset_list = [(float(mono[i]), int(data[i, 0])) for i in np.flatnonzero(resets & ~short_resets)]
         new_clock = float(mono[-1])
         times = mono
         if echo_ts.size:
@@ -325,7 +343,7 @@ class Monitor:
 
     def advance_to(self, t: float) -> list[can.Message]:
         """Let frame-less time pass (a live runner calls this when the bus is silent)."""
-        if not math.isfinite(t) or t <= self.clock:
+        if not abs(t) <= MAX_TIME_S or t <= self.clock:
             return []
         out = self._advance(t, [], np.empty(0))
         self.clock = t
@@ -343,16 +361,18 @@ class Monitor:
         if last < first:
             self._apply_resets(resets, new_clock + 1.0)
             return out
-        ticks = np.arange(first, last + 1, dtype=np.int64)
         # A long silence (no frame at all) is fast-forwarded: ticks more than 2 s after the latest
         # frame are skipped, which is enough for every timeout to show.
         seen = np.concatenate([[self.clock], frame_times])
+        ticks = self._candidate_ticks(first, last, seen)
         tt = ticks * TICK_US / 1e6  # the same float as a frame stamped at that microsecond
         before = seen[np.maximum(np.searchsorted(seen, tt, side="left") - 1, 0)]
         quiet = tt - before > SILENCE_S
-        if quiet.any():
-            self.counters.gaps_skipped += int(np.count_nonzero(np.diff(np.concatenate([[0], quiet.astype(int)])) == 1))
-            ticks = ticks[~quiet]
+        if quiet.any() or len(ticks) < last - first + 1:
+            kept = ticks[~quiet]  # runs of skipped ticks, over the whole range first..last
+            self.counters.gaps_skipped += 1 if not len(kept) else (
+                int(kept[0] > first) + int(np.count_nonzero(np.diff(kept) > 1)) + int(kept[-1] < last))
+            ticks = kept
             tt = tt[~quiet]
         # per stream: how many samples came before each tick, and is the stream silent then
         before_tick = [np.searchsorted(st.times, tt, side="left") for st in self._streams]
@@ -383,6 +403,30 @@ class Monitor:
                 self.last_value[ch] = st.values[-1, self._slot_of_channel[ch]]
         self._trim()
         return out
+
+    @staticmethod
+    def _candidate_ticks(first: int, last: int, seen: np.ndarray) -> np.ndarray:
+        """Ticks first..last that may be within ``SILENCE_S`` after a frame (all of them unless the
+        range is long), so that a gap of hours or years never builds its skipped ticks."""
+        if last - first < DENSE_TICKS:
+            return np.arange(first, last + 1, dtype=np.int64)
+        per_s = 1e6 / TICK_US
+        s = np.sort(seen[np.isfinite(seen)])
+        lo = np.floor(s * per_s).astype(np.int64) - 1  # one tick of margin each side: the exact
+        hi = np.floor((s + SILENCE_S) * per_s).astype(np.int64) + 1  # test runs on these afterwards
+        head = np.floor(seen[0] * per_s) + 1 if np.isfinite(seen[0]) else first - 1  # ticks up to the clock
+        lo = np.maximum(np.concatenate([[first], lo]), first)
+        hi = np.minimum(np.concatenate([[int(head)], hi]), last)
+        ok = lo <= hi
+        lo, hi = lo[ok], hi[ok]
+        if not len(lo):
+            return np.empty(0, np.int64)
+        reach = np.maximum.accumulate(hi)
+        new = np.concatenate([[True], lo[1:] > reach[:-1] + 1])  # lo is sorted: merge overlapping spans
+        starts = lo[new]
+        ends = reach[np.concatenate([np.flatnonzero(new)[1:] - 1, [len(lo) - 1]])]
+        lengths = ends - starts + 1
+        return np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
 
     def _silent(self, st: _Stream, before: np.ndarray, tt: np.ndarray) -> np.ndarray:
         """Per tick: has the stream had no sample for longer than the timeout?"""
@@ -573,7 +617,7 @@ class Monitor:
         """(frames, rejected, counter errors) of the frames received before time b."""
         c = self.counters
         if self._cum is None:
-            return c.frames, c.crc_errors + c.dlc_errors, c.counter_errors + c.duplicates
+            return c.frames, c.crc_errors + c.dlc_errors + c.range_errors, c.counter_errors + c.duplicates
         mono, base, inc = self._cum
         i = int(np.searchsorted(mono, b, side="left"))
         return tuple(int(x) + (int(d[i - 1]) if i else 0) for x, d in zip(base, inc))  # type: ignore[return-value]

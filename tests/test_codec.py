@@ -189,7 +189,10 @@ def test_batch_decoder_equals_cantools(codec: Codec) -> None:
         assert batch.crc_ok[k] == (sig[f"{name}_CRC"] == compute_profile2_crc(payload, int(ids[k]) & 0xFF))
         expect = [sig[CHANNELS[c].name] for c in codec.channel_index[batch.index[k]]]
         np.testing.assert_allclose(batch.values[k], expect, rtol=0, atol=1e-9)
-    assert batch.ok.sum() > 0.15 * n  # the mix really has good frames (expected ~21 %)
+        in_range = all(CHANNELS[c].lo - 1e-9 <= sig[CHANNELS[c].name] <= CHANNELS[c].hi + 1e-9
+                       for c in codec.channel_index[batch.index[k]])
+        assert batch.range_ok[k] == in_range
+    assert batch.ok.sum() > 0.06 * n  # the mix really has good frames (expected ~9 %: CRC, DLC and range)
 
 
 def test_batch_decoder_from_messages(codec: Codec) -> None:

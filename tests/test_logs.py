@@ -421,6 +421,8 @@ def test_random_lines_never_raise_and_are_accounted_for(
     numbers = frames.line_number.tolist() + [b.line_number for b in bad]
     assert len(set(numbers)) == len(numbers) and all(1 <= k <= n_lines for k in numbers)
     good_at = {i + 1 for i, (_, good) in enumerate(all_lines) if good}
+    if not final_newline:  # the file was cut in its last line: reported, its frame not used
+        good_at.discard(len(all_lines))
     assert good_at <= set(frames.line_number.tolist())
     slow = FrameBatch.concatenate(list(logs._iter_chunks(io.BytesIO(data), chunk_lines, fast=False)))
     same_batches(frames, slow)

@@ -30,12 +30,14 @@ def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
         ns.interface = DEFAULT_INTERFACE
     if "channel" not in ns and ns.interface in DEFAULT_CHANNELS:
         ns.channel = DEFAULT_CHANNELS[ns.interface]
+    where = f"interface={ns.interface!r} channel={getattr(ns, 'channel', None)!r}"
     try:
         return can.cli.create_bus_from_namespace(ns, **kwargs)
     except argparse.ArgumentError as e:
         cause = e.__cause__ or e
-        raise CanmonError(f"cannot open bus interface={ns.interface!r} channel={getattr(ns, 'channel', None)!r}: "
-                          f"{cause}") from None
+        raise CanmonError(f"cannot open bus {where}: {cause}") from None
+    except Exception as e:  # whatever the interface raises (refused connection, missing driver, ...)
+        raise CanmonError(f"cannot open bus {where}: {type(e).__name__}: {e}") from e
 
 
 @contextlib.contextmanager

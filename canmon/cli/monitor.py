@@ -52,9 +52,8 @@ def _do_monitor(args: argparse.Namespace) -> int:
                     last[:] = now
 
         stats = run_live(monitor, lambda: open_bus(args), stop=stop, log=writer.write if writer else None,
-                         on_update=update, duration_s=args.duration)
-    for e in stats.events:
-        print(e, file=sys.stderr)
+                         on_update=update, on_event=lambda e: print(e, file=sys.stderr, flush=True),
+                         duration_s=args.duration)
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
     if args.report:

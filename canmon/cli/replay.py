@@ -35,7 +35,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
           f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
     for bad in s.malformed[:10]:
-        print(f"  malformed: {bad}", file=sys.stderr)
+        print(f"  malformed: {s.path} {bad}", file=sys.stderr)
     if s.malformed_count > 10:
         print(f"  ... {s.malformed_count - 10} more malformed lines (see --report)", file=sys.stderr)
     c = monitor.counters
