@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test test-slow lint bench model campaign clean venv dev
+.PHONY: demo test test-slow lint bench soak model campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,10 @@ campaign: $(VENV)/.dev
 
 bench: $(VENV)/.dev
 	$(PY) tools/bench.py
+
+# 24 simulated hours through the monitor core (15-30 min); writes the Soak section of docs/benchmarks.md
+soak: $(VENV)/.dev
+	$(PY) tools/soak.py --hours 24 --write docs/benchmarks.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,8 +1,10 @@
 """`make bench`: run the project's benchmarks and write their tables to docs/benchmarks.md.
 
 Each benchmark reports its figures as ratios to a baseline measured in the same run (python-can's
-reader, cantools' decoder, pywt's CWT, the fp32 model). Benchmarks are not tests: they assert
-nothing, they report. Single-threaded numpy/onnxruntime unless a script says otherwise.
+reader, cantools' decoder, pywt's CWT, the fp32 model, real time, one core). Benchmarks are not
+tests: they assert nothing, they report. Single-threaded numpy/onnxruntime unless a script says
+otherwise. The soak (`make soak`, tools/soak.py, 24 simulated hours) writes its own section; a run
+of this script keeps the latest one.
 """
 
 from __future__ import annotations
@@ -20,9 +22,29 @@ BENCHES = [
     ("Frame decoding vs cantools decode_message", ["tools/bench_codec.py"]),
     ("Morlet CWT and features vs pywt.cwt", ["tools/bench_features.py"]),
     ("Emulator timing", ["tools/measure_emulator.py", "--seconds", "20"]),
-    ("Replay: monitor core over a simulated log", ["tools/bench_replay.py"]),
-    ("Live: CPU share at 400 frames/s, peak RSS", ["tools/measure_live.py", "--seconds", "30"]),
+    ("Inference: INT8 vs fp32, batch 1 and 9", ["tools/bench_inference.py"]),
+    ("Replay: x real time for a one-hour nine-channel log", ["tools/bench_replay.py", "--seconds", "3600"]),
+    ("Live: CPU share at 300 frames/s (nine channels), peak RSS", ["tools/measure_live.py", "--seconds", "30"]),
+    ("Scale: channels one core can monitor in real time", ["tools/bench_scale.py"]),
+    ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/saturated_bus.py", "--seconds", "30"]),
 ]
+KEPT = ("Soak",)  # sections written by other targets (make soak): carried over from the old file
+
+
+def sections(text: str) -> dict[str, str]:
+    """A markdown file's "## " sections by title, each with its heading line."""
+    out: dict[str, str] = {}
+    for part in ("\n" + text).split("\n## ")[1:]:
+        title = part.split("\n", 1)[0].strip()
+        out[title] = "## " + part.rstrip("\n") + "\n"
+    return out
+
+
+def replace_section(text: str, prefix: str, new: str) -> str:
+    """``text`` with its sections whose title starts with ``prefix`` replaced by ``new`` (appended if none)."""
+    head, _, _ = ("\n" + text).partition("\n## ")
+    kept = [body for title, body in sections(text).items() if not title.startswith(prefix)]
+    return "\n".join([head.strip("\n") + "\n", *kept, new.rstrip("\n") + "\n"])
 
 
 def cpu_model() -> str:
@@ -46,7 +68,10 @@ def main() -> int:
         parts += [f"## {title}", "", f"`python {' '.join(cmd)}`", ""]
         failed = f"failed (exit {r.returncode}):\n\n    {r.stderr[-500:]}"
         parts += [r.stdout.strip() if r.returncode == 0 else failed, ""]
-    (ROOT / "docs" / "benchmarks.md").write_text("\n".join(parts) + "\n")
+    out = ROOT / "docs" / "benchmarks.md"
+    old = sections(out.read_text()) if out.exists() else {}
+    parts += [body for title, body in old.items() if title.startswith(KEPT)]
+    out.write_text("\n".join(parts) + "\n")
     print("wrote docs/benchmarks.md")
     return 0
 

@@ -1,7 +1,8 @@
 """Replay speed: the monitor core (decode, windows, features, INT8 CNN, decisions) over a log.
 
-Simulates a nine-channel 100 Hz flight (default 600 s), writes it as a candump log, then times
-`canmon.replay.replay` over it with the shipped model, on one thread. Reports x real time.
+Simulates a nine-channel 100 Hz flight (default one hour), writes it as a candump log, then times
+`canmon.replay.replay` over it with the shipped model, on one thread: log parsing, decoding, windows,
+features and INT8 inference and decisions all included. Reports x real time.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from canmon.scenario import parse_scenario  # noqa: E402
 
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=600.0)
+    p.add_argument("--seconds", type=float, default=3600.0)
     a = p.parse_args()
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "flight.log"
@@ -39,10 +40,10 @@ def main() -> int:
             t0 = time.perf_counter()
             res = replay(mon, path)
             wall = time.perf_counter() - t0
-    print("| log | frames | wall (s) | x real time | windows classified |")
-    print("|---|---|---|---|---|")
-    print(f"| {a.seconds:.0f} s, 9 channels, 100 Hz | {res.stats.frames} | {wall:.2f} | {a.seconds / wall:.0f}x | "
-          f"{mon.counters.windows_classified} |")
+    print("| log | frames | wall (s) | x real time | windows classified (features + INT8 ONNX) |")
+    print("|---|---:|---:|---:|---:|")
+    print(f"| {a.seconds:.0f} s, 9 channels, 100 Hz, candump | {res.stats.frames:,} | {wall:.2f} | "
+          f"{a.seconds / wall:.0f}x | {mon.counters.windows_classified:,} |")
     return 0
 
 

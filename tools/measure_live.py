@@ -1,4 +1,4 @@
-"""Live monitoring cost: CPU share of one core at the nominal 400 frames/s, and peak RSS.
+"""Live monitoring cost: CPU share of one core at the nominal 300 frames/s (nine channels), and peak RSS.
 
 The emulator runs in a thread in real time on a python-can virtual bus; the monitor runs in the
 main thread (`canmon.live.run_live`). The monitor's share is its own thread's CPU time (the

@@ -1,0 +1,117 @@
+"""Inference: the shipped INT8 model vs its fp32 original, batch 1 and 9, features excluded and included.
+
+    .venv/bin/python tools/bench_inference.py [--min-time 1.0]
+
+Windows are real emulator readings (a 120 s flight with a few faults, nine channels), so the ONNX
+sessions see the values the monitor feeds them. "features excluded" times one ONNX call on a ready
+feature tensor (``Classifier.predict_features``); "features included" times what the monitor calls
+per hop (``Classifier.classify``: input checks, the Morlet filter bank, ONNX). Batch 9 is one hop of
+the nine channels, batch 1 one channel. The ratio column is fp32 time / INT8 time (> 1: INT8 is
+faster). Both sessions run on one intra-op thread, and the cases take turns (tools/bench_features.py
+``measure``) so that load from other processes hits them alike. The last line is the agreement of
+the two models' classes over every window of the flight.
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_features import measure  # noqa: E402
+
+from canmon.classifier import MODELS_DIR, Classifier  # noqa: E402
+from canmon.features import engine_context  # noqa: E402
+from canmon.scenario import parse_scenario  # noqa: E402
+from canmon.simulation import run_scenario  # noqa: E402
+
+MODELS = {"INT8": MODELS_DIR / "canmon-production-int8.onnx", "fp32": MODELS_DIR / "canmon-production-fp32.onnx"}
+FLIGHT = {"seed": 21, "manoeuvre": {"kind": "random"},
+          "faults": [{"channel": "T45", "class": "bias", "start_s": 30, "duration_s": 20},
+                     {"channel": "NH", "class": "spike", "start_s": 60, "duration_s": 5},
+                     {"channel": "P3", "class": "periodic_disturbance", "start_s": 80, "duration_s": 20}]}
+
+
+def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> np.ndarray:
+    """(hops, 9, window) readings of a simulated flight, one group of nine windows per monitor hop."""
+    reading = run_scenario(parse_scenario(FLIGHT), seconds).reading  # (n, 9)
+    starts = np.arange(0, len(reading) - window + 1, hop)
+    return np.stack([reading[s : s + window].T for s in starts])
+
+
+def weights_line() -> str:
+    """What the two files hold: initializer elements by data type, and the quantized op types (onnx)."""
+    try:
+        import onnx
+    except ImportError:
+        return "(onnx not installed: weight types not inspected)"
+    parts = []
+    for name, path in MODELS.items():
+        m = onnx.load(str(path))
+        by_type: dict[str, int] = {}
+        for init in m.graph.initializer:
+            t = onnx.TensorProto.DataType.Name(init.data_type)
+            by_type[t] = by_type.get(t, 0) + int(np.prod(init.dims, dtype=np.int64))
+        q = sum(n.op_type == "QuantizeLinear" for n in m.graph.node)
+        types = ", ".join(f"{v:,} {k}" for k, v in sorted(by_type.items(), key=lambda kv: -kv[1]))
+        parts.append(f"{name} file: initializer elements {types}; {q} QuantizeLinear nodes")
+    return "; ".join(parts) + "."
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--min-time", type=float, default=1.0, help="seconds per case (default 1)")
+    a = p.parse_args(argv)
+    clfs = {k: Classifier.load(v) for k, v in MODELS.items()}
+    try:
+        w = clfs["INT8"].window
+        groups = hop_windows(w)
+        chans9 = np.arange(9)
+        g = groups[len(groups) // 2]  # one hop, nine channels
+        cases: dict[str, Callable[[], object]] = {}
+        for name, clf in clfs.items():
+            for batch in (1, 9):
+                x, ch = g[:batch], chans9[:batch]
+                ctx = engine_context(g[None])[0][:batch] if clf.needs_context else None
+                feats = clf.features(x, ch, ctx)
+                cases[f"{name} batch {batch} excl"] = lambda c=clf, f=feats: c.predict_features(f)
+                cases[f"{name} batch {batch} incl"] = lambda c=clf, x=x, ch=ch, ctx=ctx: c.classify(x, ch, ctx)
+        stats = measure(cases, a.min_time)
+        # agreement over every window of the flight
+        flat = groups.reshape(-1, w)
+        ch_all = np.tile(chans9, len(groups))
+        ctx_all = engine_context(groups).reshape(-1, w) if clfs["INT8"].needs_context else None
+        cls = {k: c.classify(flat, ch_all, ctx_all)[0] for k, c in clfs.items()}
+    finally:
+        for c in clfs.values():
+            c.close()
+    sizes = {k: v.stat().st_size / 1024 for k, v in MODELS.items()}
+    print(f"models: {MODELS['INT8'].name} ({sizes['INT8']:.0f} KiB), {MODELS['fp32'].name} ({sizes['fp32']:.0f} KiB); "
+          f"onnxruntime, 1 intra-op thread; feature spec {clfs['INT8'].spec.name}; medians of interleaved runs\n")
+    print("| batch | features | INT8 median ms | fp32 median ms | INT8 per window ms | fp32 / INT8 |")
+    print("|---:|---|---:|---:|---:|---:|")
+    for batch in (1, 9):
+        for part, label in (("excl", "excluded (ONNX only)"), ("incl", "included (classify)")):
+            i8 = stats[f"INT8 batch {batch} {part}"]["median_ms"]
+            f32 = stats[f"fp32 batch {batch} {part}"]["median_ms"]
+            print(f"| {batch} | {label} | {i8:.3f} | {f32:.3f} | {i8 / batch:.3f} | {f32 / i8:.2f}x |")
+    agree = float(np.mean(cls["INT8"] == cls["fp32"]))
+    print(f"\n{weights_line()}")
+    print(f"INT8 and fp32 give the same class on {agree:.2%} of {len(flat)} windows "
+          f"(every hop of a 120 s flight with a bias, a spike and a periodic disturbance).")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
