@@ -351,7 +351,7 @@ def check_arrays(case: tuple[np.ndarray, ...]) -> None:
     out = m.feed_arrays(ts, ids, data, dlc, ext, other)
     check_accounted(m, base + len(ts))
     check_outputs(m, out)
-    tally("arrays", len(ts), m.counters)
+    tally("arrays", base + len(ts), m.counters)  # the warm-up frames are in the counters too
 
 
 def check_sparse_ticks(case: Case) -> None:
