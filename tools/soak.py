@@ -100,6 +100,8 @@ class SoakResult:
     frames_rollovers: int = 0
     counters: dict[str, int] = field(default_factory=dict)
     final_time: float = 0.0
+    lever_points: int = 0  # the simulator's lever profile: grows with simulated time (the harness, not the monitor)
+    detections: int = 0  # Monitor.detections: a record of every confirmed fault, kept by design
 
     @property
     def correct(self) -> int:
@@ -177,6 +179,8 @@ def soak(hours: float, *, n_faults: int | None = None, sample_h: float = 1.0, se
     res.faults = [(f, *found.get(i, ("missed", None))) for i, f in enumerate(plan)]
     res.counters = dict(vars(mon.counters))
     res.final_time = mon.clock
+    res.lever_points = len(sim.manoeuvre._t)
+    res.detections = len(mon.detections)
     return res
 
 
@@ -245,6 +249,8 @@ def report(res: SoakResult) -> str:
         f"| E2E counters (4 bits) rolled over per message | ~{c['sensor_frames'] // 3 // 16:,} times, no error |",
         f"| hops, windows classified, resets, timeouts | {c['hops']:,}, {c['windows_classified']:,}, "
         f"{c['resets']}, {c['timeouts']} |",
+        f"| lists that grow by design | the simulator's lever profile {res.lever_points:,} breakpoints "
+        f"(~{res.lever_points * 64 / 2**20:.1f} MiB), the monitor's detection record {res.detections:,} entries |",
         f"| last frame time | {res.final_time:.6f} (start {START:.0f} + {res.final_time - START:,.2f} s) |",
     ]
     return "\n".join(lines)
