@@ -15,6 +15,10 @@ counted, the monitor's CPU share of one core (its own thread plus its Notifier t
 /proc/self/task), how far behind the bus it ran, whether the confirmed faults are exactly the
 injected ones with no other flag, and whether a replay of the recording gives the same
 SensorHealth and MonitorStatus frames bit for bit.
+
+python-can's virtual bus queues every frame for every other node without limit: a frame can only
+be lost inside the monitor (its Notifier, its batching, its drain at stop), which is what the counts
+check; whether it keeps up shows in its lag behind the bus and its CPU share.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from canmon.channels import INDEX, NAMES  # noqa: E402
+from canmon.channels import DT, INDEX, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec  # noqa: E402
 from canmon.emulator import Emulator  # noqa: E402
@@ -235,7 +239,7 @@ def run(seconds: float = 30.0, *, fps: float = 8000.0, dlc: int | None = None, e
         res.notifier_cpu_s = mon_threads.get("notifier_cpu")
         res.monitor_cpu_s = main_cpu + (res.notifier_cpu_s or 0.0)
         res.counters = dict(vars(monitor.counters))
-        _check_flags(res, monitor, emulator, live_out, codec, wall0_time=emulator.start_time)
+        _check_flags(res, monitor, emulator, live_out, codec)
         rep_out: list[can.Message] = []
         replay(Monitor(clf), path, on_output=rep_out.extend)
         live, rep = _outputs(live_out, out_ids), _outputs(rep_out, out_ids)
@@ -254,13 +258,14 @@ def run(seconds: float = 30.0, *, fps: float = 8000.0, dlc: int | None = None, e
     return res
 
 
-def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: list[can.Message], codec: Codec,
-                 wall0_time: float) -> None:
-    """Detections against the injected faults; any other non-normal SensorHealth state is unexplained."""
-    onset = {f["channel"]: wall0_time + f["start_s"] for f in res.faults}
+def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: list[can.Message], codec: Codec) -> None:
+    """Detections against the injected faults; any other non-normal SensorHealth state up to the last
+    sensor frame is unexplained. Sample 0 went out at ``emulator.start_time`` (the wall clock)."""
+    start = emulator.start_time
+    onset = {f["channel"]: start + f["start_s"] for f in res.faults}
     kind = {f["channel"]: f["class"] for f in res.faults}
     res.detections = [(d.channel, d.health.name, d.time - onset.get(d.channel, np.inf)) for d in monitor.detections]
-    last_sensor = wall0_time + emulator.sim.sample * 0.01
+    last_sensor = start + emulator.sim.sample * DT
     hid = codec.frame_ids[HEALTH_MESSAGE]
     prev: list[Health | None] = [None] * len(NAMES)
     for m in live_out:
@@ -273,7 +278,7 @@ def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: li
             ok = s in (Health.normal, Health.not_available) or (
                 ch in kind and s.name == kind[ch] and m.timestamp >= onset[ch])
             if not ok and s != prev[i]:
-                res.unexplained_flags.append(f"{ch} {s.name} at t={m.timestamp - wall0_time:.2f} s")
+                res.unexplained_flags.append(f"{ch} {s.name} at t={m.timestamp - start:.2f} s")
             prev[i] = s
 
 
