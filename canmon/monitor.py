@@ -19,17 +19,28 @@ held at the last value, so the window keeps its time base. A value beyond its si
 timestamp that is not finite or beyond ``MAX_TIME_S``, rejects the frame. Unknown IDs are counted
 and ignored. Every frame fed lands in exactly one of the counters ``Counters.intake`` sums.
 
-Decision layer, per channel:
+Decision layer, per channel (docs/monitor.md tells why each rule is there):
 - a range check runs beside the CNN: a hop whose median reading sits in a rail band (within 6.5 %
-  of R above lo, 4.5 % below hi; normal operation stays 9 % clear) is a short or open circuit
-  unless the CNN sees another fault there (a drift that ran into the rail stays a drift); it
-  catches a window that starts inside the fault, after a reset, which the CNN never saw;
-- ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift;
-  the class is the fault class with the largest summed probability over those hops;
-- analytical redundancy: one sensor's fault moves one channel, an engine transient moves many.
-  while ``transient_channels`` or more other channels have moved within the last
-  ``transient_hops`` hops, a channel's bias and drift votes do not count; the lever (PLA) leads the
-  engine by up to ~2 s, so its own bias or drift needs ``confirm_lever`` hops;
+  of R above lo, 4.5 % below hi; normal operation stays 9 % clear) is a short or open circuit,
+  unless the CNN says drift and the window has no jump (a drift that ran into the rail stays a
+  drift); it also catches a window that starts inside the fault, after a reset;
+- analytical redundancy (``canmon.residual``): every hop, each channel is predicted from the other
+  eight; its *evidence* is its mean residual over the last ``residual_hops`` hops, in noise sigmas.
+  A CNN bias/drift vote counts only with evidence of ``residual_sigmas`` (``..._transient`` while
+  the engine moves) that is the largest of all, or that leaves the others consistent once this
+  channel is left out of the predictions. Without a CNN vote, evidence of ``residual_alone_sigmas``
+  (and ``residual_alone_tail`` times the model's own fault-free tail) that leaves the others
+  consistent is a vote by itself: drift while the residual grows, else bias. Channels latched
+  faulty, or lost, are left out of every prediction; the kept hops are recomputed when that set
+  changes. Where no residual can be had (the lever, PLA, which leads the engine by up to ~2 s; a
+  broken history; ``residual=False``) the engine-transient gate decides: while
+  ``transient_channels`` or more other channels moved within ``transient_hops`` hops, bias and
+  drift votes do not count; PLA's need ``confirm_lever`` hops;
+- a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``);
+- ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
+  ``confirm_quick`` where a second kind of evidence agrees with the CNN (the range check on a
+  short/open circuit, isolated pulses on a spike); the class is the fault class with the largest
+  summed probability over those hops;
 - a confirmed fault is latched until a ``MonitorReset`` frame for the channel (or a restart).
 """
 
@@ -56,15 +67,20 @@ from canmon.codec import (
     MonitorState,
 )
 from canmon.health import FaultClass, Health
+from canmon.residual import HISTORY, ResidualModel, noise_sigma
 
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
+LEVEL_FAULTS = (Health.short_circuit, Health.open_circuit, Health.bias, Health.drift)
 MOVING = -1  # key of the per-hop set of channels whose level moved
 ABRUPT = -2  # key of the per-hop set of channels with a jump no engine can make
+RESIDUAL = -3  # key of the per-hop residual means (9,), in noise sigmas, NaN where unknown
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
-RAIL_OVERRIDES = (FaultClass.normal, FaultClass.short_circuit, FaultClass.open_circuit)
+RAIL = -4  # key of the per-hop set of channels whose class the range check gave
+PULSE = -5  # key of the per-hop set of channels with a pulse (a sample far off its running median)
+QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
 MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
@@ -83,6 +99,8 @@ class WindowClassifier(Protocol):
 class MonitorConfig:
     hop_s: float = 0.25  # classify every channel this often (a multiple of 50 ms)
     confirm: int = 2  # consecutive faulty hops that confirm an abrupt fault (short, open, spike, periodic)
+    quick_spike_p: float = 0.9  # ... with the CNN this sure of it
+    confirm_quick: int = 1  # ... a short/open circuit the range check sees, a spike that is a pulse
     confirm_slow: int = 4  # ... that confirm a bias or a drift, the classes an engine transient mimics
     confirm_lever: int = 10  # ... a bias or drift of PLA: the time the engine takes to answer a real lever move
     transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
@@ -95,6 +113,15 @@ class MonitorConfig:
     health_period_s: float = 0.1
     status_period_s: float = 1.0
     max_fill: int = 3  # lost frames (skipped counters) held at the last value; more: a gap
+    residual: bool = True  # analytical redundancy (canmon.residual) decides bias/drift votes where it can
+    residual_max_left_out: int = 1  # with more channels left out (latched or lost), no residual evidence
+    residual_hops: int = 4  # hops whose mean residual is the channel's evidence (1 s)
+    residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
+    residual_sigmas_transient: float = 6.0  # ... while the engine is in a transient (the model's worst case)
+    residual_alone_sigmas: float = 5.0  # the residual alone is a bias/drift vote from this many sigmas ...
+    residual_alone_sigmas_transient: float = 10.0  # ... or this many in a transient
+    residual_alone_tail: float = 1.5  # ... and this many times the model's own p99.9 on fault-free flights
+    drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
 
     def ticks(self, seconds: float, what: str) -> int:
@@ -162,12 +189,16 @@ class Monitor:
     """The streaming core; feed it frames (:meth:`feed`, :meth:`feed_arrays`), send what it returns."""
 
     def __init__(self, classifier: WindowClassifier, codec: Codec | None = None,
-                 config: MonitorConfig | None = None) -> None:
+                 config: MonitorConfig | None = None, residual: ResidualModel | None = None) -> None:
         self.classifier = classifier
         self.codec = codec or Codec()
         self.config = config or MonitorConfig()
         cfg = self.config
+        self.residual = residual if residual is not None or not cfg.residual else ResidualModel.load()
         self.window = int(classifier.window)
+        self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
+        self._hop_samples = cfg.ticks(cfg.hop_s, "hop_s") * round(TICK_S / DT)
+        self._history = max(self.window, HISTORY - 1 + self._hop_samples)  # samples a hop reads
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
         self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
@@ -191,7 +222,10 @@ class Monitor:
         self._streak = np.zeros(N_CH, np.int64)
         self._streak_prob = np.zeros((N_CH, len(FaultClass)))
         self._lost = [False] * N_CH
-        self._recent_slow: list[set[int]] = []  # per recent hop: channels voting bias/drift
+        self._recent_slow: list[set[int]] = []  # per recent hop: channels whose level moved
+        # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
+        self._recent_residual: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
         self.detections: list[Detection] = []
         self.last_class = [FaultClass.normal] * N_CH  # the latest window's class, for display
         self.last_value = np.full(N_CH, np.nan)
@@ -334,7 +368,7 @@ class Monitor:
         return seq_err
 
     def _trim(self) -> None:
-        keep = self.window + 64
+        keep = self._history + 64
         for s in self._streams:
             if len(s.times) > keep:
                 s.times, s.values, s.segment = s.times[-keep:], s.values[-keep:], s.segment[-keep:]
@@ -478,26 +512,89 @@ class Monitor:
         context = self._context(x, hop_of, chans, len(hops)) if getattr(self.classifier, "needs_context", False) \
             else None
         step = self.config.batch_windows
-        rail = self._rail_check(x, chans)
-        moving, abrupt = self._moving(x)
+        rail, arrived = self._rail_check(x, chans)
+        moving, abrupt, pulse = self._moving(x)
         for h in range(len(hops)):
             results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
             results[h][ABRUPT] = set(chans[(hop_of == h) & abrupt].tolist())  # type: ignore[assignment]
+            results[h][PULSE] = set(chans[(hop_of == h) & pulse].tolist())  # type: ignore[assignment]
+        if self.residual is not None:
+            for h, hop_residual in enumerate(self._hop_residuals(hops, before_tick, lost)):
+                results[h][RESIDUAL] = hop_residual  # type: ignore[assignment]
         for a in range(0, len(x), step):
             if context is None:
                 cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
             else:
                 cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step],  # type: ignore[call-arg]
                                                      context[a : a + step])
-            # the range check overrides the CNN where the CNN sees no other fault (a window that
-            # starts inside a short/open circuit looks flat to it); a drift into the rail stays a drift
-            r = np.where(np.isin(cls, RAIL_OVERRIDES), rail[a : a + step], -1)
+            # the range check overrides the CNN (a window that starts inside a short/open circuit
+            # looks flat to it, one that holds its onset looks like a bias step); a drift that ran
+            # into the rail stays a drift (it has no jump: a short or open circuit does)
+            r = np.where((cls != FaultClass.drift) | abrupt[a : a + step], rail[a : a + step], -1)
+            # ... and a reading that went onto the rail smoothly, without a jump, drifted there
+            r = np.where((rail[a : a + step] >= 0) & arrived[a : a + step] & ~abrupt[a : a + step],
+                         int(FaultClass.drift), r)
             cls = np.where(r >= 0, r, cls)
             prob = np.where(r[:, None] >= 0, np.eye(len(FaultClass))[np.maximum(r, 0)], prob)
             for j in range(len(cls)):
-                results[int(hop_of[a + j])][int(chans[a + j])] = (int(cls[j]), prob[j])
+                hop_j, ch_j = int(hop_of[a + j]), int(chans[a + j])
+                results[hop_j][ch_j] = (int(cls[j]), prob[j])
+                if r[j] >= 0:
+                    results[hop_j].setdefault(RAIL, set()).add(ch_j)  # type: ignore[arg-type, attr-defined]
         self.counters.windows_classified += len(x)
         return results
+
+    def _hop_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray],
+                       lost: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per hop: (mean residual per channel over the hop's samples in noise sigmas (9,), the channels
+        left out of the predictions (9,) bool, the nine aligned histories (T, 9) it came from).
+
+        The nine channels' histories are aligned by sample index (the three messages are sent
+        together every 10 ms). Left out: the channels latched faulty now and those lost at the hop;
+        a hop where another channel lacks an unbroken history gets NaN. :meth:`_decide` recomputes a
+        hop whose left-out set has changed since (a latch or a reset earlier in the same batch).
+        """
+        T = HISTORY - 1 + self._hop_samples
+        hist = np.full((len(hops), T, N_CH), np.nan)
+        for m, st in enumerate(self._streams):
+            i = before_tick[m][hops]
+            ok = i >= T
+            if len(st.segment) >= T:
+                iw = np.clip(i, T, len(st.segment))
+                ok &= st.segment[iw - 1] == st.segment[iw - T]
+            good = np.flatnonzero(ok)
+            if not len(good):
+                continue
+            rows = i[good][:, None] - T + np.arange(T)
+            chans = np.flatnonzero(self._msg_of_channel == m)
+            hist[good[:, None], :, chans[None, :]] = np.moveaxis(st.values[rows][..., self._slot_of_channel[chans]],
+                                                                  2, 1)
+        left_out = lost[hops] | self._latched_mask()[None, :]
+        out = np.full((len(hops), N_CH), np.nan)
+        for mask in np.unique(left_out, axis=0):
+            sel = np.flatnonzero((left_out == mask).all(axis=1))
+            out[sel] = self._residual_means(hist[sel], mask)
+        return [(out[h], left_out[h], hist[h]) for h in range(len(hops))]
+
+    def _residual_means(self, hist: np.ndarray, left_out: np.ndarray) -> np.ndarray:
+        """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown)."""
+        assert self.residual is not None
+        out = np.full((len(hist), N_CH), np.nan)
+        if left_out.sum() > self.config.residual_max_left_out:
+            return out  # the model was trained with one channel missing at most: no evidence
+        full = np.flatnonzero(~np.isnan(hist[:, :, ~left_out]).any(axis=(1, 2)))
+        if len(full):
+            h = hist[full]
+            r = self.residual.residuals(h, self._hop_samples, left_out)  # (g, n, 9), units of R
+            with np.errstate(invalid="ignore"):
+                sigma = np.maximum(noise_sigma(h, axis=1) / RANGE, 1e-3)  # (g, 9), floor 0.1 % of R
+            out[full] = np.where(left_out, np.nan, r.mean(axis=1) / sigma)
+        return out
+
+    def _latched_mask(self) -> np.ndarray:
+        """Channels latched with a fault that moves their level (a spike or a periodic disturbance
+        leaves the level, and the channel's use for the others' predictions, in place)."""
+        return np.array([h in LEVEL_FAULTS for h in self.latched])
 
     def _context(self, x: np.ndarray, hop_of: np.ndarray, chans: np.ndarray, n_hops: int) -> np.ndarray:
         """Each window's engine context: the other channels' windows of the same hop (missing: skipped)."""
@@ -507,9 +604,11 @@ class Monitor:
         groups[hop_of, chans] = x
         return engine_context(groups)[hop_of, chans]
 
-    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per window: (did its level change by more than ``transient_sigmas`` noise sigmas,
-        does it hold a one-sample jump of more than ``jump_sigmas`` sigmas of the sample differences).
+        does it hold a one-sample jump of more than ``jump_sigmas`` sigmas of the sample differences,
+        does it hold pulses: 1 to 6 samples more than ``jump_sigmas`` noise sigmas off the running
+        median of their 9 neighbours, which follows steps and ramps and so only pulses leave behind).
 
         Every real signal reaches us through the sensor's G(s) (overdamped, poles at 4.5 and 18 rad/s):
         its sample-to-sample change is a few per cent of its step at most, so a jump far above the
@@ -520,14 +619,24 @@ class Monitor:
         sd_diff = np.median(d, axis=1) / 0.6745 + 1e-9
         noise = sd_diff / np.sqrt(2)
         step = np.abs(x[:, -hop:].mean(axis=1) - x[:, :hop].mean(axis=1))
-        return step / noise > self.config.transient_sigmas, d.max(axis=1) / sd_diff > self.config.jump_sigmas
+        jump = d.max(axis=1) / sd_diff > self.config.jump_sigmas
+        off = np.abs(x[:, 4:-4] - np.median(np.lib.stride_tricks.sliding_window_view(x, 9, axis=1), axis=2))
+        n_off = np.count_nonzero(off > self.config.jump_sigmas * noise[:, None], axis=1)
+        pulse = (n_off >= 1) & (n_off <= 6)  # a few isolated samples: a periodic disturbance makes many
+        return step / noise > self.config.transient_sigmas, jump, pulse
 
-    def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> np.ndarray:
-        """Range check per window: short/open circuit class where the last hop sits on a rail, else -1."""
+    def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Range check per window: (short/open circuit class where the last hop sits on a rail, else -1;
+        did the first hop sit off the rails, so that the window holds the arrival)."""
         hop = self._hop_ticks * round(TICK_S / DT)
-        frac = (np.median(x[:, -hop:], axis=1) - LO[chans]) / RANGE[chans]
-        return np.where(frac < self.config.rail_short, int(FaultClass.short_circuit),
-                        np.where(frac > self.config.rail_open, int(FaultClass.open_circuit), -1))
+
+        def band(frac: np.ndarray) -> np.ndarray:
+            return np.where(frac < self.config.rail_short, int(FaultClass.short_circuit),
+                            np.where(frac > self.config.rail_open, int(FaultClass.open_circuit), -1))
+
+        last = band((np.median(x[:, -hop:], axis=1) - LO[chans]) / RANGE[chans])
+        first = band((np.median(x[:, :hop], axis=1) - LO[chans]) / RANGE[chans])
+        return last, first < 0
 
     # --- decisions -------------------------------------------------------------------------------
 
@@ -555,9 +664,18 @@ class Monitor:
         cfg = self.config
         moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type, assignment]
         abrupt: set[int] = result.pop(ABRUPT, set())  # type: ignore[arg-type, assignment]
+        at_rail: set[int] = result.pop(RAIL, set())  # type: ignore[arg-type, assignment]
+        pulses: set[int] = result.pop(PULSE, set())  # type: ignore[arg-type, assignment]
         moving.discard(T1)  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
+        evidence = self._evidence(result.pop(RESIDUAL, None))  # type: ignore[arg-type]
+        mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
+        mag[PLA] = 0.0  # the lever leads the engine: its residual is large in every transient
+
+        def strongest_other(ch: int) -> float:
+            return float(np.max(np.delete(mag, ch)))
+
         changed = False
         for ch in range(N_CH):
             if self._lost[ch] or ch not in result:
@@ -566,9 +684,35 @@ class Monitor:
             self.last_class[ch] = FaultClass(cls)
             if self.latched[ch] is not None:
                 continue
-            # the rest of the engine moves too, and this channel's change is smooth like the engine's
-            transient = len(recent - {ch}) >= cfg.transient_channels and not (cls == FaultClass.bias and ch in abrupt)
-            if cls == FaultClass.normal or (transient and cls in SLOW):
+            # the rest of the engine moves too
+            transient = len(recent - {ch}) >= cfg.transient_channels
+            if ch != PLA and np.isfinite(evidence[ch]):
+                # analytical redundancy: a bias or drift must show against what the other channels
+                # predict, and more than on any other; or, with this channel left out, the others
+                # must agree among themselves (a fault here moves their predictions; one elsewhere stays)
+                need = cfg.residual_sigmas_transient if transient else cfg.residual_sigmas
+                e = abs(evidence[ch])
+                doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
+                                        and self._others_without(ch) >= max(need, 0.5 * e))
+            else:
+                # ... and this channel's change is smooth like the engine's (the lever leads the
+                # engine by up to ~2 s, so its residual is large in every move: it is left to this gate)
+                doubtful = transient and not (cls == FaultClass.bias and ch in abrupt)
+            if cls == FaultClass.normal and ch != PLA and np.isfinite(evidence[ch]):
+                # the residual alone: an offset too small, or a drift too slow, for the CNN to see in
+                # one window; stricter: well above what the model itself misses by on fault-free
+                # flights, and the others consistent once this channel is left out
+                e = abs(evidence[ch])
+                alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
+                            cfg.residual_alone_tail * self._tail[ch])
+                if e >= alone and self._others_without(ch) < max(cfg.residual_sigmas, 0.5 * e):
+                    cls = self._residual_shape(ch)
+                    prob = np.eye(len(FaultClass))[cls]
+            if ch in at_rail:
+                doubtful = False  # on a rail no engine reaches: the range check is evidence enough
+            # a spike is a jump no engine makes (through G(s)); a window without one is no spike
+            no_jump = cls == FaultClass.spike and ch not in abrupt
+            if cls == FaultClass.normal or (doubtful and cls in SLOW) or no_jump:
                 self._streak[ch] = 0
                 self._streak_prob[ch] = 0
                 changed |= self._set(ch, Health.normal)
@@ -578,7 +722,13 @@ class Monitor:
             p = self._streak_prob[ch].copy()
             p[FaultClass.normal] = -1.0
             found = Health(int(np.argmax(p)))
-            needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if ch == PLA else cfg.confirm_slow
+            # the lever's bias or drift waits for the engine to have had time to answer, unless the
+            # reading jumped: a bias step, which no lever move through G(s) makes
+            lever_wait = ch == PLA and not (found == FaultClass.bias and ch in abrupt)
+            needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
+            if found == cls and ((found in QUICK and ch in at_rail) or (
+                    found == FaultClass.spike and ch in pulses and ch != PLA and prob[cls] >= cfg.quick_spike_p)):
+                needed = cfg.confirm_quick  # the CNN and a second kind of evidence agree
             if self._streak[ch] >= needed:
                 self.latched[ch] = found
                 self.detections.append(Detection(b, NAMES[ch], found, float(p[found] / self._streak[ch])))
@@ -586,6 +736,48 @@ class Monitor:
             elif self.health[ch] == Health.not_available:
                 changed |= self._set(ch, Health.normal)  # the window is full: no longer unknown
         return changed
+
+    def _evidence(self, hop: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
+        """Each channel's mean residual over the last ``residual_hops`` hops (noise sigmas; NaN: unknown).
+
+        The hops are kept with their histories; when the channels left out change (one latched
+        faulty, or reset), the kept hops are recomputed without them, so a fault found on one
+        channel stops weighing on the others' evidence at once.
+        """
+        cfg = self.config
+        if hop is None:
+            return np.full(N_CH, np.nan)
+        res, left_out, hist = hop
+        want = left_out | self._latched_mask()
+        self._recent_residual = [*self._recent_residual[-(cfg.residual_hops - 1):], (res, left_out, hist)]
+        self._hop_means = [*self._hop_means[-7:], res]
+        kept = []
+        for r, used, h in self._recent_residual:
+            if not np.array_equal(used | want, used):
+                used = used | want
+                r = self._residual_means(h[None], used)[0]
+            kept.append((r, used, h))
+        self._recent_residual = kept
+        if len(kept) < cfg.residual_hops:
+            return np.full(N_CH, np.nan)
+        return np.mean([r for r, _, _ in kept], axis=0)
+
+    def _residual_shape(self, ch: int) -> int:
+        """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift."""
+        m = np.array([r[ch] for r in self._hop_means])
+        if len(m) < 6 or not np.isfinite(m[-6:]).all():
+            return int(FaultClass.bias)
+        recent, older = float(np.mean(m[-2:])), float(np.mean(m[-6:-4]))  # 1 s apart
+        growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
+        return int(FaultClass.drift if growing else FaultClass.bias)
+
+    def _others_without(self, ch: int) -> float:
+        """The largest evidence on another channel (but the lever) once ``ch`` is left out too."""
+        gone = np.zeros(N_CH, bool)
+        gone[ch] = True
+        ev = np.mean([self._residual_means(h[None], used | gone)[0] for _, used, h in self._recent_residual], axis=0)
+        ev[[ch, PLA]] = 0.0
+        return float(np.max(np.abs(np.where(np.isfinite(ev), ev, 0.0))))
 
     def _reset(self, ch: int) -> None:
         targets = range(N_CH) if ch == ALL_CHANNELS else ([ch] if 0 <= ch < N_CH else [])

@@ -85,10 +85,44 @@ class Simulator:
         return Chunk(t, true, reading, label)
 
 
+def random_flights(seeds: list[int], duration_s: float, batch_seed: int,
+                   faults: list[Fault | None] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Readings (n, T, 9) and noise sigmas (n, 9) of n equally long random flights, run as one batch.
+
+    Each flight draws its altitude (0-6 km), Mach number (0-0.6), noise and an aggressive lever
+    profile (steps, ramps or random levels; holds of 1-8 s, ramps of 0.5-6 s); ``faults[i]``, if
+    given, is applied to flight i. The campaign (tools/campaign.py) and the residual model's
+    training (tools/build_residual.py) fly these.
+    """
+    from canmon.engine import FlightCondition
+    from canmon.scenario import Manoeuvre
+
+    rng = np.random.default_rng(batch_seed)
+    n = len(seeds)
+    T = int(round(duration_s / DT))
+    t = np.arange(T) * DT
+    alt = rng.uniform(0.0, 6000.0, n)
+    mach = rng.uniform(0.0, 0.6, n)
+    kinds = rng.choice(["steps", "ramps", "random"], n)
+    pla = np.stack([Manoeuvre(kind=str(k), start=float(rng.uniform(20, 100)), hold_s=(1.0, 8.0),
+                              ramp_s=(0.5, 6.0), seed=s).pla(t) for k, s in zip(kinds, seeds)])
+    engine = Engine(alt, mach, pla0=pla[:, 0], batch=n, rng=np.random.default_rng(rng.integers(2**63)))
+    true = engine.run(pla)
+    sigma = draw_sigma(rng, n)
+    init = np.stack([steady_state(p, FlightCondition(a, m)) for p, a, m in zip(pla[:, 0], alt, mach)])
+    _, reading = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    for i, f in enumerate(faults or []):
+        if f is not None:
+            ch = INDEX[f.channel]
+            reading[i, :, ch] = f.apply(t, reading[i, :, ch], float(sigma[i, ch]), rng)
+    np.clip(reading, LO, HI, out=reading)
+    return reading, sigma
+
+
 def run_scenario(scenario: Scenario, duration_s: float | None = None, seed: int | None = None) -> Chunk:
     """The whole scenario in one chunk."""
     duration = duration_s if duration_s is not None else (scenario.duration_s or 60.0)
     return Simulator(scenario, seed).advance(int(round(duration / DT)))
 
 
-__all__ = ["Chunk", "Simulator", "run_scenario"]
+__all__ = ["Chunk", "Simulator", "random_flights", "run_scenario"]

@@ -34,12 +34,10 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from canmon.channels import DT, HI, LO, NAMES  # noqa: E402
-from canmon.engine import Engine, FlightCondition, steady_state  # noqa: E402
+from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.faults import Fault, random_fault  # noqa: E402
 from canmon.health import CLASS_NAMES, FAULTS, FaultClass  # noqa: E402
-from canmon.scenario import Manoeuvre  # noqa: E402
-from canmon.sensor import SensorArray, draw_sigma  # noqa: E402
+from canmon.simulation import random_flights  # noqa: E402
 
 SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
 FAULT_FLIGHT_S = 20.0
@@ -57,26 +55,7 @@ class Case:
 
 def _flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Readings (n, T, 9) and sigmas (n, 9) of a batch of equally long flights, faults applied."""
-    rng = np.random.default_rng(batch_seed)
-    n = len(cases)
-    T = int(round(cases[0].duration_s / DT))
-    t = np.arange(T) * DT
-    alt = rng.uniform(0.0, 6000.0, n)
-    mach = rng.uniform(0.0, 0.6, n)
-    kinds = rng.choice(["steps", "ramps", "random"], n)
-    pla = np.stack([Manoeuvre(kind=str(k), start=float(rng.uniform(20, 100)), hold_s=(1.0, 8.0),
-                              ramp_s=(0.5, 6.0), seed=c.seed).pla(t) for k, c in zip(kinds, cases)])
-    engine = Engine(alt, mach, pla0=pla[:, 0], batch=n, rng=np.random.default_rng(rng.integers(2**63)))
-    true = engine.run(pla)
-    sigma = draw_sigma(rng, n)
-    init = np.stack([steady_state(p, FlightCondition(a, m)) for p, a, m in zip(pla[:, 0], alt, mach)])
-    _, reading = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
-    for i, c in enumerate(cases):
-        if c.fault is not None:
-            ch = NAMES.index(c.fault.channel)
-            reading[i, :, ch] = c.fault.apply(t, reading[i, :, ch], float(sigma[i, ch]), rng)
-    np.clip(reading, LO, HI, out=reading)
-    return reading, sigma
+    return random_flights([c.seed for c in cases], cases[0].duration_s, batch_seed, [c.fault for c in cases])
 
 
 def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
@@ -90,19 +69,24 @@ def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
 
 def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> list[dict]:
     cases, batch_seed, model, hop_s, confirm, extra = args
+    extra = dict(extra)
+    residual_path = extra.pop("residual_model", None)
     from canmon.classifier import Classifier
     from canmon.codec import Codec
     from canmon.monitor import Monitor, MonitorConfig
+    from canmon.residual import ResidualModel
 
     codec = Codec()
     readings, sigmas = _flights(cases, batch_seed)
     out = []
+    config = MonitorConfig(hop_s=hop_s, confirm=confirm, **extra)
+    residual = ResidualModel.load(residual_path) if config.residual else None
     with Classifier.load(Path(model) if model else None) as clf:
         for case, reading, sigma in zip(cases, readings, sigmas):
             ids, data = codec.encode_sensor_batch(reading)
             T = reading.shape[0]
             ts = START + np.repeat(np.arange(T), 3) * DT
-            mon = Monitor(clf, codec, MonitorConfig(hop_s=hop_s, confirm=confirm, **extra))
+            mon = Monitor(clf, codec, config, residual)
             step = 3 * 1000  # feed 10 s at a time
             zeros = np.zeros(len(ids), bool)
             dlc = np.full(len(ids), 8)
@@ -256,6 +240,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     p.add_argument("--model", help="model file (default: the shipped one)")
+    p.add_argument("--residual", help="residual model file (default: the shipped one; --set residual=0: none)")
     p.add_argument("--hop", type=float, default=0.25)
     p.add_argument("--confirm", type=int, default=2)
     p.add_argument("--batch", type=int, default=48, help="flights simulated together")
@@ -274,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
     for dur in sorted({c.duration_s for c in cases}):
         same = [c for c in cases if c.duration_s == dur]
         groups += [same[i : i + a.batch] for i in range(0, len(same), a.batch)]
-    extra = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    extra: dict = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    if a.residual:
+        extra["residual_model"] = a.residual
     jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm, extra) for i, g in enumerate(groups)]
     t0 = time.perf_counter()
     records: list[dict] = []

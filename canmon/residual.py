@@ -1,0 +1,143 @@
+"""Analytical redundancy: each channel predicted from the other eight, the residual is what is left.
+
+A sensor fault moves one channel; an engine transient moves all of them together, in the ways the
+engine's physics ties them. A window classifier sees one channel alone and cannot always tell a
+drifting sensor from a spooling engine (``docs/results.md``); the residual can. For every sample t
+and every channel c, a small network (trained on fault-free simulated flights by
+``tools/build_residual.py``) predicts the channel's range-normalised reading at t from the other
+channels' last 2.56 s, summarised as bin means over the age intervals in ``EDGES`` (fine for the
+latest samples, coarse for the oldest). The channel's own history is never an input, so its fault
+cannot leak into its own prediction; training corrupts one other input channel at a time (an
+offset, a rail, a ramp) so that one faulty sensor moves the other channels' predictions little.
+
+The model is a numpy MLP (inputs: 9 channels x 8 bins with the target's zeroed, plus a one-hot of
+the target; two hidden layers, tanh-GELU); weights in ``models/canmon-residual.npz``, card in
+``models/canmon-residual.json`` (bins, layer sizes, the npz's sha256, validation figures).
+
+    model = ResidualModel.load()
+    r = model.residuals(history)   # history (g, T, 9) physical units -> (g, n, 9) residuals, range units
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canmon.channels import LO, NAMES, RANGE
+from canmon.errors import ModelError
+
+__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "ResidualModel", "bin_features", "noise_sigma"]
+
+DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
+EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
+HISTORY = EDGES[-1]  # samples of history a prediction needs (ending at the predicted sample)
+N_CH = len(NAMES)
+_LAYERS = ("w1", "b1", "w2", "b2", "w3", "b3")
+
+
+def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.ndarray:
+    """u (g, T, 9) normalised readings -> (g, last, 9, bins): bin means for each of the last ``last`` samples
+    (or for the sample indices ``at``, each at least ``HISTORY - 1``: then (g, len(at), 9, bins))."""
+    g, T, _ = u.shape
+    if at is None:
+        if T < HISTORY - 1 + last:
+            raise ValueError(f"residuals of the last {last} samples need {HISTORY - 1 + last} samples, got {T}")
+        at = np.arange(T - last, T)
+    cs = np.concatenate([np.zeros((g, 1, u.shape[2])), np.cumsum(u, axis=1, dtype=np.float64)], axis=1)
+    out = np.empty((g, len(at), u.shape[2], len(EDGES) - 1), np.float64)
+    for j, (a, b) in enumerate(zip(EDGES[:-1], EDGES[1:])):
+        out[..., j] = (cs[:, at - a + 1] - cs[:, at - b + 1]) / (b - a)
+    return out
+
+
+def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Robust white-noise sigma from first differences (median absolute difference); steps barely move it."""
+    d = np.abs(np.diff(x, axis=axis))
+    return np.median(d, axis=axis) / 0.6745 / np.sqrt(2.0)
+
+
+def _gelu(x: np.ndarray) -> np.ndarray:
+    return 0.5 * x * (1.0 + np.tanh(0.7978845608028654 * (x + 0.044715 * x * x * x)))
+
+
+class ResidualModel:
+    """The predictor of each channel from the others; :meth:`residuals` is all the monitor calls."""
+
+    def __init__(self, weights: dict[str, np.ndarray], card: dict[str, Any], path: Path | None = None) -> None:
+        self.card = card
+        self.path = path
+        self.w = {k: np.asarray(weights[k], np.float32) for k in _LAYERS}
+        nb = len(EDGES) - 1
+        if self.w["w1"].shape[0] != N_CH * nb + 2 * N_CH or self.w["w3"].shape[1] != 1:
+            raise ModelError(f"residual model {path}: layer shapes {self.w['w1'].shape}, {self.w['w3'].shape} "
+                             f"do not fit {N_CH} channels x {nb} bins")
+        # validation: the 99.9th percentile of each channel's 1 s mean residual on fault-free flights,
+        # in noise sigmas: how far the model itself can be off (0 where the card does not say)
+        per = card.get("validation", {}).get("per_channel_sigmas", {})
+        self.tail = np.array([float(per.get(n, {}).get("mean1s_p999", 0.0)) for n in NAMES])
+        # split the first layer: the bins of every channel, and the one-hot rows (a bias per target)
+        self._w1_bins = self.w["w1"][: N_CH * nb].reshape(N_CH, nb, -1)
+        self._w1_target = self.w["w1"][N_CH * nb : N_CH * nb + N_CH] + self.w["b1"]
+        self._w1_missing = self.w["w1"][N_CH * nb + N_CH :]
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> ResidualModel:
+        p = Path(path) if path is not None else DEFAULT_RESIDUAL
+        cpath = p.with_suffix(".json")
+        if not p.is_file():
+            raise ModelError(f"residual model {p}: not found")
+        if not cpath.is_file():
+            raise ModelError(f"residual model card {cpath} (for {p.name}): not found")
+        try:
+            card = json.loads(cpath.read_text())
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise ModelError(f"residual model card {cpath}: not readable JSON ({e})") from None
+        if not isinstance(card, dict) or "sha256" not in card or "edges" not in card:
+            raise ModelError(f"residual model card {cpath}: needs keys 'sha256' and 'edges'")
+        if tuple(card["edges"]) != EDGES or list(card.get("channels", NAMES)) != list(NAMES):
+            raise ModelError(f"residual model card {cpath}: bins {card['edges']} or channels do not match this canmon")
+        data = p.read_bytes()
+        got = hashlib.sha256(data).hexdigest()
+        if got != card["sha256"]:
+            raise ModelError(f"residual model {p}: sha256 {got[:12]}... does not match its card {cpath.name} "
+                             f"({str(card['sha256'])[:12]}...): stale or corrupt file")
+        try:
+            with np.load(p) as z:
+                weights = {k: z[k] for k in _LAYERS}
+        except (OSError, ValueError, KeyError) as e:
+            raise ModelError(f"residual model {p}: not a residual weight file ({e})") from None
+        return cls(weights, card, p)
+
+    def predict_normalised(self, feats: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        """feats (..., 9, bins) of all channels -> (..., 9): each channel predicted without its own bins
+        (and without those of the channels flagged in ``missing`` (9,) bool)."""
+        lead = feats.shape[:-2]
+        f = feats.reshape(-1, N_CH, feats.shape[-1]).astype(np.float32)
+        per_ch = np.matmul(f.transpose(1, 0, 2), self._w1_bins).transpose(1, 0, 2)  # (n, 9, hidden): shares
+        flags = np.zeros(self._w1_missing.shape[1], np.float32)
+        if missing is not None and np.any(missing):
+            gone = np.asarray(missing, bool)
+            per_ch[:, gone] = 0.0
+            flags = self._w1_missing[gone].sum(axis=0)
+        total = per_ch.sum(axis=1, keepdims=True)
+        h = _gelu(total - per_ch + (self._w1_target + flags)[None])  # row c: all channels but c, target c
+        h = _gelu(h.reshape(-1, h.shape[-1]) @ self.w["w2"] + self.w["b2"])  # 2-D: one BLAS call
+        y = h @ self.w["w3"][:, 0] + self.w["b3"][0]
+        return y.reshape(*lead, N_CH)
+
+    def residuals(self, history: np.ndarray, last: int, missing: np.ndarray | None = None) -> np.ndarray:
+        """history (g, T, 9) in physical units, aligned in time -> (g, last, 9) residuals in units of R.
+
+        Residual = reading minus prediction, for each of the last ``last`` samples; T must be at
+        least ``HISTORY - 1 + last``. NaN in a channel's history makes NaN of every residual it feeds,
+        unless the channel is ``missing`` (9,) bool: then it is left out of the other predictions.
+        """
+        u = (np.asarray(history, np.float64) - LO) / RANGE
+        if missing is not None:
+            u[..., np.asarray(missing, bool)] = 0.0
+        feats = bin_features(u, last)
+        return u[:, -last:, :] - self.predict_normalised(feats, missing)

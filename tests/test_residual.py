@@ -1,0 +1,174 @@
+"""The analytical-redundancy model: numpy inference equals the trained network, the shipped model
+predicts fault-free flights to about the noise, and a sensor's bias shows on its own residual most."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from canmon.channels import DT, NAMES, RANGE
+from canmon.errors import ModelError
+from canmon.faults import Fault
+from canmon.health import FaultClass
+from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, ResidualModel, bin_features, noise_sigma
+from canmon.simulation import random_flights
+
+N_CH = len(NAMES)
+NB = len(EDGES) - 1
+
+
+@pytest.fixture(scope="module")
+def model() -> ResidualModel:
+    return ResidualModel.load()
+
+
+@pytest.fixture(scope="module")
+def flights() -> tuple[np.ndarray, np.ndarray]:
+    return random_flights([11, 12, 13, 14], 40.0, batch_seed=99)
+
+
+def test_bins_are_means_over_sample_ages() -> None:
+    rng = np.random.default_rng(0)
+    u = rng.normal(size=(2, 300, N_CH))
+    f = bin_features(u, 3)
+    assert f.shape == (2, 3, N_CH, NB)
+    t = 300 - 2  # the middle of the last three samples
+    for j, (a, b) in enumerate(zip(EDGES[:-1], EDGES[1:])):
+        want = u[:, t - b + 1 : t - a + 1].mean(axis=1)
+        np.testing.assert_allclose(f[:, 1, :, j], want, atol=1e-12)
+    with pytest.raises(ValueError):
+        bin_features(u[:, : HISTORY - 1], 1)
+
+
+def test_numpy_inference_equals_the_torch_network() -> None:
+    torch = pytest.importorskip("torch")
+    torch.manual_seed(0)
+    hidden = 16
+    net = torch.nn.Sequential(torch.nn.Linear(N_CH * NB + 2 * N_CH, hidden), torch.nn.GELU(approximate="tanh"),
+                              torch.nn.Linear(hidden, hidden), torch.nn.GELU(approximate="tanh"),
+                              torch.nn.Linear(hidden, 1))
+    lin = [m for m in net if isinstance(m, torch.nn.Linear)]
+    w = {}
+    for j, layer in enumerate(lin, 1):
+        w[f"w{j}"] = layer.weight.detach().numpy().T
+        w[f"b{j}"] = layer.bias.detach().numpy()
+    m = ResidualModel(w, {})
+    rng = np.random.default_rng(1)
+    feats = rng.uniform(0, 1, (5, N_CH, NB))
+    missing = np.zeros(N_CH, bool)
+    missing[4] = True
+    got = m.predict_normalised(feats, missing)
+    for c in range(N_CH):
+        f = feats.copy()
+        f[:, c] = 0.0
+        f[:, 4] = 0.0
+        flags = np.zeros((5, N_CH))
+        flags[:, 4] = 1.0
+        x = np.concatenate([f.reshape(5, -1), np.tile(np.eye(N_CH)[c], (5, 1)), flags], axis=1)
+        want = net(torch.tensor(x, dtype=torch.float32)).detach().numpy()[:, 0]
+        np.testing.assert_allclose(got[:, c], want, atol=2e-5)
+
+
+def test_shipped_model_matches_its_card(model: ResidualModel) -> None:
+    card = json.loads(DEFAULT_RESIDUAL.with_suffix(".json").read_text())
+    assert card["edges"] == list(EDGES) and card["channels"] == list(NAMES)
+    assert model.card["sha256"] == card["sha256"]
+
+
+def test_stale_or_missing_model_names_the_file(tmp_path: Path) -> None:
+    copy = tmp_path / "r.npz"
+    shutil.copy(DEFAULT_RESIDUAL, copy)
+    with pytest.raises(ModelError, match="card .*r.json.*not found"):
+        ResidualModel.load(copy)
+    shutil.copy(DEFAULT_RESIDUAL.with_suffix(".json"), copy.with_suffix(".json"))
+    ResidualModel.load(copy)
+    copy.write_bytes(copy.read_bytes()[:-10])
+    with pytest.raises(ModelError, match=r"r\.npz: sha256 .* stale or corrupt"):
+        ResidualModel.load(copy)
+    with pytest.raises(ModelError, match="nope.npz: not found"):
+        ResidualModel.load(tmp_path / "nope.npz")
+
+
+def _means(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray,
+           missing: np.ndarray | None = None) -> np.ndarray:
+    """1 s mean residuals (T', 9) of one flight, in noise sigmas."""
+    r = model.residuals(reading[None], reading.shape[0] - HISTORY + 1, missing)[0] / (sigma / RANGE)
+    cs = np.cumsum(r, axis=0)
+    return (cs[100:] - cs[:-100]) / 100
+
+
+def test_fault_free_flights_are_predicted_to_about_the_noise(model: ResidualModel, flights) -> None:
+    readings, sigmas = flights
+    for reading, sigma in zip(readings, sigmas):
+        m = _means(model, reading, sigma)
+        engine = np.abs(m[:, 1:])  # PLA (the lever) leads the engine and is not predicted in transients
+        p99 = np.percentile(engine, 99, axis=0)
+        assert p99.max() < 5.0 and np.median(p99) < 1.5, p99
+
+
+@pytest.mark.parametrize("channel", ["NH", "T45", "P3", "T1", "P5"])
+def test_a_bias_shows_on_its_own_residual_and_leaving_it_out_clears_the_others(
+        model: ResidualModel, flights, channel: str) -> None:
+    readings, sigmas = flights
+    c = NAMES.index(channel)
+    gone = np.zeros(N_CH, bool)
+    gone[c] = True
+    for reading, sigma in zip(readings, sigmas):
+        biased = reading.copy()
+        onset = int(20.0 / DT)
+        biased[onset:, c] += 8 * sigma[c]
+        after = slice(onset - HISTORY + 1 + 100, None)  # 1 s after the onset onwards
+        m = _means(model, biased, sigma)[after]
+        own = np.median(m[:, c])
+        assert own > 5.0
+        # the others' predictions move too (a biased P3 drags the inlet pressure P5 is predicted
+        # from), but once the faulty channel is left out they agree again: that is what isolates it
+        left_out = np.abs(np.delete(_means(model, biased, sigma, gone)[after], [0, c], axis=1)).max(axis=1)
+        assert np.median(left_out) < 0.5 * own
+
+
+def test_leaving_the_faulty_channel_out_clears_the_others(model: ResidualModel, flights) -> None:
+    reading, sigma = flights[0][0].copy(), flights[1][0]
+    c = NAMES.index("NL")
+    reading[:, c] = 0.05 * RANGE[c]  # short circuit from the start
+    near = _means(model, reading, sigma)
+    missing = np.zeros(N_CH, bool)
+    missing[c] = True
+    out = _means(model, reading, sigma, missing)
+    assert np.isnan(out[:, c]).all() or np.all(np.isfinite(out[:, c]))  # the target's own value is still there
+    others = [k for k in range(1, N_CH) if k != c]
+    assert np.abs(out[:, others]).mean() < 0.5 * np.abs(near[:, others]).mean()
+    assert np.percentile(np.abs(out[:, others]), 99) < 3.0
+
+
+def test_noise_sigma_ignores_steps_and_ramps() -> None:
+    rng = np.random.default_rng(2)
+    x = rng.normal(0, 0.5, 2000) + np.where(np.arange(2000) > 1000, 30.0, 0.0) + np.linspace(0, 20, 2000)
+    assert noise_sigma(x) == pytest.approx(0.5, rel=0.1)
+
+
+def test_monitor_finds_a_drift_hidden_in_an_engine_ramp() -> None:
+    """A slow drift during lever ramps: the window alone looks like the engine; the residual does not."""
+    from canmon.classifier import Classifier
+    from canmon.codec import Codec
+    from canmon.monitor import Monitor, MonitorConfig
+
+    fault = Fault("T45", FaultClass.drift, start_s=8.0, rate=0.01)  # 1 % of R per second
+    readings, _ = random_flights([5], 20.0, batch_seed=3, faults=[fault])
+    codec = Codec()
+    ids, data = codec.encode_sensor_batch(readings[0])
+    ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+    zeros = np.zeros(len(ids), bool)
+    with Classifier.load() as clf:
+        found = {}
+        for use in (True, False):
+            mon = Monitor(clf, codec, MonitorConfig(residual=use))
+            mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), zeros, zeros)
+            found[use] = [(d.channel, d.health.name, round(d.time - 1000.0, 2)) for d in mon.detections]
+    assert found[True] and found[True][0][:2] == ("T45", "drift"), found
+    assert all(ch == "T45" for ch, _, _ in found[True]), found
+    assert ("T45", "drift") not in [d[:2] for d in found[False]], found  # the CNN and the gate alone miss it
