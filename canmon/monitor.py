@@ -585,10 +585,10 @@ class Monitor:
         full = np.flatnonzero(~np.isnan(hist[:, :, ~left_out]).any(axis=(1, 2)))
         if len(full):
             h = hist[full]
-            r = self.residual.residuals(h, self._hop_samples, left_out)  # (g, n, 9), units of R
+            r = self.residual.mean_residuals(h, self._hop_samples, left_out)  # (g, 9), units of R
             with np.errstate(invalid="ignore"):
                 sigma = np.maximum(noise_sigma(h, axis=1) / RANGE, 1e-3)  # (g, 9), floor 0.1 % of R
-            out[full] = np.where(left_out, np.nan, r.mean(axis=1) / sigma)
+            out[full] = np.where(left_out, np.nan, r / sigma)
         return out
 
     def _latched_mask(self) -> np.ndarray:

@@ -129,6 +129,25 @@ class ResidualModel:
         y = h @ self.w["w3"][:, 0] + self.w["b3"][0]
         return y.reshape(*lead, N_CH)
 
+    def mean_residuals(self, history: np.ndarray, last: int, missing: np.ndarray | None = None,
+                       stride: int = 5) -> np.ndarray:
+        """history (g, T, 9) -> (g, 9): mean reading minus mean prediction over the last ``last`` samples.
+
+        The prediction is smooth in time (its inputs are bin means), so it is computed at every
+        ``stride``-th of those samples only, while every reading counts: measured in replay, the
+        network over every sample was 4/5 of the monitor's time; the mean moves by a small
+        fraction of a noise sigma.
+        """
+        u = (np.asarray(history, np.float64) - LO) / RANGE
+        if missing is not None:
+            u[..., np.asarray(missing, bool)] = 0.0
+        T = u.shape[1]
+        if T < HISTORY - 1 + last:
+            raise ValueError(f"residuals of the last {last} samples need {HISTORY - 1 + last} samples, got {T}")
+        at = np.arange(T - last + stride // 2, T, stride)
+        pred = self.predict_normalised(bin_features(u, 0, at=at), missing)  # (g, len(at), 9)
+        return u[:, -last:, :].mean(axis=1) - pred.mean(axis=1)
+
     def residuals(self, history: np.ndarray, last: int, missing: np.ndarray | None = None) -> np.ndarray:
         """history (g, T, 9) in physical units, aligned in time -> (g, last, 9) residuals in units of R.
 

@@ -172,3 +172,12 @@ def test_monitor_finds_a_drift_hidden_in_an_engine_ramp() -> None:
     assert found[True] and found[True][0][:2] == ("T45", "drift"), found
     assert all(ch == "T45" for ch, _, _ in found[True]), found
     assert ("T45", "drift") not in [d[:2] for d in found[False]], found  # the CNN and the gate alone miss it
+
+
+def test_hop_means_match_the_per_sample_residuals(model: ResidualModel, flights) -> None:
+    reading, sigma = flights[0][0][:600], flights[1][0]
+    h = np.stack([reading[a : a + HISTORY - 1 + 25] for a in (0, 100, 250)])
+    full = model.residuals(h, 25).mean(axis=1)
+    np.testing.assert_allclose(model.mean_residuals(h, 25, stride=1), full, atol=1e-6)
+    z = (model.mean_residuals(h, 25) - full) / (sigma / RANGE)  # every 5th prediction only
+    assert np.abs(z[:, 1:]).max() < 0.3, z  # a fraction of a noise sigma (PLA aside)
