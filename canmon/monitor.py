@@ -772,12 +772,15 @@ class Monitor:
         return int(FaultClass.drift if growing else FaultClass.bias)
 
     def _others_without(self, ch: int) -> float:
-        """The largest evidence on another channel (but the lever) once ``ch`` is left out too."""
+        """The largest evidence on another channel (but the lever) once ``ch`` is left out too
+        (infinite where that leaves too many out for the model)."""
         gone = np.zeros(N_CH, bool)
         gone[ch] = True
         ev = np.mean([self._residual_means(h[None], used | gone)[0] for _, used, h in self._recent_residual], axis=0)
-        ev[[ch, PLA]] = 0.0
-        return float(np.max(np.abs(np.where(np.isfinite(ev), ev, 0.0))))
+        others = np.delete(ev, [ch, PLA])
+        if not np.isfinite(others).any():
+            return math.inf  # too many left out to tell: not consistent
+        return float(np.max(np.abs(np.where(np.isfinite(others), others, 0.0))))
 
     def _reset(self, ch: int) -> None:
         targets = range(N_CH) if ch == ALL_CHANNELS else ([ch] if 0 <= ch < N_CH else [])
