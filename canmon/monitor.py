@@ -185,6 +185,15 @@ class _Stream:
     next_segment: int = 0
 
 
+def _unbroken(st: _Stream, before: np.ndarray, n: int) -> np.ndarray:
+    """Per hop: are the ``n`` samples before index ``before`` there, all from one unbroken segment?"""
+    ok = before >= n
+    if len(st.segment) >= n:
+        i = np.clip(before, n, len(st.segment))
+        ok &= st.segment[i - 1] == st.segment[i - n]
+    return ok
+
+
 class Monitor:
     """The streaming core; feed it frames (:meth:`feed`, :meth:`feed_arrays`), send what it returns."""
 
@@ -489,10 +498,7 @@ class Monitor:
         parts, owners_h, owners_c = [], [], []
         for m, st in enumerate(self._streams):
             i = before_tick[m][hops]
-            ok = i >= W
-            if len(st.segment) >= W:
-                iw = np.clip(i, W, len(st.segment))
-                ok &= st.segment[iw - 1] == st.segment[iw - W]
+            ok = _unbroken(st, i, W)
             chans = np.flatnonzero(self._msg_of_channel == m)
             for ch in chans:
                 good = np.flatnonzero(ok & ~lost[hops, ch])
@@ -558,11 +564,7 @@ class Monitor:
         hist = np.full((len(hops), T, N_CH), np.nan)
         for m, st in enumerate(self._streams):
             i = before_tick[m][hops]
-            ok = i >= T
-            if len(st.segment) >= T:
-                iw = np.clip(i, T, len(st.segment))
-                ok &= st.segment[iw - 1] == st.segment[iw - T]
-            good = np.flatnonzero(ok)
+            good = np.flatnonzero(_unbroken(st, i, T))
             if not len(good):
                 continue
             rows = i[good][:, None] - T + np.arange(T)
