@@ -60,6 +60,14 @@ def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.median(d, axis=axis) / 0.6745 / np.sqrt(2.0)
 
 
+def _normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
+    """Physical readings -> fractions of each channel's range; the channels left out are zeroed."""
+    u = (np.asarray(history, np.float64) - LO) / RANGE
+    if missing is not None:
+        u[..., np.asarray(missing, bool)] = 0.0
+    return u
+
+
 def _gelu(x: np.ndarray) -> np.ndarray:
     return 0.5 * x * (1.0 + np.tanh(0.7978845608028654 * (x + 0.044715 * x * x * x)))
 
@@ -138,15 +146,9 @@ class ResidualModel:
         network over every sample was 4/5 of the monitor's time; the mean moves by a small
         fraction of a noise sigma.
         """
-        u = (np.asarray(history, np.float64) - LO) / RANGE
-        if missing is not None:
-            u[..., np.asarray(missing, bool)] = 0.0
-        T = u.shape[1]
-        if T < HISTORY - 1 + last:
-            raise ValueError(f"residuals of the last {last} samples need {HISTORY - 1 + last} samples, got {T}")
-        at = np.arange(T - last + stride // 2, T, stride)
-        pred = self.predict_normalised(bin_features(u, 0, at=at), missing)  # (g, len(at), 9)
-        return u[:, -last:, :].mean(axis=1) - pred.mean(axis=1)
+        u = _normalised(history, missing)
+        feats = bin_features(u, last)[:, stride // 2 :: stride]
+        return u[:, -last:, :].mean(axis=1) - self.predict_normalised(feats, missing).mean(axis=1)
 
     def residuals(self, history: np.ndarray, last: int, missing: np.ndarray | None = None) -> np.ndarray:
         """history (g, T, 9) in physical units, aligned in time -> (g, last, 9) residuals in units of R.
@@ -155,8 +157,5 @@ class ResidualModel:
         least ``HISTORY - 1 + last``. NaN in a channel's history makes NaN of every residual it feeds,
         unless the channel is ``missing`` (9,) bool: then it is left out of the other predictions.
         """
-        u = (np.asarray(history, np.float64) - LO) / RANGE
-        if missing is not None:
-            u[..., np.asarray(missing, bool)] = 0.0
-        feats = bin_features(u, last)
-        return u[:, -last:, :] - self.predict_normalised(feats, missing)
+        u = _normalised(history, missing)
+        return u[:, -last:, :] - self.predict_normalised(bin_features(u, last), missing)
