@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test test-slow lint bench soak model campaign clean venv dev
+.PHONY: demo test test-slow lint bench soak model residual campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,10 @@ campaign: $(VENV)/.dev
 
 bench: $(VENV)/.dev
 	$(PY) tools/bench.py
+
+# the analytical-redundancy model models/canmon-residual.npz (needs torch; ~15 min)
+residual: $(VENV)/.dev
+	$(PY) tools/build_residual.py
 
 # 24 simulated hours through the monitor core (15-30 min); writes the Soak section of docs/benchmarks.md
 soak: $(VENV)/.dev

@@ -6,7 +6,7 @@ channel's reading from the other channels' binned history; a share of the traini
 other input channel corrupted (offset, rail or ramp) so that one faulty sensor barely moves the
 other channels' predictions. Needs the train extra (torch); the monitor reads the npz with numpy.
 
-    python tools/build_residual.py                  # ~5 min on 2 cores
+    python tools/build_residual.py                  # the shipped model (make residual): 17 min on 2 busy cores
     python tools/build_residual.py --flights 60 --epochs 3 --out build/res   # a quick look
 """
 
@@ -133,12 +133,12 @@ def validate(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray) -> di
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--flights", type=int, default=600, help="training flights of 120 s (default 600)")
-    ap.add_argument("--val-flights", type=int, default=60)
+    ap.add_argument("--flights", type=int, default=500, help="training flights of 120 s (default 500)")
+    ap.add_argument("--val-flights", type=int, default=30)
     ap.add_argument("--rows", type=int, default=3000, help="training rows per flight")
     ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--hidden", type=int, default=128)
-    ap.add_argument("--corrupt", type=float, default=0.5, help="share of rows with one other input corrupted")
+    ap.add_argument("--hidden", type=int, default=160)
+    ap.add_argument("--corrupt", type=float, default=0.15, help="share of rows with one other input corrupted")
     ap.add_argument("--missing", type=float, default=0.3, help="share of rows with one other channel left out")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "models", help="folder for canmon-residual.npz/.json")
