@@ -206,9 +206,9 @@ class Monitor:
         self.residual = residual if residual is not None or not cfg.residual else ResidualModel.load()
         self.window = int(classifier.window)
         self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
-        self._hop_samples = cfg.ticks(cfg.hop_s, "hop_s") * round(TICK_S / DT)
-        self._history = max(self.window, HISTORY - 1 + self._hop_samples)  # samples a hop reads
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
+        self._hop_samples = self._hop_ticks * round(TICK_S / DT)
+        self._history = max(self.window, HISTORY - 1 + self._hop_samples)  # samples a hop reads
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
         self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
         self._streams = [_Stream() for _ in SENSOR_MESSAGES]
@@ -616,7 +616,7 @@ class Monitor:
         its sample-to-sample change is a few per cent of its step at most, so a jump far above the
         noise is the sensor's own doing, never the engine's.
         """
-        hop = self._hop_ticks * round(TICK_S / DT)
+        hop = self._hop_samples
         d = np.abs(np.diff(x, axis=1))
         sd_diff = np.median(d, axis=1) / 0.6745 + 1e-9
         noise = sd_diff / np.sqrt(2)
@@ -630,7 +630,7 @@ class Monitor:
     def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Range check per window: (short/open circuit class where the last hop sits on a rail, else -1;
         did the first hop sit off the rails, so that the window holds the arrival)."""
-        hop = self._hop_ticks * round(TICK_S / DT)
+        hop = self._hop_samples
 
         def band(frac: np.ndarray) -> np.ndarray:
             return np.where(frac < self.config.rail_short, int(FaultClass.short_circuit),
