@@ -36,7 +36,8 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
   broken history; ``residual=False``) the engine-transient gate decides: while
   ``transient_channels`` or more other channels moved within ``transient_hops`` hops, bias and
   drift votes do not count; PLA's need ``confirm_lever`` hops;
-- a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``);
+- a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``) and a
+  window no more crowded with samples off their running median than a spike makes (``CROWDED_OFF``);
 - ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
   ``confirm_quick`` where a second kind of evidence agrees with the CNN (the range check on a
   short/open circuit, isolated pulses on a spike); the class is the fault class with the largest
@@ -81,6 +82,14 @@ PLA = NAMES.index("PLA")
 RAIL = -4  # key of the per-hop set of channels whose class the range check gave
 PULSE = -5  # key of the per-hop set of channels with a pulse (a sample far off its running median)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
+CROWDED = -6  # key of the per-hop set of channels with more samples off their running median than a spike makes
+# A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
+# the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
+# samples off in one window is no spike (a periodic disturbance keeps making crests)
+PULSE_RUNS = 5
+PULSE_WIDTH = 3
+PULSE_QUIET = 8
+CROWDED_OFF = 20
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
 MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
@@ -519,11 +528,12 @@ class Monitor:
             else None
         step = self.config.batch_windows
         rail, arrived = self._rail_check(x, chans)
-        moving, abrupt, pulse = self._moving(x)
+        moving, abrupt, pulse, crowded = self._moving(x)
         for h in range(len(hops)):
             results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
             results[h][ABRUPT] = set(chans[(hop_of == h) & abrupt].tolist())  # type: ignore[assignment]
             results[h][PULSE] = set(chans[(hop_of == h) & pulse].tolist())  # type: ignore[assignment]
+            results[h][CROWDED] = set(chans[(hop_of == h) & crowded].tolist())  # type: ignore[assignment]
         if self.residual is not None:
             for h, hop_residual in enumerate(self._hop_residuals(hops, before_tick, lost)):
                 results[h][RESIDUAL] = hop_residual  # type: ignore[assignment]
@@ -606,11 +616,13 @@ class Monitor:
         groups[hop_of, chans] = x
         return engine_context(groups)[hop_of, chans]
 
-    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Per window: (did its level change by more than ``transient_sigmas`` noise sigmas,
         does it hold a one-sample jump of more than ``jump_sigmas`` sigmas of the sample differences,
-        does it hold pulses: 1 to 6 samples more than ``jump_sigmas`` noise sigmas off the running
-        median of their 9 neighbours, which follows steps and ramps and so only pulses leave behind).
+        does it hold pulses: 1 to ``PULSE_RUNS`` runs of samples more than ``jump_sigmas`` noise sigmas
+        off the running median of their 9 neighbours (which follows steps and ramps, so only pulses
+        leave samples off it), at most ``PULSE_WIDTH`` samples a run and quiet after them,
+        is it crowded: more than ``CROWDED_OFF`` samples off, more than any spike makes).
 
         Every real signal reaches us through the sensor's G(s) (overdamped, poles at 4.5 and 18 rad/s):
         its sample-to-sample change is a few per cent of its step at most, so a jump far above the
@@ -623,9 +635,16 @@ class Monitor:
         step = np.abs(x[:, -hop:].mean(axis=1) - x[:, :hop].mean(axis=1))
         jump = d.max(axis=1) / sd_diff > self.config.jump_sigmas
         off = np.abs(x[:, 4:-4] - np.median(np.lib.stride_tricks.sliding_window_view(x, 9, axis=1), axis=2))
-        n_off = np.count_nonzero(off > self.config.jump_sigmas * noise[:, None], axis=1)
-        pulse = (n_off >= 1) & (n_off <= 6)  # a few isolated samples: a periodic disturbance makes many
-        return step / noise > self.config.transient_sigmas, jump, pulse
+        is_off = off > self.config.jump_sigmas * noise[:, None]
+        n_off = np.count_nonzero(is_off, axis=1)
+        runs = np.count_nonzero(is_off[:, 1:] & ~is_off[:, :-1], axis=1) + is_off[:, 0]
+        # a spike is a few short pulses and quiet after them; a periodic disturbance just begun makes
+        # a few crests too, but keeps making them (measured: 2 of 120 onsets at 6-20 Hz passed for
+        # spikes on the old rule, 1 to 6 samples off anywhere in the window)
+        quiet = ~is_off[:, -PULSE_QUIET:].any(axis=1)
+        pulse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * runs) & quiet
+        crowded = n_off > CROWDED_OFF
+        return step / noise > self.config.transient_sigmas, jump, pulse, crowded
 
     def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Range check per window: (short/open circuit class where the last hop sits on a rail, else -1;
@@ -668,6 +687,7 @@ class Monitor:
         abrupt: set[int] = result.pop(ABRUPT, set())  # type: ignore[arg-type, assignment]
         at_rail: set[int] = result.pop(RAIL, set())  # type: ignore[arg-type, assignment]
         pulses: set[int] = result.pop(PULSE, set())  # type: ignore[arg-type, assignment]
+        crowded: set[int] = result.pop(CROWDED, set())  # type: ignore[arg-type, assignment]
         moving.discard(T1)  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
@@ -713,7 +733,7 @@ class Monitor:
             if ch in at_rail:
                 doubtful = False  # on a rail no engine reaches: the range check is evidence enough
             # a spike is a jump no engine makes (through G(s)); a window without one is no spike
-            no_jump = cls == FaultClass.spike and ch not in abrupt
+            no_jump = cls == FaultClass.spike and (ch not in abrupt or ch in crowded)
             if cls == FaultClass.normal or (doubtful and cls in SLOW) or no_jump:
                 self._streak[ch] = 0
                 self._streak_prob[ch] = 0

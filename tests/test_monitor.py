@@ -157,3 +157,29 @@ def test_timestamps_backwards_and_huge_gap_never_raise(classifier: Classifier) -
 def test_config_validation(classifier: Classifier) -> None:
     with pytest.raises(ValueError, match="hop_s"):
         Monitor(classifier, config=MonitorConfig(hop_s=0.12))
+
+
+def test_periodic_onset_is_no_spike_whatever_its_phase_to_the_hop(classifier: Classifier) -> None:
+    # the HIL scenario two_faults_short_NL_periodic_T5 once failed live: a 12 Hz disturbance's first
+    # crests passed for spike pulses (3 of these 25 onsets did, before the crowded/quiet checks);
+    # live timing moves the onset within the hop, so every phase of it is tried
+    found = []
+    for k in range(25):
+        fault = {"channel": "T5", "class": "periodic_disturbance", "start_s": 5.9 + 0.01 * k,
+                 "magnitude": 0.07, "frequency_hz": 12.0}
+        m = Monitor(classifier)
+        m.feed(flight(9.0, [fault], seed=116, flight={"altitude_m": 3000, "mach": 0.3},
+                      manoeuvre={"kind": "steps", "levels": ["cruise", "max"], "hold_s": [3, 5], "start": "cruise"}))
+        found.append([(d.channel, d.health.name) for d in m.detections])
+    assert found == [[("T5", "periodic_disturbance")]] * 25
+
+
+def test_spike_train_found_quickly_whatever_its_phase_to_the_hop(classifier: Classifier) -> None:
+    delays = []
+    for k in range(13):
+        start = 6.0 + 0.02 * k
+        m = Monitor(classifier)
+        m.feed(flight(9.0, [{"channel": "NH", "class": "spike", "start_s": start}], seed=116 + k))
+        assert [(d.channel, d.health.name) for d in m.detections] == [("NH", "spike")]
+        delays.append(m.detections[0].time - START - start)
+    assert max(delays) <= 0.75  # three hops at most
