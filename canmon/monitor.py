@@ -27,21 +27,26 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
 - analytical redundancy (``canmon.residual``): every hop, each channel is predicted from the other
   eight; its *evidence* is its mean residual over the last ``residual_hops`` hops, in noise sigmas.
   A CNN bias/drift vote counts only with evidence of ``residual_sigmas`` (``..._transient`` while
-  the engine moves) that is the largest of all, or that leaves the others consistent once this
-  channel is left out of the predictions. Without a CNN vote, evidence of ``residual_alone_sigmas``
-  (and ``residual_alone_tail`` times the model's own fault-free tail) that leaves the others
-  consistent is a vote by itself: drift while the residual grows, else bias. Channels latched
-  faulty, or lost, are left out of every prediction; the kept hops are recomputed when that set
-  changes. Where no residual can be had (the lever, PLA, which leads the engine by up to ~2 s; a
+  the engine moves) and ``residual_tail`` times the model's own error now (its card's p99.9 in
+  units of R for the channels left out now, over this hop's noise sigma), that is the largest of
+  all, or that leaves the others consistent once this channel is left out of the predictions.
+  Without a CNN vote, evidence of ``residual_alone_sigmas`` (and ``residual_alone_tail`` times the
+  model's own error) that leaves the others consistent is a vote by itself: drift while the
+  residual grows, else bias. Channels latched faulty, or lost, are left out of every prediction;
+  the kept hops are recomputed when that set changes. Until the evidence is there (2.8 s of
+  history and 3 hops, after the start or a gap) bias/drift votes wait, ``residual_wait_hops``
+  at most. Where no residual can be had (the lever, PLA, which leads the engine by up to ~2 s; a
   broken history; ``residual=False``) the engine-transient gate decides: while
   ``transient_channels`` or more other channels moved within ``transient_hops`` hops, bias and
-  drift votes do not count; PLA's need ``confirm_lever`` hops;
+  drift votes do not count; PLA's need ``confirm_lever`` hops, and out of a transient a residual
+  of ``lever_residual_sigmas`` (the engine has answered the lever by then);
 - a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``) and a
   window no more crowded with samples off their running median than a spike makes (``CROWDED_OFF``);
+  a periodic vote in an engine transient needs the CNN ``transient_periodic_p`` sure;
 - ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
-  ``confirm_quick`` where a second kind of evidence agrees with the CNN (the range check on a
-  short/open circuit, isolated pulses on a spike); the class is the fault class with the largest
-  summed probability over those hops;
+  ``confirm_bias_step`` a bias with a jump and the residual's evidence, ``confirm_quick`` where a
+  second kind of evidence agrees with the CNN (the range check on a short/open circuit, isolated
+  pulses on a spike); the class is the fault class with the largest summed probability over those hops;
 - a confirmed fault is latched until a ``MonitorReset`` frame for the channel (or a restart).
 """
 
@@ -112,9 +117,11 @@ class MonitorConfig:
     confirm_quick: int = 1  # ... a short/open circuit the range check sees, a spike that is a pulse
     confirm_slow: int = 4  # ... that confirm a bias or a drift, the classes an engine transient mimics
     confirm_lever: int = 10  # ... a bias or drift of PLA: the time the engine takes to answer a real lever move
+    confirm_bias_step: int = 2  # ... a bias that stepped (a jump no engine makes) and the residual confirms
     transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
     transient_hops: int = 4  # ... within this many hops (1 s)
     transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
+    transient_periodic_p: float = 0.8  # in an engine transient a periodic vote needs the CNN this sure
     jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
     rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
     rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
@@ -124,12 +131,15 @@ class MonitorConfig:
     max_fill: int = 3  # lost frames (skipped counters) held at the last value; more: a gap
     residual: bool = True  # analytical redundancy (canmon.residual) decides bias/drift votes where it can
     residual_max_left_out: int = 1  # with more channels left out (latched or lost), no residual evidence
-    residual_hops: int = 4  # hops whose mean residual is the channel's evidence (1 s)
+    residual_hops: int = 3  # hops whose mean residual is the channel's evidence (0.75 s)
+    residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
     residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
     residual_sigmas_transient: float = 6.0  # ... while the engine is in a transient (the model's worst case)
     residual_alone_sigmas: float = 5.0  # the residual alone is a bias/drift vote from this many sigmas ...
     residual_alone_sigmas_transient: float = 10.0  # ... or this many in a transient
-    residual_alone_tail: float = 1.5  # ... and this many times the model's own p99.9 on fault-free flights
+    residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
+    residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
+    lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
 
@@ -215,6 +225,8 @@ class Monitor:
         self.residual = residual if residual is not None or not cfg.residual else ResidualModel.load()
         self.window = int(classifier.window)
         self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
+        self._tail_r = self.residual.tail_r if self.residual is not None else np.zeros((N_CH + 1, N_CH))
+        self._model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._hop_samples = self._hop_ticks * round(TICK_S / DT)
         self._history = max(self.window, HISTORY - 1 + self._hop_samples)  # samples a hop reads
@@ -244,6 +256,7 @@ class Monitor:
         # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
         self._recent_residual: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
+        self._no_evidence = np.zeros(N_CH, np.int64)  # hops in a row each channel has gone without evidence
         self.detections: list[Detection] = []
         self.last_class = [FaultClass.normal] * N_CH  # the latest window's class, for display
         self.last_value = np.full(N_CH, np.nan)
@@ -692,6 +705,8 @@ class Monitor:
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
         evidence = self._evidence(result.pop(RESIDUAL, None))  # type: ignore[arg-type]
+        windowed = np.isin(np.arange(N_CH), [k for k in result if k >= 0])  # the channels with a window
+        self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
         mag[PLA] = 0.0  # the lever leads the engine: its residual is large in every transient
 
@@ -712,29 +727,41 @@ class Monitor:
                 # analytical redundancy: a bias or drift must show against what the other channels
                 # predict, and more than on any other; or, with this channel left out, the others
                 # must agree among themselves (a fault here moves their predictions; one elsewhere stays)
-                need = cfg.residual_sigmas_transient if transient else cfg.residual_sigmas
+                need = max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas,
+                           cfg.residual_tail * self._model_error[ch])
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
                                         and self._others_without(ch) >= max(need, 0.5 * e))
+            elif ch != PLA and self.residual is not None and self._no_evidence[ch] <= cfg.residual_wait_hops:
+                # the residual's history (2.8 s) and its mean (1 s) are not there yet: just after the
+                # start or a gap, when the transient gate alone once raised false drifts; wait for them
+                doubtful = True
             else:
                 # ... and this channel's change is smooth like the engine's (the lever leads the
                 # engine by up to ~2 s, so its residual is large in every move: it is left to this gate)
                 doubtful = transient and not (cls == FaultClass.bias and ch in abrupt)
+                if ch == PLA and not doubtful and np.isfinite(evidence[ch]):
+                    # out of a transient the engine has answered the lever: an offset must show
+                    doubtful = abs(evidence[ch]) < cfg.lever_residual_sigmas
             if cls == FaultClass.normal and ch != PLA and np.isfinite(evidence[ch]):
                 # the residual alone: an offset too small, or a drift too slow, for the CNN to see in
                 # one window; stricter: well above what the model itself misses by on fault-free
                 # flights, and the others consistent once this channel is left out
                 e = abs(evidence[ch])
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
-                            cfg.residual_alone_tail * self._tail[ch])
+                            cfg.residual_alone_tail * (self._model_error[ch] if self._tail_r.any() else self._tail[ch]))
                 if e >= alone and self._others_without(ch) < max(cfg.residual_sigmas, 0.5 * e):
-                    cls = self._residual_shape(ch)
-                    prob = np.eye(len(FaultClass))[cls]
+                    shape = self._residual_shape(ch)
+                    if shape is not None:
+                        cls = shape
+                        prob = np.eye(len(FaultClass))[cls]
             if ch in at_rail:
                 doubtful = False  # on a rail no engine reaches: the range check is evidence enough
             # a spike is a jump no engine makes (through G(s)); a window without one is no spike
             no_jump = cls == FaultClass.spike and (ch not in abrupt or ch in crowded)
-            if cls == FaultClass.normal or (doubtful and cls in SLOW) or no_jump:
+            # an engine transient seen through a pressure's dynamics can pass for a slow oscillation
+            unsure = cls == FaultClass.periodic_disturbance and transient and prob[cls] < cfg.transient_periodic_p
+            if cls == FaultClass.normal or (doubtful and cls in SLOW) or no_jump or unsure:
                 self._streak[ch] = 0
                 self._streak_prob[ch] = 0
                 changed |= self._set(ch, Health.normal)
@@ -749,8 +776,11 @@ class Monitor:
             lever_wait = ch == PLA and not (found == FaultClass.bias and ch in abrupt)
             needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
             if found == cls and ((found in QUICK and ch in at_rail) or (
-                    found == FaultClass.spike and ch in pulses and ch != PLA and prob[cls] >= cfg.quick_spike_p)):
+                    found == FaultClass.spike and ch in pulses and prob[cls] >= cfg.quick_spike_p)):
                 needed = cfg.confirm_quick  # the CNN and a second kind of evidence agree
+            if (found == cls == FaultClass.bias and ch != PLA and ch in abrupt
+                    and np.isfinite(evidence[ch]) and not doubtful):
+                needed = min(needed, cfg.confirm_bias_step)  # three kinds of evidence: CNN, jump, residual
             if self._streak[ch] >= needed:
                 self.latched[ch] = found
                 self.detections.append(Detection(b, NAMES[ch], found, float(p[found] / self._streak[ch])))
@@ -780,15 +810,23 @@ class Monitor:
                 r = self._residual_means(h[None], used)[0]
             kept.append((r, used, h))
         self._recent_residual = kept
+        # what the model itself can be off by now, in this hop's noise sigmas (its card's tails in
+        # units of R, for the channel left out now, if one is)
+        used = kept[-1][1]
+        row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
+        with np.errstate(invalid="ignore"):
+            sigma = np.maximum(np.nan_to_num(noise_sigma(hist, axis=0) / RANGE, nan=1.0), 1e-3)
+        self._model_error = self._tail_r[row] / sigma
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
 
-    def _residual_shape(self, ch: int) -> int:
-        """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift."""
+    def _residual_shape(self, ch: int) -> int | None:
+        """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift
+        (None until 6 hops of them are there to tell)."""
         m = np.array([r[ch] for r in self._hop_means])
         if len(m) < 6 or not np.isfinite(m[-6:]).all():
-            return int(FaultClass.bias)
+            return None
         recent, older = float(np.mean(m[-2:])), float(np.mean(m[-6:-4]))  # 1 s apart
         growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
         return int(FaultClass.drift if growing else FaultClass.bias)

@@ -87,6 +87,17 @@ class ResidualModel:
         # in noise sigmas: how far the model itself can be off (0 where the card does not say)
         per = card.get("validation", {}).get("per_channel_sigmas", {})
         self.tail = np.array([float(per.get(n, {}).get("mean1s_p999", 0.0)) for n in NAMES])
+        # ... and in units of R, the model's own error whatever the noise: row 0 with every channel
+        # in, row 1 + k with channel k left out (as once it is latched faulty); 0 where not given
+        tails = card.get("validation", {}).get("tails", {}).get("mean1s_p999_R")
+        self.tail_r = np.zeros((N_CH + 1, N_CH))
+        if tails is not None:
+            t = np.array([[np.nan if v is None else float(v) for v in row] for row in tails], dtype=float)
+            if t.shape != self.tail_r.shape:
+                where = path.with_suffix(".json") if path is not None else "(in memory)"
+                raise ModelError(f"residual model card {where}: tails shape {t.shape}, "
+                                 f"expected {self.tail_r.shape}")
+            self.tail_r = np.nan_to_num(t, nan=0.0)
         # split the first layer: the bins of every channel, and the one-hot rows (a bias per target)
         self._w1_bins = self.w["w1"][: N_CH * nb].reshape(N_CH, nb, -1)
         self._w1_target = self.w["w1"][N_CH * nb : N_CH * nb + N_CH] + self.w["b1"]

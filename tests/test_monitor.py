@@ -183,3 +183,17 @@ def test_spike_train_found_quickly_whatever_its_phase_to_the_hop(classifier: Cla
         assert [(d.channel, d.health.name) for d in m.detections] == [("NH", "spike")]
         delays.append(m.detections[0].time - START - start)
     assert max(delays) <= 0.75  # three hops at most
+
+
+def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classifier) -> None:
+    # in the first seconds (2.8 s of history, then 3 hops) the residual has no evidence yet; the
+    # transient gate alone once raised false drifts there, so the votes wait for it
+    frames = flight(10.0, [{"channel": "T45", "class": "drift", "start_s": 1.5, "rate": 0.02}])
+    waits = Monitor(classifier)
+    waits.feed(frames)
+    gate = Monitor(classifier, config=MonitorConfig(residual_wait_hops=0))
+    gate.feed(frames)
+    assert [(d.channel, d.health.name) for d in waits.detections] == [("T45", "drift")]
+    assert [(d.channel, d.health.name) for d in gate.detections] == [("T45", "drift")]
+    assert gate.detections[0].time - START < 2.8 + 0.75  # 4 CNN hops from the first full window (2.56 s)
+    assert waits.detections[0].time - START > 2.8 + 0.75  # the evidence first, then its votes

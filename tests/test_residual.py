@@ -181,3 +181,32 @@ def test_hop_means_match_the_per_sample_residuals(model: ResidualModel, flights)
     np.testing.assert_allclose(model.mean_residuals(h, 25, stride=1), full, atol=1e-6)
     z = (model.mean_residuals(h, 25) - full) / (sigma / RANGE)  # every 5th prediction only
     assert np.abs(z[:, 1:]).max() < 0.3, z  # a fraction of a noise sigma (PLA aside)
+
+
+def test_card_tails_are_the_models_own_error_and_a_bad_table_names_the_card(
+        model: ResidualModel, flights, tmp_path: Path) -> None:
+    # the card's tails (p99.9 of the 1 s mean residual, units of R, 100 validation flights) hold on
+    # other flights: the monitor divides them by the hop's noise sigma to know how far off the
+    # model itself can be
+    readings, _ = flights
+    none = model.tail_r[0]
+    assert model.tail_r.shape == (N_CH + 1, N_CH) and (none[1:] > 0).all()
+    p5_out = np.zeros(N_CH, bool)
+    p5_out[NAMES.index("P5")] = True
+    for missing, tails in ((None, none), (p5_out, model.tail_r[1 + NAMES.index("P5")])):
+        worst = []
+        for reading in readings:
+            r = model.residuals(reading[None], reading.shape[0] - HISTORY + 1, missing)[0]
+            cs = np.cumsum(r, axis=0)
+            worst.append(np.abs((cs[100:] - cs[:-100]) / 100).max(axis=0))
+        engine = [NAMES.index(n) for n in ("NL", "NH", "T25", "P3", "T45", "T5")]
+        assert (np.max(worst, axis=0)[engine] < 2.0 * tails[engine]).all(), (np.max(worst, axis=0), tails)
+    # P3 leans on P5: without it, the card says (and the monitor allows) a larger error
+    assert model.tail_r[1 + NAMES.index("P5"), NAMES.index("P3")] > 2 * none[NAMES.index("P3")]
+    copy = tmp_path / "r.npz"
+    shutil.copy(DEFAULT_RESIDUAL, copy)
+    card = json.loads(DEFAULT_RESIDUAL.with_suffix(".json").read_text())
+    card["validation"]["tails"]["mean1s_p999_R"] = card["validation"]["tails"]["mean1s_p999_R"][:3]
+    copy.with_suffix(".json").write_text(json.dumps(card))
+    with pytest.raises(ModelError, match=r"r\.json: tails shape \(3, 9\)"):
+        ResidualModel.load(copy)

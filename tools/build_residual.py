@@ -6,8 +6,9 @@ channel's reading from the other channels' binned history; a share of the traini
 other input channel corrupted (offset, rail or ramp) so that one faulty sensor barely moves the
 other channels' predictions. Needs the train extra (torch); the monitor reads the npz with numpy.
 
-    python tools/build_residual.py                  # the shipped model (make residual): 17 min on 2 busy cores
+    python tools/build_residual.py    # the shipped model (make residual): ~17 min + ~10 min validation, 2 busy cores
     python tools/build_residual.py --flights 60 --epochs 3 --out build/res   # a quick look
+    python tools/build_residual.py --revalidate   # only the card's validation, on 100 flights (~10 min)
 """
 
 from __future__ import annotations
@@ -131,10 +132,51 @@ def validate(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray) -> di
                 "mean1s_max": round(float(m[:, c].max()), 3)} for c, n in enumerate(NAMES)}
 
 
+def validate_tails(model: ResidualModel, reading: np.ndarray) -> dict[str, object]:
+    """p99.9 of the |1 s mean residual| in units of R (the model's own error, whatever the noise), per
+    target channel, with no channel left out and with each one left out in turn (as the monitor does
+    once a channel is latched faulty): rows "none", PLA, ..., P5; NaN for the left-out channel itself."""
+    configs: list[str | None] = [None, *NAMES]
+    means: list[list[np.ndarray]] = [[] for _ in configs]
+    for f in range(reading.shape[0]):
+        h = reading[f][None].astype(np.float64)
+        for k, name in enumerate(configs):
+            missing = np.zeros(N_CH, bool)
+            if name is not None:
+                missing[NAMES.index(name)] = True
+            r = model.residuals(h, h.shape[1] - HISTORY + 1, missing if name is not None else None)[0]
+            cs = np.cumsum(r, axis=0)
+            m = np.abs((cs[100:] - cs[:-100]) / 100)
+            m[:, missing] = np.nan
+            means[k].append(m)
+    with np.errstate(invalid="ignore"):
+        p = [np.percentile(np.concatenate(m), 99.9, axis=0) for m in means]  # NaN: not a target, or left out
+    return {"left_out": ["none", *NAMES],
+            "mean1s_p999_R": [[None if not np.isfinite(v) else round(float(v), 6) for v in row] for row in p]}
+
+
+def revalidate(out: Path, val_flights: int, seed: int, argv: list[str] | None) -> int:
+    """Recompute the card's validation of an existing model (the npz is untouched) on more flights."""
+    t0 = time.time()
+    npz = out / "canmon-residual.npz"
+    model = ResidualModel.load(npz)
+    card = json.loads(npz.with_suffix(".json").read_text())
+    vr, vs = flights(val_flights, seed + 50)
+    card["validation"] = {"flights": val_flights, "per_channel_sigmas": validate(model, vr, vs),
+                          "tails": validate_tails(model, vr)}
+    card["revalidated"] = {"utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+                           "command": "python tools/build_residual.py " + " ".join(argv if argv is not None
+                                                                                  else sys.argv[1:]),
+                           "seconds": round(time.time() - t0, 1)}
+    npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
+    print(json.dumps(card["validation"], indent=1))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=500, help="training flights of 120 s (default 500)")
-    ap.add_argument("--val-flights", type=int, default=30)
+    ap.add_argument("--val-flights", type=int, default=100)
     ap.add_argument("--rows", type=int, default=3000, help="training rows per flight")
     ap.add_argument("--epochs", type=int, default=30)
     ap.add_argument("--hidden", type=int, default=160)
@@ -142,7 +184,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--missing", type=float, default=0.3, help="share of rows with one other channel left out")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--out", type=Path, default=ROOT / "models", help="folder for canmon-residual.npz/.json")
+    ap.add_argument("--revalidate", action="store_true",
+                    help="only recompute the validation (tails) of the model in --out on --val-flights flights")
     a = ap.parse_args(argv)
+    if a.revalidate:
+        return revalidate(a.out, a.val_flights, a.seed, argv)
     t0 = time.time()
     rng = np.random.default_rng(a.seed)
     reading, sigma = flights(a.flights, a.seed)
@@ -160,7 +206,8 @@ def main(argv: list[str] | None = None) -> int:
     card.update(created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                 training={"flights": a.flights, "flight_s": 120, "rows": len(X), "epochs": a.epochs,
                           "corrupt": a.corrupt, "missing": a.missing, "seed": a.seed, "seed_base": SEED_BASE},
-                validation={"flights": a.val_flights, "per_channel_sigmas": validate(model, vr, vs)},
+                validation={"flights": a.val_flights, "per_channel_sigmas": validate(model, vr, vs),
+                            "tails": validate_tails(model, vr)},
                 command="python tools/build_residual.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                 build_s=round(time.time() - t0, 1))
     npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")

@@ -248,6 +248,7 @@ def main(argv: list[str] | None = None) -> int:
                    help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
     p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
+    p.add_argument("--records", type=Path, help="also write each flight's record (fault, SNR, detections), JSON lines")
     p.add_argument("--render", action="store_true", help="rewrite the docs/results.md section from --json only")
     a = p.parse_args(argv)
     if a.render:
@@ -272,6 +273,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     print(file=sys.stderr)
     s = summarise(records)
+    if a.records:
+        a.records.write_text("".join(json.dumps(r) + "\n" for r in records))
     meta = {"machine": f"{cpu_model()}, {os.cpu_count()} cores", "workers": a.workers, "wall_s": wall,
             "command": "python tools/campaign.py " + " ".join(argv if argv is not None else sys.argv[1:]),
             "config": f"hop {a.hop} s, confirm {a.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())}
