@@ -204,6 +204,12 @@ class _Stream:
     next_segment: int = 0
 
 
+def _noise_in_r(history: np.ndarray) -> np.ndarray:
+    """(..., T, 9) histories -> (..., 9) noise sigma per channel in units of R (floor 0.1 % of R)."""
+    with np.errstate(invalid="ignore"):
+        return np.maximum(noise_sigma(history, axis=-2) / RANGE, 1e-3)
+
+
 def _unbroken(st: _Stream, before: np.ndarray, n: int) -> np.ndarray:
     """Per hop: are the ``n`` samples before index ``before`` there, all from one unbroken segment?"""
     ok = before >= n
@@ -611,8 +617,7 @@ class Monitor:
         if len(full):
             h = hist[full]
             r = self.residual.mean_residuals(h, self._hop_samples, left_out)  # (g, 9), units of R
-            with np.errstate(invalid="ignore"):
-                sigma = np.maximum(noise_sigma(h, axis=1) / RANGE, 1e-3)  # (g, 9), floor 0.1 % of R
+            sigma = _noise_in_r(h)  # (g, 9)
             out[full] = np.where(left_out, np.nan, r / sigma)
         return out
 
@@ -733,7 +738,7 @@ class Monitor:
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
                                         and self._others_without(ch) >= max(need, 0.5 * e))
             elif ch != PLA and self.residual is not None and self._no_evidence[ch] <= cfg.residual_wait_hops:
-                # the residual's history (2.8 s) and its mean (1 s) are not there yet: just after the
+                # the residual's history (2.8 s) and its hops are not there yet: just after the
                 # start or a gap, when the transient gate alone once raised false drifts; wait for them
                 doubtful = True
             else:
@@ -814,9 +819,7 @@ class Monitor:
         # units of R, for the channel left out now, if one is)
         used = kept[-1][1]
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
-        with np.errstate(invalid="ignore"):
-            sigma = np.maximum(np.nan_to_num(noise_sigma(hist, axis=0) / RANGE, nan=1.0), 1e-3)
-        self._model_error = self._tail_r[row] / sigma
+        self._model_error = self._tail_r[row] / np.nan_to_num(_noise_in_r(hist), nan=1.0)
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
