@@ -135,7 +135,7 @@ class MonitorConfig:
     residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
     residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
     residual_sigmas_transient: float = 6.0  # ... while the engine is in a transient (the model's worst case)
-    residual_alone_sigmas: float = 5.0  # the residual alone is a bias/drift vote from this many sigmas ...
+    residual_alone_sigmas: float = 3.5  # the residual alone is a bias/drift vote from this many sigmas ...
     residual_alone_sigmas_transient: float = 10.0  # ... or this many in a transient
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
