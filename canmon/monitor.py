@@ -580,9 +580,10 @@ class Monitor:
         return results
 
     def _hop_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray],
-                       lost: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+                       lost: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
         """Per hop: (mean residual per channel over the hop's samples in noise sigmas (9,), the channels
-        left out of the predictions (9,) bool, the nine aligned histories (T, 9) it came from).
+        left out of the predictions (9,) bool, the nine aligned histories (T, 9) it came from, their
+        noise sigmas in units of R (9,)).
 
         The nine channels' histories are aligned by sample index (the three messages are sent
         together every 10 ms). Left out: the channels latched faulty now and those lost at the hop;
@@ -605,7 +606,8 @@ class Monitor:
         for mask in np.unique(left_out, axis=0):
             sel = np.flatnonzero((left_out == mask).all(axis=1))
             out[sel] = self._residual_means(hist[sel], mask)
-        return [(out[h], left_out[h], hist[h]) for h in range(len(hops))]
+        sigma = _noise_in_r(hist)  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
+        return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
 
     def _residual_means(self, hist: np.ndarray, left_out: np.ndarray) -> np.ndarray:
         """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown)."""
@@ -794,7 +796,7 @@ class Monitor:
                 changed |= self._set(ch, Health.normal)  # the window is full: no longer unknown
         return changed
 
-    def _evidence(self, hop: tuple[np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
+    def _evidence(self, hop: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None) -> np.ndarray:
         """Each channel's mean residual over the last ``residual_hops`` hops (noise sigmas; NaN: unknown).
 
         The hops are kept with their histories; when the channels left out change (one latched
@@ -804,7 +806,7 @@ class Monitor:
         cfg = self.config
         if hop is None:
             return np.full(N_CH, np.nan)
-        res, left_out, hist = hop
+        res, left_out, hist, sigma = hop
         want = left_out | self._latched_mask()
         self._recent_residual = [*self._recent_residual[-(cfg.residual_hops - 1):], (res, left_out, hist)]
         self._hop_means = [*self._hop_means[-7:], res]
@@ -819,7 +821,7 @@ class Monitor:
         # units of R, for the channel left out now, if one is)
         used = kept[-1][1]
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
-        self._model_error = self._tail_r[row] / np.nan_to_num(_noise_in_r(hist), nan=1.0)
+        self._model_error = self._tail_r[row] / np.nan_to_num(sigma, nan=1.0)
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
