@@ -757,7 +757,12 @@ class Monitor:
                 e = abs(evidence[ch])
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
                             cfg.residual_alone_tail * (self._model_error[ch] if self._tail_r.any() else self._tail[ch]))
-                if e >= alone and self._others_without(ch) < max(cfg.residual_sigmas, 0.5 * e):
+                others = self._others_without(ch) if e >= alone else math.inf
+                if math.isinf(others) and e >= alone:
+                    # one channel is left out already and the model takes no second: the others as
+                    # they are (a latched bias elsewhere once kept a fast drift unseen for 12 s)
+                    others = strongest_other(ch)
+                if e >= alone and others < max(cfg.residual_sigmas, 0.5 * e):
                     shape = self._residual_shape(ch)
                     if shape is not None:
                         cls = shape

@@ -197,3 +197,18 @@ def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classif
     assert [(d.channel, d.health.name) for d in gate.detections] == [("T45", "drift")]
     assert gate.detections[0].time - START < 2.8 + 0.75  # 4 CNN hops from the first full window (2.56 s)
     assert waits.detections[0].time - START > 2.8 + 0.75  # the evidence first, then its votes
+
+
+def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Classifier) -> None:
+    # the demo's sequence: T45's bias is latched (left out of the predictions), then NL drifts; the
+    # residual model takes one channel out, not two, so NL's leave-one-out check cannot be had and
+    # the others as they are decide (this drift once waited 14 s, until the CNN alone saw it)
+    from canmon.demo import SCENARIO
+
+    sc = parse_scenario({**SCENARIO, "faults": [
+        {"channel": "T45", "class": "bias", "start_s": 6.0, "magnitude": 0.08},
+        {"channel": "NL", "class": "drift", "start_s": 22.0, "rate": -0.04}]})
+    m = Monitor(classifier)
+    m.feed(Emulator(sc, start_time=START).step(3000))
+    assert [(d.channel, d.health.name) for d in m.detections] == [("T45", "bias"), ("NL", "drift")]
+    assert m.detections[1].time - START - 22.0 < 6.0
