@@ -42,7 +42,7 @@ campaign: $(VENV)/.dev
 bench: $(VENV)/.dev
 	$(PY) tools/bench.py
 
-# the analytical-redundancy model models/canmon-residual.npz (needs torch; ~15 min)
+# the analytical-redundancy model models/canmon-residual.npz and its card (needs torch; ~17 min + ~10 min validation)
 residual: $(VENV)/.dev
 	$(PY) tools/build_residual.py
 

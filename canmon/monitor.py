@@ -232,6 +232,7 @@ class Monitor:
         self.window = int(classifier.window)
         self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
         self._tail_r = self.residual.tail_r if self.residual is not None else np.zeros((N_CH + 1, N_CH))
+        self._has_tail_r = bool(self._tail_r.any())  # a card from before the tails: sigma-based tails
         self._model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._hop_samples = self._hop_ticks * round(TICK_S / DT)
@@ -755,15 +756,16 @@ class Monitor:
                 # one window; stricter: well above what the model itself misses by on fault-free
                 # flights, and the others consistent once this channel is left out
                 e = abs(evidence[ch])
+                own = self._model_error[ch] if self._has_tail_r else self._tail[ch]  # older cards: sigmas
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
-                            cfg.residual_alone_tail * (self._model_error[ch] if self._tail_r.any() else self._tail[ch]))
-                others = self._others_without(ch) if e >= alone else math.inf
-                if math.isinf(others) and e >= alone:
-                    # one channel is left out already and the model takes no second: the others as
-                    # they are (a latched bias elsewhere once kept a fast drift unseen for 12 s)
-                    others = strongest_other(ch)
-                if e >= alone and others < max(cfg.residual_sigmas, 0.5 * e):
-                    shape = self._residual_shape(ch)
+                            cfg.residual_alone_tail * own)
+                if e >= alone:
+                    others = self._others_without(ch)
+                    if math.isinf(others):
+                        # one channel is left out already and the model takes no second: the others
+                        # as they are (a latched bias elsewhere once kept a fast drift unseen for 12 s)
+                        others = strongest_other(ch)
+                    shape = self._residual_shape(ch) if others < max(cfg.residual_sigmas, 0.5 * e) else None
                     if shape is not None:
                         cls = shape
                         prob = np.eye(len(FaultClass))[cls]
