@@ -223,7 +223,10 @@ def test_live_runner_reconnects_when_the_remote_bus_server_is_killed_and_restart
         server.stop()
         for s in restarted:
             s.stop()
-    assert stats.events[0].startswith("bus failed: WebsocketClosed"), stats.events
+    # the server's death reaches the runner as a closed websocket on receive or a broken pipe on
+    # send, whichever comes first (CI saw both): either way it is reported, named, and retried
+    assert re.match(r"bus failed: (WebsocketClosed|BrokenPipeError|ConnectionResetError)\b", stats.events[0]), \
+        stats.events
     assert any(e.startswith("cannot open bus: ConnectionRefusedError") for e in stats.events), stats.events
     assert stats.events[-1] == "bus reopened" and stats.reconnects == 1 and not monitor.bus_error
     assert monitor.counters.sensor_frames > 300 and monitor.counters.frames == monitor.counters.intake
