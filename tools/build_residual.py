@@ -116,28 +116,25 @@ def train(X: np.ndarray, Y: np.ndarray, hidden: int, epochs: int, seed: int) -> 
     return out
 
 
-def validate(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray) -> dict[str, dict[str, float]]:
-    """Per channel, in noise sigmas: rms of the residual per sample, and the std, p99.9 and max of its 1 s mean."""
-    per_s, per_m = [], []
-    for f in range(reading.shape[0]):
-        r = model.residuals(reading[f][None].astype(np.float64), reading.shape[1] - HISTORY + 1)[0]
-        z = r / (sigma[f] / RANGE)
-        cs = np.cumsum(z, axis=0)
-        per_s.append(z)
-        per_m.append((cs[100:] - cs[:-100]) / 100)
-    z, m = np.concatenate(per_s), np.abs(np.concatenate(per_m))
-    return {n: {"rms": round(float(np.sqrt(np.mean(z[:, c] ** 2))), 3),
-                "mean1s_std": round(float(m[:, c].std()), 3),
-                "mean1s_p999": round(float(np.percentile(m[:, c], 99.9)), 3),
-                "mean1s_max": round(float(m[:, c].max()), 3)} for c, n in enumerate(NAMES)}
+def _mean_1s(r: np.ndarray) -> np.ndarray:
+    """(T, 9) per-sample residuals -> (T - 100, 9) their 1 s (100-sample) running mean."""
+    cs = np.cumsum(r, axis=0)
+    return (cs[100:] - cs[:-100]) / 100
 
 
-def validate_tails(model: ResidualModel, reading: np.ndarray) -> dict[str, object]:
-    """p99.9 of the |1 s mean residual| in units of R (the model's own error, whatever the noise), per
-    target channel, with no channel left out and with each one left out in turn (as the monitor does
-    once a channel is latched faulty): rows "none", PLA, ..., P5; NaN for the left-out channel itself."""
+def validation(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray) -> dict[str, object]:
+    """The card's validation, every residual computed once per flight and left-out channel:
+
+    - ``per_channel_sigmas``: per channel, in noise sigmas, with every channel in: rms of the residual
+      per sample, and the std, p99.9 and max of its 1 s mean;
+    - ``tails``: p99.9 of the |1 s mean residual| in units of R (the model's own error, whatever the
+      noise), per target channel, with no channel left out and with each one left out in turn (as the
+      monitor does once a channel is latched faulty): rows "none", PLA, ..., P5; None for the
+      left-out channel itself.
+    """
     configs: list[str | None] = [None, *NAMES]
     means: list[list[np.ndarray]] = [[] for _ in configs]
+    per_s, per_m = [], []
     for f in range(reading.shape[0]):
         h = reading[f][None].astype(np.float64)
         for k, name in enumerate(configs):
@@ -145,14 +142,23 @@ def validate_tails(model: ResidualModel, reading: np.ndarray) -> dict[str, objec
             if name is not None:
                 missing[NAMES.index(name)] = True
             r = model.residuals(h, h.shape[1] - HISTORY + 1, missing if name is not None else None)[0]
-            cs = np.cumsum(r, axis=0)
-            m = np.abs((cs[100:] - cs[:-100]) / 100)
+            if name is None:
+                z = r / (sigma[f] / RANGE)
+                per_s.append(z)
+                per_m.append(_mean_1s(z))
+            m = np.abs(_mean_1s(r))
             m[:, missing] = np.nan
             means[k].append(m)
+    z, m = np.concatenate(per_s), np.abs(np.concatenate(per_m))
+    sigmas = {n: {"rms": round(float(np.sqrt(np.mean(z[:, c] ** 2))), 3),
+                  "mean1s_std": round(float(m[:, c].std()), 3),
+                  "mean1s_p999": round(float(np.percentile(m[:, c], 99.9)), 3),
+                  "mean1s_max": round(float(m[:, c].max()), 3)} for c, n in enumerate(NAMES)}
     with np.errstate(invalid="ignore"):
-        p = [np.percentile(np.concatenate(m), 99.9, axis=0) for m in means]  # NaN: not a target, or left out
-    return {"left_out": ["none", *NAMES],
-            "mean1s_p999_R": [[None if not np.isfinite(v) else round(float(v), 6) for v in row] for row in p]}
+        p = [np.percentile(np.concatenate(mc), 99.9, axis=0) for mc in means]  # NaN: the left-out channel
+    tails = {"left_out": ["none", *NAMES],
+             "mean1s_p999_R": [[None if not np.isfinite(v) else round(float(v), 6) for v in row] for row in p]}
+    return {"per_channel_sigmas": sigmas, "tails": tails}
 
 
 def revalidate(out: Path, val_flights: int, seed: int, argv: list[str] | None) -> int:
@@ -162,8 +168,7 @@ def revalidate(out: Path, val_flights: int, seed: int, argv: list[str] | None) -
     model = ResidualModel.load(npz)
     card = json.loads(npz.with_suffix(".json").read_text())
     vr, vs = flights(val_flights, seed + 50)
-    card["validation"] = {"flights": val_flights, "per_channel_sigmas": validate(model, vr, vs),
-                          "tails": validate_tails(model, vr)}
+    card["validation"] = {"flights": val_flights, **validation(model, vr, vs)}
     card["revalidated"] = {"utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                            "command": "python tools/build_residual.py " + " ".join(argv if argv is not None
                                                                                   else sys.argv[1:]),
@@ -206,8 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     card.update(created_utc=datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                 training={"flights": a.flights, "flight_s": 120, "rows": len(X), "epochs": a.epochs,
                           "corrupt": a.corrupt, "missing": a.missing, "seed": a.seed, "seed_base": SEED_BASE},
-                validation={"flights": a.val_flights, "per_channel_sigmas": validate(model, vr, vs),
-                            "tails": validate_tails(model, vr)},
+                validation={"flights": a.val_flights, **validation(model, vr, vs)},
                 command="python tools/build_residual.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                 build_s=round(time.time() - t0, 1))
     npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
