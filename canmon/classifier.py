@@ -225,10 +225,16 @@ class Classifier:
         """Whether the model also takes each window's engine context (``features.engine_context``)."""
         return self.spec.needs_context
 
-    def features(self, windows: Any, channel_idx: Any, context: Any = None) -> np.ndarray:
+    @property
+    def needs_residual(self) -> bool:
+        """Whether the model takes each window's residual (``ResidualModel.window_residuals``); it
+        still classifies a window given none (``residual=None``, or a row of NaN), less well."""
+        return self.spec.needs_residual
+
+    def features(self, windows: Any, channel_idx: Any, context: Any = None, residual: Any = None) -> np.ndarray:
         """Feature tensor (n, P, H, W) float32 of physical windows on the given channels."""
         x, ch = self.check_input(windows, channel_idx)
-        return self.spec.transform(x, LO[ch], HI[ch], context=context)
+        return self.spec.transform(x, LO[ch], HI[ch], context=context, residual=residual)
 
     def predict_features(self, feats: np.ndarray) -> np.ndarray:
         """Probabilities (n, 7) of a feature tensor: one batched ONNX call."""
@@ -240,10 +246,13 @@ class Classifier:
             [self.output_name], {self.input_name: np.ascontiguousarray(feats, np.float32)}
         )[0]
 
-    def classify(self, windows: Any, channel_idx: Any, context: Any = None) -> tuple[np.ndarray, np.ndarray]:
+    def classify(self, windows: Any, channel_idx: Any, context: Any = None,
+                 residual: Any = None) -> tuple[np.ndarray, np.ndarray]:
         """Class indices (n,) and probabilities (n, 7) of windows (n, W) in physical units.
 
         ``context`` (n, W): each window's engine context, for a model whose features need it.
+        ``residual`` (n, W): each window's residual in units of its channel's range, for a model
+        with the residual planes (NaN in a row, or None: not known).
         """
-        prob = self.predict_features(self.features(windows, channel_idx, context))
+        prob = self.predict_features(self.features(windows, channel_idx, context, residual))
         return prob.argmax(axis=1).astype(np.int64), prob

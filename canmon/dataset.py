@@ -5,7 +5,10 @@ Every run is an independent simulation: its own flight condition (0-6 km, Mach 0
 sigmas, and a PLA manoeuvre with steps and ramps placed so that many windows hold an engine
 transient. A run carries at most one faulty channel; a fault window has its onset between 10 %
 and 75 % of the window. Each window records its SNR: the fault size (``Fault.size``) over the
-channel's noise sigma. Splits come from different seeds, so they never share a run.
+channel's noise sigma. Splits come from different seeds, so they never share a run. Given a
+residual model, every window also records its residual (``ResidualModel.window_residuals``: the
+reading minus its prediction from the other eight channels, as the monitor computes it), for
+models with the ``residual`` planes.
 """
 
 from __future__ import annotations
@@ -21,9 +24,13 @@ from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_sta
 from canmon.faults import random_fault
 from canmon.features import engine_context
 from canmon.health import CLASS_NAMES, FaultClass
+from canmon.residual import HISTORY, ResidualModel
 from canmon.sensor import SensorArray, draw_sigma
 
-WARMUP = 150  # samples simulated before the window so it does not start in a textbook steady state
+# samples simulated before the window: it does not start in a textbook steady state, and the
+# residual of its first sample has the history it needs
+WARMUP = 300
+assert WARMUP >= HISTORY - 1
 ONSET_RANGE = (0.10, 0.75)
 
 
@@ -39,12 +46,14 @@ class Dataset:
     seed: int
     window: int
     context: np.ndarray | None = None  # (n, W) float32 engine context (features.engine_context)
+    residual: np.ndarray | None = None  # (n, W) float32 residual, units of R (ResidualModel.window_residuals)
 
     def __len__(self) -> int:
         return len(self.label)
 
     def save(self, path: str | Path) -> None:
-        extra: dict[str, Any] = {} if self.context is None else {"context": self.context}
+        extra: dict[str, Any] = {k: v for k, v in (("context", self.context), ("residual", self.residual))
+                                 if v is not None}
         np.savez_compressed(path, x=self.x, channel=self.channel, label=self.label, snr=self.snr,
                             onset=self.onset, run=self.run, sigma=self.sigma, seed=self.seed,
                             window=self.window, classes=np.array(CLASS_NAMES), channels=np.array(NAMES), **extra)
@@ -53,12 +62,14 @@ class Dataset:
     def load(cls, path: str | Path) -> Dataset:
         with np.load(path) as z:
             return cls(z["x"], z["channel"], z["label"], z["snr"], z["onset"], z["run"], z["sigma"],
-                       int(z["seed"]), int(z["window"]), z["context"] if "context" in z else None)
+                       int(z["seed"]), int(z["window"]), z["context"] if "context" in z else None,
+                       z["residual"] if "residual" in z else None)
 
     def subset(self, idx: np.ndarray) -> Dataset:
         return Dataset(self.x[idx], self.channel[idx], self.label[idx], self.snr[idx], self.onset[idx],
                        self.run[idx], self.sigma[idx], self.seed, self.window,
-                       None if self.context is None else self.context[idx])
+                       None if self.context is None else self.context[idx],
+                       None if self.residual is None else self.residual[idx])
 
     def lo_hi(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-window channel range, for range normalisation."""
@@ -89,12 +100,13 @@ def simulate_windows(
     seed: int = 0,
     classes: tuple[FaultClass, ...] = tuple(FaultClass),
     batch: int = 2000,
+    residual_model: ResidualModel | None = None,
 ) -> Dataset:
     """``n_per_class`` windows of each class; every fault window from its own run.
 
     Normal windows are taken from the healthy channels of the fault runs (and from fault-free
     runs when there are not enough), so the classes are balanced and normal data spans all nine
-    channels and all manoeuvres.
+    channels and all manoeuvres. With ``residual_model``, each window's residual is recorded too.
     """
     rng = np.random.default_rng(seed)
     faults = [c for c in classes if c is not FaultClass.normal]
@@ -106,8 +118,9 @@ def simulate_windows(
                          dtype=np.int8)
     rng.shuffle(run_class)
     n = WARMUP + window
-    xs, chans, labels, snrs, onsets, runs, sigmas, ctxs = [], [], [], [], [], [], [], []
+    xs, chans, labels, snrs, onsets, runs, sigmas, ctxs, ress = [], [], [], [], [], [], [], [], []
     normal_budget = want_normal
+    t = np.arange(window) * DT
     for b0 in range(0, total_runs, batch):
         cls_b = run_class[b0 : b0 + batch]
         nb = len(cls_b)
@@ -120,49 +133,75 @@ def simulate_windows(
         init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
         sensors = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63)))
         clean, noisy = sensors.measure(true)
-        t = np.arange(window) * DT
-        for i in range(nb):
-            run_id = b0 + i
-            win = noisy[i, WARMUP:].copy()  # (W, 9)
-            faulty = -1
-            if cls_b[i] != FaultClass.normal:
-                faulty = int(rng.integers(len(NAMES)))
-                onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
-                f = random_fault(FaultClass(int(cls_b[i])), NAMES[faulty], onset * DT, rng)
-                y = np.clip(f.apply(t, win[:, faulty], float(sigma[i, faulty]), rng), LO[faulty], HI[faulty])
-                size = f.size(t[-1], float(clean[i, WARMUP + onset, faulty]))
-                win[:, faulty] = y
-                ctx = engine_context(np.clip(win, LO, HI).T[None])[0]
-                ctxs.append(ctx[faulty])
-                xs.append(y)
-                chans.append(faulty)
-                labels.append(int(cls_b[i]))
-                snrs.append(size / sigma[i, faulty])
-                onsets.append(onset)
-                runs.append(run_id)
-                sigmas.append(sigma[i, faulty])
+        readings = np.clip(noisy, LO, HI)  # (nb, n, 9): what the bus carries, each run's fault put in below
+        faulty = np.full(nb, -1)
+        fault_info: dict[int, tuple[int, float]] = {}
+        for r in np.flatnonzero(cls_b != FaultClass.normal).tolist():
+            c = faulty[r] = int(rng.integers(len(NAMES)))
+            onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
+            f = random_fault(FaultClass(int(cls_b[r])), NAMES[c], onset * DT, rng)
+            y = np.clip(f.apply(t, noisy[r, WARMUP:, c], float(sigma[r, c]), rng), LO[c], HI[c])
+            readings[r, WARMUP:, c] = y
+            fault_info[r] = (onset, f.size(t[-1], float(clean[r, WARMUP + onset, c])))
+        # the windows taken: (run in the batch, channel, label, SNR, onset)
+        picks: list[tuple[int, int, int, float, int]] = []
+        for r in range(nb):
+            if faulty[r] >= 0:
+                onset, size = fault_info[r]
+                picks.append((r, int(faulty[r]), int(cls_b[r]), size / float(sigma[r, faulty[r]]), onset))
             if normal_budget > 0:
-                healthy = [c for c in range(len(NAMES)) if c != faulty]
-                take = min(normal_budget, len(healthy) if faulty < 0 else 1)
-                if faulty < 0:
-                    ctx = engine_context(np.clip(win, LO, HI).T[None])[0]
-                for c in rng.choice(healthy, size=take, replace=False):
-                    ctxs.append(ctx[c])
-                    xs.append(np.clip(win[:, c], LO[c], HI[c]))
-                    chans.append(int(c))
-                    labels.append(0)
-                    snrs.append(0.0)
-                    onsets.append(-1)
-                    runs.append(run_id)
-                    sigmas.append(sigma[i, c])
-                normal_budget -= take
-    order = rng.permutation(len(labels))
+                healthy = [c for c in range(len(NAMES)) if c != faulty[r]]
+                k = min(normal_budget, len(healthy) if faulty[r] < 0 else 1)
+                picks += [(r, int(c), 0, 0.0, -1) for c in rng.choice(healthy, size=k, replace=False)]
+                normal_budget -= k
+        if not picks:
+            continue
+        ii, cc = (np.array([p[j] for p in picks]) for j in (0, 1))
+        ctx = engine_context(readings[:, WARMUP:].transpose(0, 2, 1))  # (nb, 9, W)
+        xs.append(readings[ii, WARMUP:, cc])
+        ctxs.append(ctx[ii, cc])
+        if residual_model is not None:
+            ress.append(_residuals(residual_model, readings, window, faulty, cls_b)[ii, :, cc])
+        chans.append(cc)
+        labels.append([p[2] for p in picks])
+        snrs.append([p[3] for p in picks])
+        onsets.append([p[4] for p in picks])
+        runs.append(b0 + ii)
+        sigmas.append(sigma[ii, cc])
+    labels_a = np.concatenate(labels).astype(np.int8)
+    order = rng.permutation(len(labels_a))
+
+    def cat(parts: list[Any], dtype: Any) -> np.ndarray:
+        return np.concatenate([np.asarray(p, dtype) for p in parts])[order]
+
     return Dataset(
-        np.asarray(xs, np.float32)[order], np.asarray(chans, np.int8)[order], np.asarray(labels, np.int8)[order],
-        np.asarray(snrs, np.float32)[order], np.asarray(onsets, np.int16)[order],
-        np.asarray(runs, np.int32)[order], np.asarray(sigmas, np.float32)[order], seed, window,
-        np.asarray(ctxs, np.float32)[order],
+        cat(xs, np.float32), cat(chans, np.int8), labels_a[order], cat(snrs, np.float32), cat(onsets, np.int16),
+        cat(runs, np.int32), cat(sigmas, np.float32), seed, window, cat(ctxs, np.float32),
+        cat(ress, np.float32) if residual_model is not None else None,
     )
+
+
+# faults that move a channel's level: the monitor leaves a channel latched with one out of the others'
+# predictions (monitor.LEVEL_FAULTS)
+_LEFT_OUT_WHEN_LATCHED = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.bias, FaultClass.drift)
+
+
+def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: np.ndarray,
+               cls: np.ndarray) -> np.ndarray:
+    """(nb, W, 9) residuals as the monitor sees them: a faulty channel's own with every channel in
+    (its fault is not known yet), the healthy channels' of a run whose fault moves a level with the
+    faulty one left out (the monitor latches it and leaves it out: its rail or offset would otherwise
+    move the others' predictions, up to tens of sigmas for a short circuit)."""
+    res = model.window_residuals(readings, window)
+    for c in range(len(NAMES)):
+        runs = np.flatnonzero((faulty == c) & np.isin(cls, _LEFT_OUT_WHEN_LATCHED))
+        if len(runs):
+            missing = np.arange(len(NAMES)) == c
+            out = model.window_residuals(readings[runs], window, missing)
+            keep = res[runs, :, c]
+            res[runs] = out
+            res[runs, :, c] = keep
+    return res
 
 
 def engine_flights(alt: np.ndarray, mach: np.ndarray) -> list[FlightCondition]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
 
@@ -49,7 +49,12 @@ PLANES: dict[str, str] = {
     "jet_z": "signed CWT of the z-scored window, symmetric-normalised, jet colour map (3 planes)",
     "level": "range-normalised window, mean-pooled (or resized) to the time grid, repeated over scales",
     "cwt_ctx": "signed CWT of the engine context (the median z-scored window of the other engine channels)",
+    "residual": "the window's residual (reading minus the prediction from the other eight channels), "
+    "mean-pooled to the time grid, over the noise sigma (floored at residual_floor of the range), "
+    "arcsinh(v / 2), repeated over scales; 0 where the residual is not known",
+    "residual_known": "1 in the time cells where the window's residual is given, 0 where not, repeated over scales",
 }
+_EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known")  # planes that need more than the window
 POOLINGS: dict[str, str] = {
     "maxabs": "keep the largest-magnitude value of each cell (keeps sign, narrow spikes, 25-50 Hz)",
     "mean": "average of each cell",
@@ -61,6 +66,7 @@ PRESETS: dict[str, str] = {
     "compact": "3x32x64: signed CWT of range-normalised and z-scored window + level plane, maxabs pooled",
     "zabs": "1x32x64: |CWT| of the z-scored window (the paper-like ablation), max pooled",
     "context": "4x32x64: compact + the signed CWT of the engine context (cross-channel redundancy)",
+    "residual": "5x32x64: compact + the residual plane and its known flag (analytical redundancy)",
 }
 _BLOCK_POOLINGS = ("maxabs", "mean")
 _MAP_OF_PLANE = {"cwt_range": "range", "cwt_z": "z", "jet_z": "z", "abs_cwt_z": "abs"}
@@ -405,6 +411,7 @@ class FeatureSpec:
     pooling: str = "maxabs"
     range_gain: float = 4.0
     eps: float = 1e-8
+    residual_floor: float = 0.003  # 'residual' plane: noise sigmas floored at this fraction of the range
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
@@ -453,12 +460,15 @@ class FeatureSpec:
             "pooling": self.pooling,
             "range_gain": self.range_gain,
             "eps": self.eps,
+            "residual_floor": self.residual_floor,
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
-        """Inverse of :meth:`to_dict`; every key is required and no other is allowed."""
+        """Inverse of :meth:`to_dict`; every key is required (but residual_floor, newer than the
+        cards of the first models) and no other is allowed."""
         keys = set(cls(name="_").to_dict())
+        d = {"residual_floor": cls.residual_floor, **d}
         missing, extra = sorted(keys - set(d)), sorted(set(d) - keys)
         if missing or extra:
             raise CanmonError(f"feature spec dict: missing keys {missing}, unknown keys {extra}")
@@ -474,6 +484,7 @@ class FeatureSpec:
             pooling=str(d["pooling"]),
             range_gain=float(d["range_gain"]),
             eps=float(d["eps"]),
+            residual_floor=float(d["residual_floor"]),
         )
 
     @property
@@ -481,18 +492,26 @@ class FeatureSpec:
         """Whether :meth:`transform` needs the engine context (see :func:`engine_context`)."""
         return "cwt_ctx" in self.planes
 
+    @property
+    def needs_residual(self) -> bool:
+        """Whether :meth:`transform` takes each window's residual (``ResidualModel.window_residuals``)."""
+        return "residual" in self.planes or "residual_known" in self.planes
+
     def transform(
         self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, out: np.ndarray | None = None,
-        context: ArrayLike | None = None,
+        context: ArrayLike | None = None, residual: ArrayLike | None = None,
     ) -> np.ndarray:
         """(n, window) windows in physical units, lo/hi per row (n,) or scalars -> float32 (n, P, H, W).
 
         lo/hi are checked (finite, hi > lo) even when no plane uses them. ``out``: an optional
         float32 (n, P, H, W) array to write into. ``context`` (n, window): each row's engine context,
-        required by the ``cwt_ctx`` plane. InputError names the first bad row.
+        required by the ``cwt_ctx`` plane. ``residual`` (n, window): each row's residual in units of
+        its range, for the ``residual`` planes; NaN where it is not known (the first seconds after
+        a start or a gap; ``residual=None``: nowhere), which the ``residual_known`` plane tells the
+        model. InputError names the first bad row.
         """
-        if self.needs_context:
-            return self._transform_with_context(windows, lo, hi, out, context)
+        if self.needs_context or self.needs_residual:
+            return self._transform_with_extras(windows, lo, hi, out, context, residual)
         x = _check_windows(windows, self.window)
         lo_, hi_ = _check_limits(lo, hi, x.shape[0])
         shape = (x.shape[0], *self.shape)
@@ -509,40 +528,71 @@ class FeatureSpec:
         return out
 
 
-    def _transform_with_context(self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, out: np.ndarray | None,
-                                context: ArrayLike | None) -> np.ndarray:
-        """The planes without the context through the fast path, then the context's signed CWT."""
-        if context is None:
+    def _transform_with_extras(self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, out: np.ndarray | None,
+                               context: ArrayLike | None, residual: ArrayLike | None) -> np.ndarray:
+        """The window's own planes through the fast path, then the planes that need more than it."""
+        if self.needs_context and context is None:
             raise InputError(f"feature spec {self.name!r} has a 'cwt_ctx' plane: it needs the engine context")
         parts = self.__dict__.get("_parts")
         if parts is None:
-            own = tuple(p for p in self.planes if p != "cwt_ctx")
+            own = tuple(p for p in self.planes if p not in _EXTRA_PLANES)
             parts = self.__dict__["_parts"] = (
-                FeatureSpec(self.name + "-own", self.window, self.scales, own, self.out_scales, self.out_time,
-                            self.pooling, self.range_gain, self.eps),
-                FeatureSpec(self.name + "-ctx", self.window, self.scales, ("cwt_z",), self.out_scales,
-                            self.out_time, self.pooling, self.range_gain, self.eps),
+                replace(self, name=self.name + "-own", planes=own),
+                replace(self, name=self.name + "-ctx", planes=("cwt_z",)),
             )
         own_spec, ctx_spec = parts
-        a = own_spec.transform(windows, lo, hi)
-        ctx = np.asarray(context, dtype=np.float64)
-        if ctx.shape != (a.shape[0], self.window):
-            raise InputError(f"context has shape {ctx.shape}: expected ({a.shape[0]}, {self.window})")
-        c = ctx_spec.transform(ctx, 0.0, 1.0)
+        x = _check_windows(windows, self.window)
+        lo_, hi_ = _check_limits(lo, hi, x.shape[0])
+        a = own_spec.transform(x, lo_, hi_)
         shape = (a.shape[0], *self.shape)
         if out is None:
             out = np.empty(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
-        i = j = 0
+        c = r = known = None
+        if self.needs_context:
+            ctx = np.asarray(context, dtype=np.float64)
+            if ctx.shape != (a.shape[0], self.window):
+                raise InputError(f"context has shape {ctx.shape}: expected ({a.shape[0]}, {self.window})")
+            c = ctx_spec.transform(ctx, 0.0, 1.0)[:, 0]
+        if self.needs_residual:
+            r, known = self._residual_plane(x, hi_ - lo_, residual)
+        i = 0
         for k, p in enumerate(self.planes):
             if p == "cwt_ctx":
-                out[:, k] = c[:, 0]
+                out[:, k] = c
+            elif p == "residual":
+                out[:, k] = r[:, None, :]  # type: ignore[index]
+            elif p == "residual_known":
+                out[:, k] = known[:, None, :]  # type: ignore[index]
             else:
                 out[:, k] = a[:, i]
                 i += 1
-            j += 1
         return out
+
+    def _residual_plane(self, x: np.ndarray, span: np.ndarray,
+                        residual: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
+        """-> (n, out_time) residual plane rows and (n, out_time) known rows (1.0 where every sample
+        of the time cell has its residual)."""
+        n = x.shape[0]
+        if residual is None:
+            return np.zeros((n, self.out_time), np.float32), np.zeros((n, self.out_time), np.float32)
+        res = np.asarray(residual, dtype=np.float64)
+        if res.shape != (n, self.window):
+            raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
+        finite = np.isfinite(res)
+        edges = _edges(self.window, self.out_time)
+        counts = np.diff(np.append(edges, self.window))
+        known = np.add.reduceat(finite, edges, axis=1) == counts
+        pooled = np.add.reduceat(np.where(finite, res, 0.0), edges, axis=1) / counts
+        # noise sigma from first differences (median absolute difference: steps and pulses barely move it)
+        d = np.abs(np.diff(x, axis=1))
+        lo_mid, hi_mid = (d.shape[1] - 1) // 2, d.shape[1] // 2  # np.median's own, without its overhead
+        d = np.partition(d, [lo_mid, hi_mid], axis=1)
+        sigma = 0.5 * (d[:, lo_mid] + d[:, hi_mid]) / 0.6745 / math.sqrt(2.0) / span
+        scale = np.sqrt(sigma**2 + self.residual_floor**2)
+        v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)
+        return v.astype(np.float32), known.astype(np.float32)
 
 
 # channels that follow the engine (all but the inlet temperature T1, which follows the flight)
@@ -733,6 +783,9 @@ def _preset(name: str, window: int) -> FeatureSpec:
         return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level"), 32, 64, "maxabs")
     if name == "context":
         return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level", "cwt_ctx"), 32, 64, "maxabs")
+    if name == "residual":
+        return FeatureSpec(name, window, COMPACT_SCALES, ("cwt_range", "cwt_z", "level", "residual", "residual_known"),
+                           32, 64, "maxabs")
     if name == "zabs":
         return FeatureSpec(name, window, COMPACT_SCALES, ("abs_cwt_z",), 32, 64, "maxabs")
     raise CanmonError(f"unknown feature preset {name!r}: expected one of {', '.join(PRESETS)}")

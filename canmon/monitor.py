@@ -72,8 +72,9 @@ from canmon.codec import (
     Codec,
     MonitorState,
 )
+from canmon.errors import ModelError
 from canmon.health import FaultClass, Health
-from canmon.residual import HISTORY, ResidualModel, noise_sigma
+from canmon.residual import HISTORY, STEP, ResidualModel, bin_features, noise_sigma, normalised, window_points
 
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
@@ -106,7 +107,8 @@ class WindowClassifier(Protocol):
 
     window: int
 
-    def classify(self, windows: np.ndarray, channel: np.ndarray) -> tuple[np.ndarray, np.ndarray]: ...
+    def classify(self, windows: np.ndarray, channel: np.ndarray, context: np.ndarray | None = None,
+                 residual: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]: ...
 
 
 @dataclass(frozen=True)
@@ -202,6 +204,7 @@ class _Stream:
     segment: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))
     last_counter: int = -1
     next_segment: int = 0
+    base: int = 0  # samples trimmed off the front so far: index i is sample base + i of the stream
 
 
 def _noise_in_r(history: np.ndarray) -> np.ndarray:
@@ -217,6 +220,15 @@ def _unbroken(st: _Stream, before: np.ndarray, n: int) -> np.ndarray:
         i = np.clip(before, n, len(st.segment))
         ok &= st.segment[i - 1] == st.segment[i - n]
     return ok
+
+
+def _unbroken_length(st: _Stream, before: np.ndarray) -> np.ndarray:
+    """Per hop: how many samples before index ``before`` there are in one unbroken segment."""
+    if not len(st.segment):
+        return np.zeros(len(before), np.int64)
+    i = np.clip(before, 1, len(st.segment))
+    start = np.searchsorted(st.segment, st.segment[i - 1], side="left")  # segment ids only grow
+    return np.where(before > 0, i - start, 0)
 
 
 class Monitor:
@@ -236,7 +248,15 @@ class Monitor:
         self._model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._hop_samples = self._hop_ticks * round(TICK_S / DT)
-        self._history = max(self.window, HISTORY - 1 + self._hop_samples)  # samples a hop reads
+        # the CNN takes each window's residual when its model has the residual planes
+        self._window_residual = self.residual is not None and bool(getattr(classifier, "needs_residual", False))
+        if self._window_residual:
+            self._check_residual_of(classifier)
+        self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
+                            HISTORY - 1 + self.window if self._window_residual else 0)
+        # the windows' residuals: the prediction at each point, kept while a window still holds it
+        self._points = window_points(self.window)
+        self._point_cache: dict[tuple[int, int, int, int], np.ndarray] = {}
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
         self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
         self._streams = [_Stream() for _ in SENSOR_MESSAGES]
@@ -269,6 +289,21 @@ class Monitor:
         self.last_value = np.full(N_CH, np.nan)
         self.bus_error = False  # set by the live runner when the bus fails
         self._cum: tuple[np.ndarray, tuple[int, int, int], tuple[np.ndarray, ...]] | None = None
+
+    def _check_residual_of(self, classifier: WindowClassifier) -> None:
+        """A CNN given residuals must get those it was trained on: the same residual model, the same step."""
+        assert self.residual is not None
+        card = getattr(classifier, "card", None)
+        want = card.get("residual") if isinstance(card, dict) else None
+        if not isinstance(want, dict):
+            return  # a classifier without a card (a test's own): nothing to check against
+        where = getattr(classifier, "model_path", "the classifier")
+        got = self.residual.card.get("sha256")
+        if want.get("sha256") != got or want.get("step") != STEP:
+            raise ModelError(
+                f"model {where} was trained on the residuals of residual model sha256 "
+                f"{str(want.get('sha256'))[:12]}... (step {want.get('step')}), the monitor loaded "
+                f"{self.residual.path} (sha256 {str(got)[:12]}..., step {STEP}): rebuild one to match (make model)")
 
     # --- intake ----------------------------------------------------------------------------------
 
@@ -409,6 +444,7 @@ class Monitor:
         keep = self._history + 64
         for s in self._streams:
             if len(s.times) > keep:
+                s.base += len(s.times) - keep
                 s.times, s.values, s.segment = s.times[-keep:], s.values[-keep:], s.segment[-keep:]
 
     # --- time ------------------------------------------------------------------------------------
@@ -451,7 +487,9 @@ class Monitor:
         lost_stream = np.stack([self._silent(st, i, tt) for st, i in zip(self._streams, before_tick)], axis=1)
         lost = lost_stream[:, self._msg_of_channel]  # (ticks, channels)
         is_hop = ticks % self._hop_ticks == 0
-        results = self._classify_hops(np.flatnonzero(is_hop), tt, before_tick, lost)
+        hops = np.flatnonzero(is_hop)
+        latched_when_classified = self._latched_mask()
+        results = self._classify_hops(hops, tt, before_tick, lost)
         r = 0
         pending = sorted(resets)
         for j, k in enumerate(ticks):
@@ -461,6 +499,11 @@ class Monitor:
             row = lost[j].tolist()
             changed = self._update_lost(row) if row != self._lost else False
             if is_hop[j]:
+                if self._window_residual and not np.array_equal(self._latched_mask(), latched_when_classified):
+                    # a latch or a reset earlier in this batch changed the channels left out of the
+                    # windows' residuals: the hops from here on again, as a smaller batch would have them
+                    latched_when_classified = self._latched_mask()
+                    results[r:] = self._classify_hops(hops[r:], tt, before_tick, lost, count=False)
                 changed |= self._decide(b, results[r])
                 r += 1
             if changed or k % self._health_ticks == 0:
@@ -514,14 +557,15 @@ class Monitor:
     # --- classification --------------------------------------------------------------------------
 
     def _classify_hops(self, hops: np.ndarray, tt: np.ndarray, before_tick: list[np.ndarray],
-                       lost: np.ndarray) -> list[dict[int, tuple[int, np.ndarray]]]:
+                       lost: np.ndarray, count: bool = True) -> list[dict[int, tuple[int, np.ndarray]]]:
         """For each hop (an index into the ticks): channel -> (class, probabilities) of its latest window.
 
         A channel's window is the last W samples before the hop, all from one unbroken segment.
         """
         W = self.window
         results: list[dict[int, tuple[int, np.ndarray]]] = [{} for _ in hops]
-        self.counters.hops += len(hops)
+        if count:
+            self.counters.hops += len(hops)
         if not len(hops):
             return results
         parts, owners_h, owners_c = [], [], []
@@ -546,6 +590,8 @@ class Monitor:
         x, hop_of, chans = x[order], hop_of[order], chans[order]
         context = self._context(x, hop_of, chans, len(hops)) if getattr(self.classifier, "needs_context", False) \
             else None
+        residual = self._window_residuals(hops, before_tick, lost)[hop_of, :, chans] if self._window_residual \
+            else None
         step = self.config.batch_windows
         rail, arrived = self._rail_check(x, chans)
         moving, abrupt, pulse, crowded = self._moving(x)
@@ -558,11 +604,12 @@ class Monitor:
             for h, hop_residual in enumerate(self._hop_residuals(hops, before_tick, lost)):
                 results[h][RESIDUAL] = hop_residual  # type: ignore[assignment]
         for a in range(0, len(x), step):
-            if context is None:
-                cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step])
-            else:
-                cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step],  # type: ignore[call-arg]
-                                                     context[a : a + step])
+            extra: dict[str, np.ndarray] = {}
+            if context is not None:
+                extra["context"] = context[a : a + step]
+            if residual is not None:
+                extra["residual"] = residual[a : a + step]
+            cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step], **extra)
             # the range check overrides the CNN (a window that starts inside a short/open circuit
             # looks flat to it, one that holds its onset looks like a bias step); a drift that ran
             # into the rail stays a drift (it has no jump: a short or open circuit does)
@@ -577,7 +624,8 @@ class Monitor:
                 results[hop_j][ch_j] = (int(cls[j]), prob[j])
                 if r[j] >= 0:
                     results[hop_j].setdefault(RAIL, set()).add(ch_j)  # type: ignore[arg-type, attr-defined]
-        self.counters.windows_classified += len(x)
+        if count:
+            self.counters.windows_classified += len(x)
         return results
 
     def _hop_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray],
@@ -591,7 +639,19 @@ class Monitor:
         a hop where another channel lacks an unbroken history gets NaN. :meth:`_decide` recomputes a
         hop whose left-out set has changed since (a latch or a reset earlier in the same batch).
         """
-        T = HISTORY - 1 + self._hop_samples
+        hist = self._aligned_history(hops, before_tick, HISTORY - 1 + self._hop_samples)
+        left_out = lost[hops] | self._latched_mask()[None, :]
+        out = np.full((len(hops), N_CH), np.nan)
+        for mask in np.unique(left_out, axis=0):
+            sel = np.flatnonzero((left_out == mask).all(axis=1))
+            out[sel] = self._residual_means(hist[sel], mask)
+        sigma = _noise_in_r(hist)  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
+        return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
+
+    def _aligned_history(self, hops: np.ndarray, before_tick: list[np.ndarray], T: int) -> np.ndarray:
+        """(hops, T, 9): the last T samples of every channel before each hop, aligned by sample index
+        (the three messages are sent together every 10 ms); NaN where a message's are not all there
+        from one unbroken segment."""
         hist = np.full((len(hops), T, N_CH), np.nan)
         for m, st in enumerate(self._streams):
             i = before_tick[m][hops]
@@ -602,13 +662,78 @@ class Monitor:
             chans = np.flatnonzero(self._msg_of_channel == m)
             hist[good[:, None], :, chans[None, :]] = np.moveaxis(st.values[rows][..., self._slot_of_channel[chans]],
                                                                   2, 1)
+        return hist
+
+    def _window_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
+        """(hops, W, 9) float32: each channel's residual over its window, as ``canmon.dataset`` made
+        them for training (``ResidualModel.window_residuals``), with the channels latched faulty or
+        lost left out of the predictions; NaN where not known (a history not all there, a channel
+        left out, too many left out). The CNN then classifies that window alone.
+
+        A window's points (every STEP-th sample back from its last) are the last hop's, shifted by
+        the hop: each point's prediction is computed once, by the first hop that holds it, and kept
+        by its samples' absolute indices and the channels left out (measured: replay of a one-hour
+        log 2.3x slower with all 52 points of every window computed at every hop).
+        """
+        assert self.residual is not None
+        W, n_points = self.window, int(self._points[0]) + 1
         left_out = lost[hops] | self._latched_mask()[None, :]
-        out = np.full((len(hops), N_CH), np.nan)
-        for mask in np.unique(left_out, axis=0):
-            sel = np.flatnonzero((left_out == mask).all(axis=1))
-            out[sel] = self._residual_means(hist[sel], mask)
-        sigma = _noise_in_r(hist)  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
-        return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
+        # the history each hop has: the shortest unbroken one of the messages whose channels are used
+        # (shorter than the full one after a start or a gap: the window's first residuals are NaN then)
+        length = np.full(len(hops), HISTORY - 1 + W)
+        for m, st in enumerate(self._streams):
+            used = ~left_out[:, self._msg_of_channel == m].all(axis=1)
+            length = np.where(used, np.minimum(length, _unbroken_length(st, before_tick[m][hops])), length)
+        ok = left_out.sum(axis=1) <= self.config.residual_max_left_out
+        valid = np.where(ok & (length >= W), np.minimum(n_points - 1, (length - HISTORY) // STEP), -1)  # newest k
+        end = np.stack([st.base + before_tick[m][hops] for m, st in enumerate(self._streams)], axis=1)
+        bits = left_out @ (1 << np.arange(N_CH))
+
+        def key(h: int, k: int) -> tuple[int, int, int, int]:
+            e0 = int(end[h, 0]) - 1 - STEP * k
+            return e0, int(end[h, 1] - end[h, 0]), int(end[h, 2] - end[h, 0]), int(bits[h])
+
+        # the points not kept yet, each from the hop that holds it nearest its end
+        owner: dict[tuple[int, int, int, int], tuple[int, int]] = {}
+        for h in range(len(hops)):
+            for k in range(int(valid[h]) + 1):
+                kk = key(h, k)
+                if kk not in self._point_cache and (kk not in owner or owner[kk][1] > k):
+                    owner[kk] = (h, k)
+        newest: dict[int, int] = {}
+        for h, k in owner.values():
+            newest[h] = max(newest.get(h, -1), k)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for h, k in newest.items():
+            groups.setdefault((int(bits[h]), k), []).append(h)
+        for (_, kmax), members in groups.items():
+            sel = np.array(members)
+            mask = left_out[sel[0]]
+            T = HISTORY + STEP * kmax
+            u = normalised(self._aligned_history(hops[sel], before_tick, T), mask)
+            at = T - 1 - STEP * np.arange(kmax + 1)
+            pred = self.residual.predict_normalised(bin_features(u, 0, at), mask)  # (g, kmax + 1, 9)
+            for j, h in enumerate(members):
+                for k in range(kmax + 1):
+                    kk = key(h, k)
+                    if owner.get(kk) == (h, k):
+                        self._point_cache[kk] = pred[j, k]
+        # each window: its readings less the predictions of its points
+        out = np.full((len(hops), W, N_CH), np.nan, np.float32)
+        has = np.flatnonzero(valid >= 0)
+        if len(has):
+            P = np.full((len(has), n_points, N_CH), np.nan)
+            for j, h in enumerate(has.tolist()):
+                for k in range(int(valid[h]) + 1):
+                    P[j, k] = self._point_cache[key(h, k)]
+            u = (self._aligned_history(hops[has], before_tick, W) - LO) / RANGE
+            r = (u - P[:, self._points]).astype(np.float32)
+            r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
+            out[has] = r
+            oldest = int(end[:, 0].max()) - 1 - STEP * n_points - 2 * self._hop_samples
+            if len(self._point_cache) > 4 * n_points:
+                self._point_cache = {kk: v for kk, v in self._point_cache.items() if kk[0] >= oldest}
+        return out
 
     def _residual_means(self, hist: np.ndarray, left_out: np.ndarray) -> np.ndarray:
         """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown)."""
@@ -740,6 +865,8 @@ class Monitor:
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
                                         and self._others_without(ch) >= max(need, 0.5 * e))
+                # ... and it must be this channel's own: not another's fault seen through the predictions
+                doubtful = doubtful or (cls in SLOW and self._leans_on_another(ch, evidence, need))
             elif ch != PLA and self.residual is not None and self._no_evidence[ch] <= cfg.residual_wait_hops:
                 # the residual's history (2.8 s) and its hops are not there yet: just after the
                 # start or a gap, when the transient gate alone once raised false drifts; wait for them
@@ -759,7 +886,7 @@ class Monitor:
                 own = self._model_error[ch] if self._has_tail_r else self._tail[ch]  # older cards: sigmas
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
                             cfg.residual_alone_tail * own)
-                if e >= alone:
+                if e >= alone and not self._leans_on_another(ch, evidence, alone):
                     others = self._others_without(ch)
                     if math.isinf(others):
                         # one channel is left out already and the model takes no second: the others
@@ -784,6 +911,10 @@ class Monitor:
             self._streak_prob[ch] += prob
             p = self._streak_prob[ch].copy()
             p[FaultClass.normal] = -1.0
+            if ch in crowded:
+                # more samples off now than any spike makes: the earlier hops' spike votes were a
+                # periodic disturbance's first crests (12 Hz on T5: 1 of 25 onset phases, measured)
+                p[FaultClass.spike] = -1.0
             found = Health(int(np.argmax(p)))
             # the lever's bias or drift waits for the engine to have had time to answer, unless the
             # reading jumped: a bias step, which no lever move through G(s) makes
@@ -843,13 +974,32 @@ class Monitor:
         growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
         return int(FaultClass.drift if growing else FaultClass.bias)
 
+    def _evidence_without(self, ch: int) -> np.ndarray:
+        """Every channel's evidence over the kept hops with ``ch`` left out too (NaN where that leaves
+        too many out for the model)."""
+        gone = np.zeros(N_CH, bool)
+        gone[ch] = True
+        return np.mean([self._residual_means(h[None], used | gone)[0] for _, used, h in self._recent_residual],
+                       axis=0)
+
+    def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float) -> bool:
+        """Is ``ch``'s evidence another channel's fault seen through the predictions: does it fall
+        under ``need`` once the lever, or the channel with the strongest other evidence, is left out
+        too? (A drifting lever sensor moved the NL and P3 predictions; the CNN, given their
+        residuals, called them drifts before the lever's own was confirmed.) A fault of ``ch`` stays
+        in its reading whatever the others' predictions lean on."""
+        mag = np.abs(np.nan_to_num(evidence))
+        mag[[ch, PLA]] = 0.0
+        for k in sorted({PLA, int(np.argmax(mag))} - {ch}):
+            e = self._evidence_without(k)[ch]
+            if np.isfinite(e) and abs(e) < need:
+                return True
+        return False
+
     def _others_without(self, ch: int) -> float:
         """The largest evidence on another channel (but the lever) once ``ch`` is left out too
         (infinite where that leaves too many out for the model)."""
-        gone = np.zeros(N_CH, bool)
-        gone[ch] = True
-        ev = np.mean([self._residual_means(h[None], used | gone)[0] for _, used, h in self._recent_residual], axis=0)
-        others = np.delete(ev, [ch, PLA])
+        others = np.delete(self._evidence_without(ch), [ch, PLA])
         if not np.isfinite(others).any():
             return math.inf  # too many left out to tell: not consistent
         return float(np.max(np.abs(np.where(np.isfinite(others), others, 0.0))))

@@ -30,12 +30,17 @@ import numpy as np
 from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
 
-__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "ResidualModel", "bin_features", "noise_sigma"]
+__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "STEP", "ResidualModel", "bin_features", "noise_sigma", "normalised",
+           "window_points"]
 
 DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
 EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
 HISTORY = EDGES[-1]  # samples of history a prediction needs (ending at the predicted sample)
 N_CH = len(NAMES)
+# window residuals: a prediction every STEP samples back from the window's last one, held over the
+# STEP - 1 samples before it; the monitor's hops are whole 50 ms ticks (5 samples), so the points of
+# one hop's window are those of the last hop's, shifted, and it computes only the newest
+STEP = 5
 _LAYERS = ("w1", "b1", "w2", "b2", "w3", "b3")
 
 
@@ -60,7 +65,7 @@ def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return np.median(d, axis=axis) / 0.6745 / np.sqrt(2.0)
 
 
-def _normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
+def normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
     """Physical readings -> fractions of each channel's range; the channels left out are zeroed."""
     u = (np.asarray(history, np.float64) - LO) / RANGE
     if missing is not None:
@@ -69,7 +74,19 @@ def _normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
 
 
 def _gelu(x: np.ndarray) -> np.ndarray:
-    return 0.5 * x * (1.0 + np.tanh(0.7978845608028654 * (x + 0.044715 * x * x * x)))
+    """tanh-GELU, 0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3))), in place on one temporary: the
+    one-expression form made five (n, 160) temporaries and took 3.7x as long (measured: 0.36 s ->
+    0.10 s for 147k x 160), most of the dataset's residual time."""
+    t = x * x
+    t *= 0.044715
+    t += 1.0
+    t *= x
+    t *= 0.7978845608028654
+    np.tanh(t, out=t)
+    t += 1.0
+    t *= x
+    t *= 0.5
+    return t
 
 
 class ResidualModel:
@@ -157,7 +174,7 @@ class ResidualModel:
         network over every sample was 4/5 of the monitor's time; the mean moves by a small
         fraction of a noise sigma.
         """
-        u = _normalised(history, missing)
+        u = normalised(history, missing)
         feats = bin_features(u, last)[:, stride // 2 :: stride]
         return u[:, -last:, :].mean(axis=1) - self.predict_normalised(feats, missing).mean(axis=1)
 
@@ -168,5 +185,37 @@ class ResidualModel:
         least ``HISTORY - 1 + last``. NaN in a channel's history makes NaN of every residual it feeds,
         unless the channel is ``missing`` (9,) bool: then it is left out of the other predictions.
         """
-        u = _normalised(history, missing)
+        u = normalised(history, missing)
         return u[:, -last:, :] - self.predict_normalised(bin_features(u, last), missing)
+
+    def window_residuals(self, history: np.ndarray, window: int, missing: np.ndarray | None = None,
+                         step: int = STEP, chunk: int = 16) -> np.ndarray:
+        """history (g, T, 9) physical units -> (g, window, 9) float32 residuals of the last ``window`` samples.
+
+        What the classifier's residual plane sees (the dataset and the monitor both compute it this
+        way). The prediction is computed at every ``step``-th sample back from the last
+        (:func:`window_points`) and held over the ``step - 1`` samples before it: it is smooth in
+        time (its inputs are bin means), while every reading counts. Where T is under
+        ``HISTORY + window - 1`` (but at least ``window``), the first samples, whose prediction
+        lacks its history, are NaN.
+        """
+        g, T, _ = history.shape
+        if T < window:
+            raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
+        at = T - 1 - step * np.arange(-(-window // step))  # the points, the newest first
+        valid = at >= HISTORY - 1
+        out = np.empty((g, window, N_CH), np.float32)
+        pred = np.full((min(g, chunk), len(at), N_CH), np.nan)
+        for a in range(0, g, chunk):
+            u = normalised(history[a : a + chunk], missing)
+            p = pred[: len(u)]
+            if valid.any():
+                p[:, valid] = self.predict_normalised(bin_features(u, 0, at[valid]), missing)
+            out[a : a + chunk] = u[:, -window:] - p[:, window_points(window, step)]
+        return out
+
+
+def window_points(window: int, step: int = STEP) -> np.ndarray:
+    """(window,) for each sample of a window, the index k of the prediction it takes: the point
+    ``window - 1 - step * k``, the first at or after it."""
+    return (window - 1 - np.arange(window)) // step

@@ -15,6 +15,7 @@ from canmon.classifier import DEFAULT_MODEL, Classifier, card_path_for
 from canmon.cli import main
 from canmon.dataset import simulate_windows
 from canmon.health import CLASS_NAMES
+from canmon.residual import ResidualModel
 
 
 @pytest.fixture(scope="module")
@@ -43,6 +44,25 @@ def test_classify_golden_output(tmp_path: Path, capsys, windows) -> None:
     assert lines == [CLASS_NAMES[k] for k in cls]  # one class name per window, in order
     assert all(line in CLASS_NAMES for line in lines)
     assert np.mean([line == CLASS_NAMES[y] for line, y in zip(lines, label)]) >= 0.85
+
+
+def test_classify_takes_the_windows_residual(tmp_path: Path, capsys) -> None:
+    ds = simulate_windows(40, seed=778, residual_model=ResidualModel.load())
+    names = np.array([NAMES[c] for c in ds.channel])
+    f = tmp_path / "r.npz"
+    np.savez(f, x=ds.x, channel=names, residual=ds.residual)
+    assert main(["classify", str(f)]) == 0
+    with_residual = capsys.readouterr().out.splitlines()
+    with Classifier.load() as clf:
+        assert clf.needs_residual  # the shipped model has the residual planes
+        cls, _ = clf.classify(ds.x, ds.channel, residual=ds.residual)
+        alone, _ = clf.classify(ds.x, ds.channel)
+    assert with_residual == [CLASS_NAMES[k] for k in cls]
+    right = np.mean([line == CLASS_NAMES[y] for line, y in zip(with_residual, ds.label)])
+    assert right >= 0.9 and right >= (alone == ds.label).mean()  # the residual helps, never hurts here
+    np.savez(f, x=ds.x, channel=names, residual=ds.residual[:, :100])
+    assert main(["classify", str(f)]) == 1
+    assert "residual has shape (280, 100): expected (280, 256), like x" in capsys.readouterr().err
 
 
 def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, windows) -> None:
@@ -108,3 +128,17 @@ def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:
     other.with_suffix(".json").write_text(json.dumps(c))
     assert main(["info", "--model", str(other)]) == 1
     assert "stale" in capsys.readouterr().err
+
+
+def test_dataset_command_records_the_residuals(tmp_path: Path, capsys) -> None:
+    from canmon.dataset import Dataset
+
+    out = tmp_path / "d.npz"
+    assert main(["dataset", str(out), "--per-class", "2", "--seed", "5"]) == 0
+    assert "with their residuals" in capsys.readouterr().out
+    ds = Dataset.load(out)
+    assert len(ds) == 14 and ds.residual is not None and ds.residual.shape == ds.x.shape
+    assert main(["dataset", str(out), "--per-class", "2", "--seed", "5", "--no-residual"]) == 0
+    alone = Dataset.load(out)
+    assert alone.residual is None
+    np.testing.assert_array_equal(alone.x, ds.x)  # the same windows either way

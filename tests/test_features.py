@@ -304,6 +304,35 @@ def test_context_plane_needs_the_context() -> None:
     np.testing.assert_allclose(out[:, :3], feature_spec("compact").transform(x, lo, hi), atol=1e-6)
 
 
+def test_residual_planes_carry_the_offset_and_where_it_is_known() -> None:
+    spec = feature_spec("residual")
+    assert spec.needs_residual and not feature_spec("compact").needs_residual
+    x, lo, hi = sensor_windows(3, 256, seed=5)
+    x = lo[:, None] + (hi - lo)[:, None] * (0.5 + 0.005 * np.random.default_rng(5).standard_normal((3, 256)))
+    alone = spec.transform(x, lo, hi)  # no residual: the window's planes, nothing known
+    assert alone.shape == (3, 5, 32, 64)
+    np.testing.assert_allclose(alone[:, :3], feature_spec("compact").transform(x, lo, hi), atol=1e-6)
+    assert not alone[:, 3:].any()
+    r = np.zeros((3, 256))
+    r[0, 128:] = 0.05  # an offset of 5 % of the range (10 noise sigmas) from mid-window
+    r[1] = -0.05
+    r[2, :100] = np.nan  # the first second not known (after a gap)
+    out = spec.transform(x, lo, hi, residual=r)
+    assert (out[0, 3, :, 32:] > 1.0).all() and not out[0, 3, :, :32].any()
+    assert (out[1, 3] < -1.0).all()
+    assert (out[:2, 4] == 1.0).all()
+    known = out[2, 4]
+    assert (known == known[0]).all()  # repeated over the scales
+    assert not known[0, :25].any() and known[0, 25:].all()  # cells of 4 samples: 0..99 not known
+    np.testing.assert_array_equal(out[:, :3], alone[:, :3])  # the window's own planes do not change
+    with pytest.raises(InputError, match=r"residual has shape \(3, 100\)"):
+        spec.transform(x, lo, hi, residual=r[:, :100])
+    # a spec written before the residual planes (no residual_floor) still reads
+    old = feature_spec("compact").to_dict()
+    del old["residual_floor"]
+    assert FeatureSpec.from_dict(old) == feature_spec("compact")
+
+
 def test_spec_pickles_and_copies_after_use() -> None:
     spec = feature_spec("compact")
     x, lo, hi = sensor_windows(2, 256, seed=9)

@@ -8,10 +8,11 @@ import pytest
 
 from canmon.channels import INDEX, NAMES
 from canmon.classifier import Classifier
-from canmon.codec import Codec
+from canmon.codec import SENSOR_MESSAGES, Codec
 from canmon.emulator import Emulator
 from canmon.health import Health
 from canmon.monitor import Monitor, MonitorConfig
+from canmon.residual import HISTORY, ResidualModel
 from canmon.scenario import parse_scenario
 
 START = 1000.0
@@ -212,3 +213,50 @@ def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Cl
     m.feed(Emulator(sc, start_time=START).step(3000))
     assert [(d.channel, d.health.name) for d in m.detections] == [("T45", "bias"), ("NL", "drift")]
     assert m.detections[1].time - START - 22.0 < 6.0
+
+
+class _Recording:
+    """The real classifier, with the inputs the monitor gives it kept."""
+
+    def __init__(self, clf: Classifier) -> None:
+        self.clf, self.window, self.needs_residual = clf, clf.window, clf.needs_residual
+        self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
+
+    def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
+        self.calls.append((windows.copy(), channel.copy(), None if residual is None else residual.copy()))
+        return self.clf.classify(windows, channel, residual=residual)
+
+
+def test_the_cnn_gets_each_windows_residual_as_its_training_data_had_it(classifier: Classifier) -> None:
+    assert classifier.needs_residual
+    frames = flight(9.0, manoeuvre={"kind": "steps", "start": "cruise"})
+    codec = Codec()
+    series: dict[str, list[float]] = {n: [] for n in NAMES}
+    for f in frames:
+        name, sig = codec.decode(f)
+        if name in SENSOR_MESSAGES:
+            for n in NAMES:
+                if n in sig:
+                    series[n].append(float(sig[n]))
+    hist = np.stack([np.asarray(series[n]) for n in NAMES], axis=1)  # (samples, 9), aligned by index
+    rec = _Recording(classifier)
+    Monitor(rec).feed(frames)  # one batch: one call, every hop's nine windows in it, hop by hop
+    model = ResidualModel.load()
+    W = classifier.window
+    x, ch, res = rec.calls[0]
+    assert res is not None and res.shape == x.shape
+    for i in [*range(9), *range(len(x) - 9, len(x))]:  # the first hop's windows and the last's
+        end = next(e for e in range(W, len(hist) + 1)
+                   if np.array_equal(hist[e - W : e, ch[i]].astype(np.float32), x[i]))
+        want = model.window_residuals(hist[max(0, end - (HISTORY - 1 + W)) : end][None], W)[0, :, ch[i]]
+        np.testing.assert_allclose(res[i], want, atol=1e-6)  # the dataset's own function, the same history
+    assert np.isnan(res[0, 0]) and np.isfinite(res[0, -1])  # just after the start: its end only
+    assert np.isfinite(res[-9:]).all()  # 9 s in: all known
+    # frames a few at a time, as live: each point's prediction kept from the hop that first held it
+    few = _Recording(classifier)
+    m = Monitor(few)
+    for a in range(0, len(frames), 40):
+        m.feed(frames[a : a + 40])
+    got = np.concatenate([r for _, _, r in few.calls if r is not None])
+    np.testing.assert_allclose(got, res, atol=1e-6, equal_nan=True)
+    assert len(m._point_cache) <= 4 * 52  # kept only while a window holds them

@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 
 from canmon.channels import DT, NAMES, RANGE
+from canmon.dataset import simulate_windows
 from canmon.errors import ModelError
 from canmon.faults import Fault
 from canmon.health import FaultClass
-from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, ResidualModel, bin_features, noise_sigma
+from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, STEP, ResidualModel, bin_features, noise_sigma
 from canmon.simulation import random_flights
 
 N_CH = len(NAMES)
@@ -210,3 +211,51 @@ def test_card_tails_are_the_models_own_error_and_a_bad_table_names_the_card(
     copy.with_suffix(".json").write_text(json.dumps(card))
     with pytest.raises(ModelError, match=r"r\.json: tails shape \(3, 9\)"):
         ResidualModel.load(copy)
+
+
+def test_window_residuals_hold_each_prediction_over_its_step(model: ResidualModel, flights) -> None:
+    reading, sigma = flights[0][0][:900], flights[1][0]
+    h = np.stack([reading[a : a + HISTORY - 1 + 256] for a in (0, 130, 333)])
+    every = model.residuals(h, 256)  # a prediction for every sample
+    held = model.window_residuals(h, 256)
+    assert held.shape == (3, 256, N_CH) and held.dtype == np.float32
+    # at every STEP-th sample back from the last the prediction is that sample's own ...
+    np.testing.assert_allclose(held[:, ::-STEP], every[:, ::-STEP], atol=1e-5)
+    # ... and the samples before it take it too: in the cells of 4 samples the plane averages,
+    # under a noise sigma off even in transients (the lever leads the engine: left aside)
+    z = ((held - every) / (sigma / RANGE)).reshape(3, 64, 4, N_CH).mean(axis=2)
+    assert np.abs(z[..., 1:]).max() < 1.0, np.abs(z).max(axis=(0, 1))
+    assert np.median(np.abs(z[..., 1:])) < 0.05
+
+
+def test_window_residuals_are_nan_where_the_history_is_short(model: ResidualModel, flights) -> None:
+    reading = flights[0][0][:600]
+    full = model.window_residuals(reading[None, -(HISTORY - 1 + 256) :], 256)[0]
+    assert np.isfinite(full).all()
+    short = model.window_residuals(reading[None, -300:], 256)[0]  # 300 samples: 45 of history before the window
+    known = np.isfinite(short).all(axis=1)
+    first = int(np.argmax(known))
+    assert first > 0 and (256 - first) % STEP == 0 and known[first:].all() and not known[:first].any()
+    np.testing.assert_allclose(short[first:], full[first:], atol=1e-6)  # the same samples, the same history
+    only = model.window_residuals(reading[None, -256:], 256)[0]  # the last sample alone has its history
+    assert np.isnan(only[:-STEP]).all() and np.isfinite(only[-STEP:]).all()
+    with pytest.raises(ValueError, match="at least 256 samples"):
+        model.window_residuals(reading[None, :200], 256)
+
+
+def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
+    ds = simulate_windows(25, seed=31, residual_model=model)
+    assert ds.residual is not None and ds.residual.shape == ds.x.shape and np.isfinite(ds.residual).all()
+    sigma_r = ds.sigma / RANGE[ds.channel]
+    # a bias shows on its own residual from its onset on: the offset over the noise is its SNR
+    for i in np.flatnonzero((ds.label == FaultClass.bias) & (ds.snr >= 5)):
+        on = int(ds.onset[i])
+        shift = abs(ds.residual[i, on + 8 :].mean() - ds.residual[i, : on - 2].mean()) / sigma_r[i]
+        assert shift > 0.5 * ds.snr[i], (i, shift, ds.snr[i])
+    # a healthy channel's stays near the noise: well under any fault this size
+    normal = ds.label == FaultClass.normal
+    level = np.abs(ds.residual[normal, -64:].mean(axis=1)) / sigma_r[normal]
+    assert np.median(level) < 2.0, np.percentile(level, [50, 90])
+    assert ds.subset(np.arange(3)).residual.shape == (3, 256)
+    # and the datasets without a model (the paper's inputs need none) have none
+    assert simulate_windows(2, seed=31).residual is None

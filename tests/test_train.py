@@ -14,6 +14,7 @@ from canmon.classifier import Classifier  # noqa: E402
 from canmon.dataset import simulate_windows  # noqa: E402
 from canmon.features import FeatureSpec, feature_spec  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.residual import ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train.data import Splits, features  # noqa: E402
 from canmon.train.fit import TrainConfig, fit, load_checkpoint, lr_at, predict_logits, save_checkpoint  # noqa: E402
@@ -24,8 +25,9 @@ from canmon.train.nets import NetConfig, PaperCNN, RBFNet, build_net, fit_rbf, n
 @pytest.fixture(scope="module")
 def tiny() -> tuple:
     torch.set_num_threads(2)
-    train = simulate_windows(12, seed=101)
-    val = simulate_windows(4, seed=102)
+    model = ResidualModel.load()
+    train = simulate_windows(12, seed=101, residual_model=model)
+    val = simulate_windows(4, seed=102, residual_model=model)
     cfg = TrainConfig.preset("production", epochs=2, batch_size=32, progress=False)
     return cfg, fit(cfg, Splits(train, val, val)), train, val
 
@@ -46,11 +48,12 @@ def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
         )
         ex.write_card(card, path.with_suffix(".json"))
     with Classifier.load(fp32, expected_window=256) as clf:
-        cls, prob = clf.classify(val.x, val.channel)
+        assert clf.needs_residual
+        cls, prob = clf.classify(val.x, val.channel, residual=val.residual)
         np.testing.assert_allclose(prob, expected, atol=1e-4)  # ONNX fp32 == torch
         assert clf.classes == CLASS_NAMES
     with Classifier.load(int8) as clf:
-        cls8, prob8 = clf.classify(val.x, val.channel)
+        cls8, prob8 = clf.classify(val.x, val.channel, residual=val.residual)
     for c, p in ((cls, prob), (cls8, prob8)):
         assert c.shape == (len(val),) and p.shape == (len(val), 7)
         assert ((c >= 0) & (c < 7)).all()
@@ -69,9 +72,26 @@ def test_checkpoint_carries_the_config_that_rebuilds_the_model(tiny, tmp_path) -
     np.testing.assert_allclose(predict_logits(net, x), predict_logits(result.net, x), atol=1e-6)
 
 
+def test_training_withholds_the_residual_of_some_windows(tiny) -> None:
+    _, result, train, _ = tiny
+    spec = result.spec
+    known = spec.planes.index("residual_known")
+    full = features(train, spec)
+    assert (full[:, known] == 1.0).all()
+    some = features(train, spec, drop_residual=0.5, seed=3)
+    frac = some[:, known].mean(axis=(1, 2))  # per window: the share of its time cells known
+    assert 0.3 < (frac < 1.0).mean() < 0.7  # about half withheld ...
+    assert (frac == 0.0).any() and ((frac > 0.0) & (frac < 1.0)).any()  # ... wholly, or its first part
+    cells = some[:, known, 0]
+    assert (np.diff(cells, axis=1) >= 0).all()  # never known before unknown: a missing start, as after a gap
+    np.testing.assert_array_equal(some[frac == 1.0], full[frac == 1.0])
+    np.testing.assert_array_equal(some, features(train, spec, drop_residual=0.5, seed=3))  # seeded
+
+
 def test_training_is_deterministic() -> None:
-    train = simulate_windows(5, seed=7)
-    val = simulate_windows(2, seed=8)
+    model = ResidualModel.load()
+    train = simulate_windows(5, seed=7, residual_model=model)
+    val = simulate_windows(2, seed=8, residual_model=model)
     cfg = TrainConfig.preset("production", epochs=1, batch_size=16, progress=False)
     a = fit(cfg, Splits(train, val, val))
     b = fit(cfg, Splits(train, val, val))

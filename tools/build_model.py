@@ -27,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.residual import STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train import plots  # noqa: E402
 from canmon.train.data import (  # noqa: E402
@@ -210,12 +211,17 @@ def main(argv: list[str] | None = None) -> int:
             data=data_info,
             metrics={},
         )
+        if spec.needs_residual:  # the residuals its inputs were built with: the monitor checks them
+            res_model = ResidualModel.load()
+            card["residual"] = {"file": res_model.path.name if res_model.path else None,
+                                "sha256": res_model.card["sha256"], "step": STEP}
         card_file = path.with_suffix(".json")
         ex.write_card(card, card_file)
         with Classifier.load(path, expected_window=args.window) as clf:
-            prob = clf.classify(test.x, test.channel)[1]
+            prob = clf.classify(test.x, test.channel, residual=test.residual)[1]
             lat = {
-                f"b{b}_ms": ex.median_ms(lambda b=b: clf.classify(test.x[:b], test.channel[:b]), reps=200)
+                f"b{b}_ms": ex.median_ms(
+                    lambda b=b: clf.classify(test.x[:b], test.channel[:b], residual=test.residual[:b]), reps=200)
                 for b in (1, 9)
             }
         s = Scores(name, test.label.astype(int), prob.argmax(1), test.snr)

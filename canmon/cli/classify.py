@@ -13,7 +13,9 @@ from canmon.errors import InputError
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classify", help="classify sensor windows from an .npz file (arrays x and channel)")
     p.add_argument(
-        "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names"
+        "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names; "
+        "optionally residual (n, W): each window's residual in units of its channel's range (NaN: not known), "
+        "which the shipped model classifies better with (canmon.residual.ResidualModel.window_residuals)"
     )
     p.add_argument(
         "--model", type=Path, help="ONNX model (default: the shipped one); its card is the same stem + .json"
@@ -24,8 +26,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=_do_classify)
 
 
-def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """x (n, W) and channel indices (n,) from an .npz; InputError names the file or the row."""
+def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """x (n, W), channel indices (n,) and the optional residual (n, W) from an .npz; InputError
+    names the file or the row."""
     from canmon.channels import INDEX, NAMES
 
     try:
@@ -36,6 +39,7 @@ def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
                     f"{path}: missing array(s) {', '.join(missing)} (has {', '.join(z.files) or 'none'})"
                 )
             x, names = z["x"], z["channel"]
+            residual = z["residual"] if "residual" in z.files else None
     except (OSError, ValueError) as e:
         raise InputError(f"{path}: not a readable .npz file ({e})") from None
     if x.ndim != 2:
@@ -49,15 +53,17 @@ def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray]:
         if str(name) not in INDEX:
             raise InputError(f"row {i}: unknown channel {name!r}: expected one of {', '.join(NAMES)}")
         idx[i] = INDEX[str(name)]
-    return x, idx
+    if residual is not None and residual.shape != x.shape:
+        raise InputError(f"{path}: residual has shape {residual.shape}: expected {x.shape}, like x")
+    return x, idx, residual
 
 
 def _do_classify(args: argparse.Namespace) -> int:
     from canmon.classifier import Classifier
 
-    x, ch = read_windows(args.input)
+    x, ch, residual = read_windows(args.input)
     with Classifier.load(args.model) as clf:
-        cls, prob = clf.classify(x, ch)
+        cls, prob = clf.classify(x, ch, residual=residual if clf.needs_residual else None)
         for k, p in zip(cls, prob):
             line = clf.classes[int(k)]
             if args.probabilities:

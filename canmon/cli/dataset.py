@@ -14,18 +14,24 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--per-class", type=int, default=500, help="windows per class (default: 500, the paper's)")
     p.add_argument("--window", type=int, default=256, help="window length in samples at 100 Hz (default: 256)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--residual", type=Path, metavar="NPZ",
+                   help="residual model whose residuals each window records (default: the shipped one)")
+    p.add_argument("--no-residual", action="store_true",
+                   help="record no residuals (the windows alone: faster; the shipped CNN classifies better with them)")
     p.set_defaults(func=_do_dataset)
 
 
 def _do_dataset(args: argparse.Namespace) -> int:
     from canmon.dataset import simulate_windows
     from canmon.health import CLASS_NAMES
+    from canmon.residual import ResidualModel
 
-    ds = simulate_windows(args.per_class, window=args.window, seed=args.seed)
+    model = None if args.no_residual else ResidualModel.load(args.residual)
+    ds = simulate_windows(args.per_class, window=args.window, seed=args.seed, residual_model=model)
     ds.save(args.output)
     counts = np.bincount(ds.label, minlength=len(CLASS_NAMES))
     print(f"wrote {len(ds)} windows of {ds.window} samples ({len(np.unique(ds.run))} runs, seed {ds.seed}) "
-          f"to {args.output}")
+          f"to {args.output}" + ("" if model is None else f", with their residuals ({model.path})"))
     for name, n in zip(CLASS_NAMES, counts):
         print(f"  {name:22s} {n}")
     return 0

@@ -13,6 +13,7 @@ import numpy as np
 
 from canmon.dataset import Dataset, simulate_windows, split_by_run
 from canmon.features import FeatureSpec
+from canmon.residual import STEP, ResidualModel
 
 # Simulator seeds of the splits: every one different.
 PAPER_SEED = 500  # the paper's 500 per class, split 70/30 by run
@@ -29,36 +30,61 @@ class Splits:
     test: Dataset  # may be empty-sized when not wanted
 
 
+def _residual_model() -> ResidualModel:
+    """The shipped residual model (models/canmon-residual.npz): every split records each window's
+    residual through it, as the monitor computes it."""
+    return ResidualModel.load()
+
+
 def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 100) -> Splits:
     """The paper's data: ``per_class`` windows per class, 70 % of runs to train, 30 % to test;
     plus a validation set from its own seed for early stopping."""
-    full = simulate_windows(per_class, window=window, seed=PAPER_SEED)
+    model = _residual_model()
+    full = simulate_windows(per_class, window=window, seed=PAPER_SEED, residual_model=model)
     train, test = split_by_run(full, 0.7, seed=SPLIT_SEED)
-    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED)
+    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, test)
 
 
 def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
     :func:`large_test`."""
-    train = simulate_windows(per_class, window=window, seed=TRAIN_SEED)
-    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED)
+    model = _residual_model()
+    train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
+    val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, val.subset(np.arange(0)))
 
 
 def large_test(window: int = 256, per_class: int = 2000) -> Dataset:
-    return simulate_windows(per_class, window=window, seed=TEST_SEED)
+    return simulate_windows(per_class, window=window, seed=TEST_SEED, residual_model=_residual_model())
 
 
-def features(ds: Dataset, spec: FeatureSpec, chunk: int = 2048) -> np.ndarray:
-    """Feature tensors (n, P, H, W) float32 of a whole dataset, in chunks (bounded temporaries)."""
+def features(ds: Dataset, spec: FeatureSpec, chunk: int = 2048, drop_residual: float = 0.0,
+             seed: int = 0) -> np.ndarray:
+    """Feature tensors (n, P, H, W) float32 of a whole dataset, in chunks (bounded temporaries).
+
+    ``drop_residual``: the fraction of windows (drawn with ``seed``) whose residual is withheld,
+    wholly for half of them, over a random first part of the window for the others, so that a model
+    with the residual planes also learns to classify a window alone or with its residual's start
+    missing (the monitor in the seconds after a start or a gap; ``canmon classify`` given none)."""
     lo, hi = ds.lo_hi()
     out = np.empty((len(ds), *spec.shape), np.float32)
     if spec.needs_context and ds.context is None:
         raise ValueError(f"feature spec {spec.name!r} needs the engine context: the dataset has none")
+    if spec.needs_residual and ds.residual is None:
+        raise ValueError(f"feature spec {spec.name!r} needs the residuals: the dataset has none "
+                         f"(simulate_windows(..., residual_model=...))")
+    rng = np.random.default_rng(seed)
+    dropped = rng.random(len(ds)) < drop_residual
+    missing = np.where(rng.random(len(ds)) < 0.5, ds.window, rng.integers(1, ds.window // STEP, len(ds)) * STEP)
     for i in range(0, len(ds), chunk):
         ctx = ds.context[i : i + chunk] if spec.needs_context and ds.context is not None else None
+        res = None
+        if spec.needs_residual and ds.residual is not None:
+            res = ds.residual[i : i + chunk].copy()
+            gone = np.arange(ds.window)[None, :] < np.where(dropped, missing, 0)[i : i + chunk, None]
+            res[gone] = np.nan
         out[i : i + chunk] = spec.transform(
-            ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], context=ctx
+            ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], context=ctx, residual=res
         )
     return out

@@ -15,7 +15,7 @@ import platform
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -87,7 +87,8 @@ def torch_probs(net: torch.nn.Module, spec: FeatureSpec, ds: Dataset, chunk: int
     out = []
     with torch.no_grad():
         for i in range(0, len(ds), chunk):
-            f = spec.transform(ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk])
+            res = ds.residual[i : i + chunk] if spec.needs_residual and ds.residual is not None else None
+            f = spec.transform(ds.x[i : i + chunk], lo[i : i + chunk], hi[i : i + chunk], residual=res)
             out.append(torch.softmax(net(torch.from_numpy(f)), 1).numpy())
     return np.concatenate(out)
 
@@ -100,17 +101,28 @@ def torch_latency(net: torch.nn.Module, spec: FeatureSpec, ds: Dataset, reps: in
 
         def call(b: int) -> None:
             with torch.no_grad():
-                net(torch.from_numpy(spec.transform(ds.x[:b], lo[:b], hi[:b])))
+                res = ds.residual[:b] if spec.needs_residual and ds.residual is not None else None
+                net(torch.from_numpy(spec.transform(ds.x[:b], lo[:b], hi[:b], residual=res)))
 
         return {f"b{b}": median_ms(lambda b=b: call(b), reps=reps, warmup=5) for b in (1, 9)}
     finally:
         torch.set_num_threads(threads)
 
 
+def residual_of(clf: Classifier, ds: Dataset, idx: slice = slice(None)) -> np.ndarray | None:
+    """The windows' residuals, where the classifier takes them."""
+    return ds.residual[idx] if clf.needs_residual and ds.residual is not None else None
+
+
 def classifier_latency(clf: Classifier, ds: Dataset, reps: int) -> dict[str, float]:
-    out = {f"b{b}": median_ms(lambda b=b: clf.classify(ds.x[:b], ds.channel[:b]), reps=reps) for b in (1, 9)}
-    f9 = clf.features(ds.x[:9], ds.channel[:9])
-    out["b9_features"] = median_ms(lambda: clf.features(ds.x[:9], ds.channel[:9]), reps=reps)
+    out = {
+        f"b{b}": median_ms(lambda b=b: clf.classify(ds.x[:b], ds.channel[:b], residual=residual_of(clf, ds, slice(b))),
+                           reps=reps)
+        for b in (1, 9)
+    }
+    f9 = clf.features(ds.x[:9], ds.channel[:9], residual=residual_of(clf, ds, slice(9)))
+    out["b9_features"] = median_ms(
+        lambda: clf.features(ds.x[:9], ds.channel[:9], residual=residual_of(clf, ds, slice(9))), reps=reps)
     out["b9_onnx"] = median_ms(lambda: clf.predict_features(f9), reps=reps)
     return out
 
@@ -289,8 +301,12 @@ def write_report(
         "lr 4e-5, trained on the paper split; `rbf` = Gaussian RBF network (k-means centres per class "
         "on the paper image average-pooled to 3x16x16, ridge least-squares read-out), paper split; "
         "`production (paper data)` = our architecture trained on the paper split only; `production "
-        "fp32` / `production INT8` = the shipped model (large simulated training set); `MiniRocket` = "
-        "aeon MiniRocketClassifier on the range-normalised window, paper split.",
+        "fp32` / `production INT8` = the shipped model (large simulated training set), given each "
+        "window's residual against the other eight channels (`canmon.residual`, as the monitor "
+        "computes it); `production INT8, no residual` = the same file given the window alone (what "
+        "`canmon classify` does without a `residual` array); `MiniRocket` = "
+        "aeon MiniRocketClassifier on the range-normalised window, paper split. The paper, rbf and "
+        "MiniRocket models see the window alone.",
         "",
     ]
     if extra.get("minirocket_note"):
@@ -459,13 +475,26 @@ def run(cfg: EvalConfig) -> list[Entry]:
             entries.append(
                 Entry(
                     label,
-                    scores(label, splits.test, clf.classify(splits.test.x, splits.test.channel)[1]),
-                    scores(label, large, clf.classify(large.x, large.channel)[1]),
+                    scores(label, splits.test,
+                           clf.classify(splits.test.x, splits.test.channel, residual=residual_of(clf, splits.test))[1]),
+                    scores(label, large, clf.classify(large.x, large.channel, residual=residual_of(clf, large))[1]),
                     classifier_latency(clf, large, cfg.reps),
                     size_bytes=path.stat().st_size,
                     params=card.get("training", {}).get("params"),
                 )
             )
+            if clf.needs_residual and path == cfg.production:  # what `canmon classify` gives a window alone
+                alone = f"{label}, no residual"
+                entries.append(
+                    Entry(
+                        alone,
+                        scores(alone, splits.test, clf.classify(splits.test.x, splits.test.channel)[1]),
+                        scores(alone, large, clf.classify(large.x, large.channel)[1]),
+                        classifier_latency(clf, replace(large.subset(np.arange(9)), residual=None), cfg.reps),
+                        size_bytes=path.stat().st_size,
+                        params=card.get("training", {}).get("params"),
+                    )
+                )
 
     print("MiniRocket ...", flush=True)
     mr, note = minirocket(cfg, splits, large)
@@ -520,8 +549,9 @@ def notes(entries: list[Entry]) -> list[str]:
     )
     out.append(
         "One channel alone cannot always tell a sensor drift from an engine ramp (the nine channels move "
-        "together through the engine, a sensor fault moves one): the normal <-> drift errors are the "
-        "classifier's limit, left to the monitor's cross-channel check."
+        "together through the engine, a sensor fault moves one): the residual planes give the CNN what "
+        "the other channels predict; compare the normal and drift rows of `production INT8` and "
+        "`production INT8, no residual`."
     )
     out.append(
         f"Channels: {', '.join(NAMES)}; range normalisation uses each channel's [lo, hi] "

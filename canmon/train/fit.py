@@ -29,6 +29,8 @@ COMPACT16: dict[str, Any] = {
     "out_scales": 16,
     "scales": tuple(float(v) for v in np.geomspace(1.0, 100.0, 16)),
 }
+# the production features: COMPACT16 + the residual plane and its known flag
+RESIDUAL16: dict[str, Any] = {**COMPACT16, "name": "residual16"}
 
 
 @dataclass
@@ -46,6 +48,7 @@ class TrainConfig:
     warmup_epochs: float = 1.0
     patience: int = 10  # epochs without a better validation accuracy before stopping
     label_smoothing: float = 0.0
+    drop_residual: float = 0.15  # residual planes: the fraction of training windows given without a residual
     seed: int = 0
     threads: int = 2
     net: dict[str, Any] = field(default_factory=dict)  # NetConfig overrides (widths, dropout, ...)
@@ -70,11 +73,13 @@ class TrainConfig:
             ),
             "rbf": dict(model="rbf", features="paper", epochs=0),
             # ours: the compact planes at 16 Morlet scales (3x16x64: measured -0.2 % against 32 scales
-            # for 40 % less feature time), stride-2 stem, 16-32-64-128 conv + BN, global pooling
+            # for 40 % less feature time) + the window's residual from the other eight channels and
+            # where it is known (5x16x64: normal 88.2 -> 97.6 %, drift 91.9 -> 97.1 % in the same small
+            # run), stride-2 stem, 16-32-64-128 conv + BN, global pooling
             "production": dict(
                 model="production",
-                features="compact",
-                feature_overrides=COMPACT16,
+                features="residual",
+                feature_overrides=RESIDUAL16,
                 net={"stem_stride": 2, "widths": (16, 32, 64, 128)},
             ),
         }
@@ -131,7 +136,7 @@ def fit(
     spec = feature_spec(cfg.features, cfg.window)
     if cfg.feature_overrides:
         spec = replace(spec, **cfg.feature_overrides)
-    xtr = features(splits.train, spec) if train_x is None else train_x
+    xtr = features(splits.train, spec, drop_residual=cfg.drop_residual, seed=cfg.seed) if train_x is None else train_x
     xva = features(splits.val, spec) if val_x is None else val_x
     ytr = splits.train.label.astype(np.int64)
     yva = splits.val.label.astype(np.int64)
