@@ -876,8 +876,10 @@ class Monitor:
                 # engine by up to ~2 s, so its residual is large in every move: it is left to this gate)
                 doubtful = transient and not (cls == FaultClass.bias and ch in abrupt)
                 if ch == PLA and not doubtful and np.isfinite(evidence[ch]):
-                    # out of a transient the engine has answered the lever: an offset must show
-                    doubtful = abs(evidence[ch]) < cfg.lever_residual_sigmas
+                    # out of a transient the engine has answered the lever: an offset must show, and
+                    # be the lever's own (an NL drift moved the lever's prediction: a false lever drift)
+                    need = cfg.lever_residual_sigmas
+                    doubtful = abs(evidence[ch]) < need or (cls in SLOW and self._leans_on_another(ch, evidence, need))
             if cls == FaultClass.normal and ch != PLA and np.isfinite(evidence[ch]):
                 # the residual alone: an offset too small, or a drift too slow, for the CNN to see in
                 # one window; stricter: well above what the model itself misses by on fault-free
@@ -911,10 +913,18 @@ class Monitor:
             self._streak_prob[ch] += prob
             p = self._streak_prob[ch].copy()
             p[FaultClass.normal] = -1.0
-            if ch in crowded:
-                # more samples off now than any spike makes: the earlier hops' spike votes were a
-                # periodic disturbance's first crests (12 Hz on T5: 1 of 25 onset phases, measured)
+            # the class must fit the latest window, which has seen most of the fault:
+            if ch in crowded or (ch not in pulses and cls != FaultClass.spike):
+                # no spike where more samples are off than any spike makes (an earlier hop's spike
+                # vote was a periodic disturbance's first crests: 12 Hz on T5, 1 of 25 onset phases),
+                # nor where the CNN and the pulse check now both see none (a bias step at the very
+                # end of a window passed for a pulse's start: 7 biases called spikes in the campaign)
                 p[FaultClass.spike] = -1.0
+            if ch not in at_rail:
+                # a short or open circuit sits on its rail (3 large biases called short circuits)
+                p[[FaultClass.short_circuit, FaultClass.open_circuit]] = -1.0
+            if p.max() <= 0.0:
+                continue  # no class fits the latest window yet: keep the streak, decide next hop
             found = Health(int(np.argmax(p)))
             # the lever's bias or drift waits for the engine to have had time to answer, unless the
             # reading jumped: a bias step, which no lever move through G(s) makes
@@ -983,16 +993,19 @@ class Monitor:
                        axis=0)
 
     def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float) -> bool:
-        """Is ``ch``'s evidence another channel's fault seen through the predictions: does it fall
-        under ``need`` once the lever, or the channel with the strongest other evidence, is left out
-        too? (A drifting lever sensor moved the NL and P3 predictions; the CNN, given their
-        residuals, called them drifts before the lever's own was confirmed.) A fault of ``ch`` stays
-        in its reading whatever the others' predictions lean on."""
+        """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
+        collapse (under ``need`` and under half of what it was) once the lever, or the channel with
+        the strongest other evidence, is left out too? (A drifting lever sensor moved the NL and P3
+        predictions; the CNN, given their residuals, called them drifts before the lever's own was
+        confirmed.) A fault of ``ch`` stays in its reading whatever the others' predictions lean on,
+        give or take the model's error without that channel (a T45 bias at 6.2 sigmas in a
+        transient, 6 needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s)."""
         mag = np.abs(np.nan_to_num(evidence))
         mag[[ch, PLA]] = 0.0
+        own = abs(float(evidence[ch]))
         for k in sorted({PLA, int(np.argmax(mag))} - {ch}):
             e = self._evidence_without(k)[ch]
-            if np.isfinite(e) and abs(e) < need:
+            if np.isfinite(e) and abs(e) < min(need, 0.5 * own):
                 return True
         return False
 

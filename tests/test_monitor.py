@@ -260,3 +260,31 @@ def test_the_cnn_gets_each_windows_residual_as_its_training_data_had_it(classifi
     got = np.concatenate([r for _, _, r in few.calls if r is not None])
     np.testing.assert_allclose(got, res, atol=1e-6, equal_nan=True)
     assert len(m._point_cache) <= 4 * 52  # kept only while a window holds them
+
+
+def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(classifier: Classifier) -> None:
+    # the other channels' predictions lean on the lever: its drift moves their residuals, and without
+    # the check that a vote survives leaving the lever out, T45 here was called a bias at 11.5 s
+    m = Monitor(classifier)
+    m.feed(flight(16.0, [{"channel": "PLA", "class": "drift", "start_s": 6.0, "rate": 0.04}], seed=3,
+                  manoeuvre={"kind": "steps", "start": "cruise"}))
+    assert [(d.channel, d.health.name) for d in m.detections] == [("PLA", "drift")]
+    no_check = Monitor(classifier)
+    no_check._leans_on_another = lambda ch, evidence, need: False  # type: ignore[method-assign]
+    no_check.feed(flight(16.0, [{"channel": "PLA", "class": "drift", "start_s": 6.0, "rate": 0.04}], seed=3,
+                         manoeuvre={"kind": "steps", "start": "cruise"}))
+    assert any(d.channel != "PLA" for d in no_check.detections)  # the case this guards
+
+
+def test_a_bias_step_is_no_spike_whatever_its_phase_to_the_hop(classifier: Classifier) -> None:
+    # a step at the very end of a window passes for a pulse's start; the class confirmed must fit the
+    # latest window, where neither the CNN nor the pulse check sees a spike any more (2 of these 25
+    # onsets were confirmed as spikes before that rule)
+    found = []
+    for k in range(25):
+        m = Monitor(classifier)
+        m.feed(flight(10.0, [{"channel": "P3", "class": "bias", "start_s": 6.0 + 0.01 * k, "magnitude": -0.08}],
+                      seed=20 + k))
+        found.append([(d.channel, d.health.name) for d in m.detections])
+    assert not any(h == "spike" for f in found for _, h in f), found
+    assert sum(f == [("P3", "bias")] for f in found) >= 24, found
