@@ -33,6 +33,7 @@ from bench_features import measure  # noqa: E402
 
 from canmon.classifier import MODELS_DIR, Classifier  # noqa: E402
 from canmon.features import engine_context  # noqa: E402
+from canmon.residual import HISTORY, ResidualModel  # noqa: E402
 from canmon.scenario import parse_scenario  # noqa: E402
 from canmon.simulation import run_scenario  # noqa: E402
 
@@ -43,11 +44,15 @@ FLIGHT = {"seed": 21, "manoeuvre": {"kind": "random"},
                      {"channel": "P3", "class": "periodic_disturbance", "start_s": 80, "duration_s": 20}]}
 
 
-def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> np.ndarray:
-    """(hops, 9, window) readings of a simulated flight, one group of nine windows per monitor hop."""
+def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
+    """(hops, 9, window) readings of a simulated flight, one group of nine windows per monitor hop
+    from the first with the residual's whole history, and (hops, 9, window) their residuals."""
     reading = run_scenario(parse_scenario(FLIGHT), seconds).reading  # (n, 9)
-    starts = np.arange(0, len(reading) - window + 1, hop)
-    return np.stack([reading[s : s + window].T for s in starts])
+    model = ResidualModel.load()
+    ends = np.arange(HISTORY - 1 + window, len(reading) + 1, hop)
+    hist = np.stack([reading[e - (HISTORY - 1 + window) : e] for e in ends])
+    residual = model.window_residuals(hist, window)  # (hops, window, 9)
+    return hist[:, -window:].transpose(0, 2, 1), residual.transpose(0, 2, 1)
 
 
 def weights_line() -> str:
@@ -76,29 +81,33 @@ def main(argv: list[str] | None = None) -> int:
     clfs = {k: Classifier.load(v) for k, v in MODELS.items()}
     try:
         w = clfs["INT8"].window
-        groups = hop_windows(w)
+        groups, residuals = hop_windows(w)
         chans9 = np.arange(9)
-        g = groups[len(groups) // 2]  # one hop, nine channels
+        g, gr = groups[len(groups) // 2], residuals[len(groups) // 2]  # one hop, nine channels
         cases: dict[str, Callable[[], object]] = {}
         for name, clf in clfs.items():
             for batch in (1, 9):
                 x, ch = g[:batch], chans9[:batch]
                 ctx = engine_context(g[None])[0][:batch] if clf.needs_context else None
-                feats = clf.features(x, ch, ctx)
+                res = gr[:batch] if clf.needs_residual else None
+                feats = clf.features(x, ch, ctx, res)
                 cases[f"{name} batch {batch} excl"] = lambda c=clf, f=feats: c.predict_features(f)
-                cases[f"{name} batch {batch} incl"] = lambda c=clf, x=x, ch=ch, ctx=ctx: c.classify(x, ch, ctx)
+                cases[f"{name} batch {batch} incl"] = (
+                    lambda c=clf, x=x, ch=ch, ctx=ctx, res=res: c.classify(x, ch, ctx, res))
         stats = measure(cases, a.min_time)
         # agreement over every window of the flight
         flat = groups.reshape(-1, w)
         ch_all = np.tile(chans9, len(groups))
         ctx_all = engine_context(groups).reshape(-1, w) if clfs["INT8"].needs_context else None
-        cls = {k: c.classify(flat, ch_all, ctx_all)[0] for k, c in clfs.items()}
+        res_all = residuals.reshape(-1, w) if clfs["INT8"].needs_residual else None
+        cls = {k: c.classify(flat, ch_all, ctx_all, res_all)[0] for k, c in clfs.items()}
     finally:
         for c in clfs.values():
             c.close()
     sizes = {k: v.stat().st_size / 1024 for k, v in MODELS.items()}
     print(f"models: {MODELS['INT8'].name} ({sizes['INT8']:.0f} KiB), {MODELS['fp32'].name} ({sizes['fp32']:.0f} KiB); "
-          f"onnxruntime, 1 intra-op thread; feature spec {clfs['INT8'].spec.name}; medians of interleaved runs\n")
+          f"onnxruntime, 1 intra-op thread; feature spec {clfs['INT8'].spec.name} (the windows' residuals given, "
+          f"not their cost: the monitor computes them, see the replay figures); medians of interleaved runs\n")
     print("| batch | features | INT8 median ms | fp32 median ms | INT8 per window ms | fp32 / INT8 |")
     print("|---:|---|---:|---:|---:|---:|")
     for batch in (1, 9):
