@@ -436,7 +436,7 @@ def write_report(
 
 
 def _slug(name: str) -> str:
-    return name.lower().replace(" ", "-").replace("(", "").replace(")", "")
+    return name.lower().replace(",", "").replace(" ", "-").replace("(", "").replace(")", "")
 
 
 def run(cfg: EvalConfig) -> list[Entry]:
