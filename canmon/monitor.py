@@ -672,8 +672,8 @@ class Monitor:
 
         A window's points (every STEP-th sample back from its last) are the last hop's, shifted by
         the hop: each point's prediction is computed once, by the first hop that holds it, and kept
-        by its samples' absolute indices and the channels left out (measured: replay of a one-hour
-        log 2.3x slower with all 52 points of every window computed at every hop).
+        by its samples' absolute indices and the channels left out (measured, replay of a 600 s log:
+        130x real time, 111x with all 52 points of every window computed at every hop).
         """
         assert self.residual is not None
         W, n_points = self.window, int(self._points[0]) + 1

@@ -10,6 +10,7 @@ from canmon.channels import INDEX, NAMES
 from canmon.classifier import Classifier
 from canmon.codec import SENSOR_MESSAGES, Codec
 from canmon.emulator import Emulator
+from canmon.errors import ModelError
 from canmon.health import Health
 from canmon.monitor import Monitor, MonitorConfig
 from canmon.residual import HISTORY, ResidualModel
@@ -288,3 +289,12 @@ def test_a_bias_step_is_no_spike_whatever_its_phase_to_the_hop(classifier: Class
         found.append([(d.channel, d.health.name) for d in m.detections])
     assert not any(h == "spike" for f in found for _, h in f), found
     assert sum(f == [("P3", "bias")] for f in found) >= 24, found
+
+
+def test_a_residual_model_other_than_the_one_the_cnn_was_trained_on_is_refused(classifier: Classifier) -> None:
+    model = ResidualModel.load()
+    assert classifier.card["residual"]["sha256"] == model.card["sha256"]  # the shipped pair matches
+    other = ResidualModel(model.w, {**model.card, "sha256": "0" * 64}, model.path)
+    with pytest.raises(ModelError, match=r"canmon-production-int8.onnx was trained on the residuals of residual "
+                                         r"model sha256 .*the monitor loaded .*canmon-residual.npz"):
+        Monitor(classifier, residual=other)
