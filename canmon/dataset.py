@@ -23,7 +23,7 @@ from canmon.channels import DT, HI, LO, NAMES
 from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
 from canmon.faults import random_fault
 from canmon.features import engine_context
-from canmon.health import CLASS_NAMES, FaultClass
+from canmon.health import CLASS_NAMES, LEVEL_FAULTS, FaultClass
 from canmon.residual import HISTORY, ResidualModel
 from canmon.sensor import SensorArray, draw_sigma
 
@@ -181,11 +181,6 @@ def simulate_windows(
     )
 
 
-# faults that move a channel's level: the monitor leaves a channel latched with one out of the others'
-# predictions (monitor.LEVEL_FAULTS)
-_LEFT_OUT_WHEN_LATCHED = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.bias, FaultClass.drift)
-
-
 def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: np.ndarray,
                cls: np.ndarray) -> np.ndarray:
     """(nb, W, 9) residuals as the monitor sees them: a faulty channel's own with every channel in
@@ -194,7 +189,7 @@ def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: 
     move the others' predictions, up to tens of sigmas for a short circuit)."""
     res = model.window_residuals(readings, window)
     for c in range(len(NAMES)):
-        runs = np.flatnonzero((faulty == c) & np.isin(cls, _LEFT_OUT_WHEN_LATCHED))
+        runs = np.flatnonzero((faulty == c) & np.isin(cls, LEVEL_FAULTS))
         if len(runs):
             missing = np.arange(len(NAMES)) == c
             out = model.window_residuals(readings[runs], window, missing)

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike
 
 from canmon.errors import CanmonError, InputError
+from canmon.residual import noise_sigma
 
 __all__ = [
     "COMPACT_SCALES",
@@ -585,11 +586,7 @@ class FeatureSpec:
         counts = np.diff(np.append(edges, self.window))
         known = np.add.reduceat(finite, edges, axis=1) == counts
         pooled = np.add.reduceat(np.where(finite, res, 0.0), edges, axis=1) / counts
-        # noise sigma from first differences (median absolute difference: steps and pulses barely move it)
-        d = np.abs(np.diff(x, axis=1))
-        lo_mid, hi_mid = (d.shape[1] - 1) // 2, d.shape[1] // 2  # np.median's own, without its overhead
-        d = np.partition(d, [lo_mid, hi_mid], axis=1)
-        sigma = 0.5 * (d[:, lo_mid] + d[:, hi_mid]) / 0.6745 / math.sqrt(2.0) / span
+        sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
         scale = np.sqrt(sigma**2 + self.residual_floor**2)
         v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)
         return v.astype(np.float32), known.astype(np.float32)

@@ -36,6 +36,10 @@ class Health(IntEnum):
 
 CLASS_NAMES: tuple[str, ...] = tuple(c.name for c in FaultClass)
 FAULTS: tuple[FaultClass, ...] = tuple(c for c in FaultClass if c is not FaultClass.normal)
+# faults that move a channel's level: the monitor leaves a channel latched with one out of the other
+# channels' predictions, and the training data's residuals of the healthy channels are made the same way
+LEVEL_FAULTS: tuple[FaultClass, ...] = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.bias,
+                                        FaultClass.drift)
 
 
 def fault_class(name: str) -> FaultClass:

@@ -73,13 +73,12 @@ from canmon.codec import (
     MonitorState,
 )
 from canmon.errors import ModelError
-from canmon.health import FaultClass, Health
+from canmon.health import LEVEL_FAULTS, FaultClass, Health
 from canmon.residual import HISTORY, STEP, ResidualModel, bin_features, noise_sigma, normalised, window_points
 
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
-LEVEL_FAULTS = (Health.short_circuit, Health.open_circuit, Health.bias, Health.drift)
 MOVING = -1  # key of the per-hop set of channels whose level moved
 ABRUPT = -2  # key of the per-hop set of channels with a jump no engine can make
 RESIDUAL = -3  # key of the per-hop residual means (9,), in noise sigmas, NaN where unknown
@@ -726,7 +725,7 @@ class Monitor:
             for j, h in enumerate(has.tolist()):
                 for k in range(int(valid[h]) + 1):
                     P[j, k] = self._point_cache[key(h, k)]
-            u = (self._aligned_history(hops[has], before_tick, W) - LO) / RANGE
+            u = normalised(self._aligned_history(hops[has], before_tick, W), None)
             r = (u - P[:, self._points]).astype(np.float32)
             r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
             out[has] = r
