@@ -583,9 +583,8 @@ class FeatureSpec:
             raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
         finite = np.isfinite(res)
         edges = _edges(self.window, self.out_time)
-        counts = np.diff(np.append(edges, self.window))
-        known = np.add.reduceat(finite, edges, axis=1) == counts
-        pooled = np.add.reduceat(np.where(finite, res, 0.0), edges, axis=1) / counts
+        known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0  # every sample there
+        pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")
         sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
         scale = np.sqrt(sigma**2 + self.residual_floor**2)
         v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)

@@ -201,6 +201,7 @@ def main(argv: list[str] | None = None) -> int:
         "epochs_run": len(result.history["train_loss"]),
         "seconds": round(result.seconds, 1),
     }
+    res_model = ResidualModel.load() if spec.needs_residual else None
     for path, name in ((fp32_out, "canmon-production-fp32"), (int8, "canmon-production-int8")):
         card = ex.make_card(
             path,
@@ -211,8 +212,7 @@ def main(argv: list[str] | None = None) -> int:
             data=data_info,
             metrics={},
         )
-        if spec.needs_residual:  # the residuals its inputs were built with: the monitor checks them
-            res_model = ResidualModel.load()
+        if res_model is not None:  # the residuals its inputs were built with: the monitor checks them
             card["residual"] = {"file": res_model.path.name if res_model.path else None,
                                 "sha256": res_model.card["sha256"], "step": STEP}
         card_file = path.with_suffix(".json")
