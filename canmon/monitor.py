@@ -42,7 +42,11 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
   of ``lever_residual_sigmas`` (the engine has answered the lever by then);
 - a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``) and a
   window no more crowded with samples off their running median than a spike makes (``CROWDED_OFF``);
-  a periodic vote in an engine transient needs the CNN ``transient_periodic_p`` sure;
+  a periodic vote in an engine transient needs the CNN ``transient_periodic_p`` sure; isolated
+  sharp pulses ``pulse_vote_sigmas`` off (``pulse_vote``) are a spike vote where the CNN sees none;
+- a hop with a jump the CNN's vote does not explain (normal, a doubtful bias/drift, a spike without
+  a spike's few pulses) is held (``hold_jumps``): it starts a streak without a class, for the fault
+  begins at its window's very end, where the CNN has never seen one begin;
 - ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
   ``confirm_bias_step`` a bias with a jump and the residual's evidence, ``confirm_quick`` where a
   second kind of evidence agrees with the CNN (the range check on a short/open circuit, isolated
@@ -88,12 +92,15 @@ RAIL = -4  # key of the per-hop set of channels whose class the range check gave
 PULSE = -5  # key of the per-hop set of channels with a pulse (a sample far off its running median)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 CROWDED = -6  # key of the per-hop set of channels with more samples off their running median than a spike makes
+SPARSE = -7  # key of the per-hop set of channels whose samples off their running median are a spike's few pulses
+STRONG = -8  # key of the per-hop set of channels with pulses ``pulse_vote_sigmas`` off: no noise makes them
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
 # the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
 # samples off in one window is no spike (a periodic disturbance keeps making crests)
 PULSE_RUNS = 5
 PULSE_WIDTH = 3
 PULSE_QUIET = 8
+PULSE_SHOULDER = 0.25
 CROWDED_OFF = 20
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
@@ -115,6 +122,11 @@ class MonitorConfig:
     hop_s: float = 0.25  # classify every channel this often (a multiple of 50 ms)
     confirm: int = 2  # consecutive faulty hops that confirm an abrupt fault (short, open, spike, periodic)
     quick_spike_p: float = 0.9  # ... with the CNN this sure of it
+    sure_spike_p: float = 0.99  # a spike vote without isolated pulses confirms only with the CNN this sure
+    pulse_vote: bool = True  # isolated pulses and a jump are a spike vote where the CNN sees nothing abrupt
+    pulse_vote_sigmas: float = 9.0  # ... pulses this many (robust) noise sigmas off their running median
+    pulse_shoulder_sigmas: float = 3.0  # a pulse's neighbours are no further than this (or PULSE_SHOULDER of it) off
+    hold_jumps: bool = True  # a jump the CNN's vote does not explain starts a streak
     confirm_quick: int = 1  # ... a short/open circuit the range check sees, a spike that is a pulse
     confirm_slow: int = 4  # ... that confirm a bias or a drift, the classes an engine transient mimics
     confirm_lever: int = 10  # ... a bias or drift of PLA: the time the engine takes to answer a real lever move
@@ -276,6 +288,7 @@ class Monitor:
         self.health = [Health.not_available] * N_CH
         self.latched: list[Health | None] = [None] * N_CH
         self._streak = np.zeros(N_CH, np.int64)
+        self._held = np.zeros(N_CH, bool)  # the streak began with a held jump, not a vote
         self._streak_prob = np.zeros((N_CH, len(FaultClass)))
         self._lost = [False] * N_CH
         self._recent_slow: list[set[int]] = []  # per recent hop: channels whose level moved
@@ -593,12 +606,14 @@ class Monitor:
             else None
         step = self.config.batch_windows
         rail, arrived = self._rail_check(x, chans)
-        moving, abrupt, pulse, crowded = self._moving(x)
+        moving, abrupt, pulse, crowded, sparse, strong = self._moving(x)
         for h in range(len(hops)):
             results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
             results[h][ABRUPT] = set(chans[(hop_of == h) & abrupt].tolist())  # type: ignore[assignment]
             results[h][PULSE] = set(chans[(hop_of == h) & pulse].tolist())  # type: ignore[assignment]
             results[h][CROWDED] = set(chans[(hop_of == h) & crowded].tolist())  # type: ignore[assignment]
+            results[h][SPARSE] = set(chans[(hop_of == h) & sparse].tolist())  # type: ignore[assignment]
+            results[h][STRONG] = set(chans[(hop_of == h) & strong].tolist())  # type: ignore[assignment]
         if self.residual is not None:
             for h, hop_residual in enumerate(self._hop_residuals(hops, before_tick, lost)):
                 results[h][RESIDUAL] = hop_residual  # type: ignore[assignment]
@@ -761,13 +776,15 @@ class Monitor:
         groups[hop_of, chans] = x
         return engine_context(groups)[hop_of, chans]
 
-    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _moving(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
         """Per window: (did its level change by more than ``transient_sigmas`` noise sigmas,
         does it hold a one-sample jump of more than ``jump_sigmas`` sigmas of the sample differences,
         does it hold pulses: 1 to ``PULSE_RUNS`` runs of samples more than ``jump_sigmas`` noise sigmas
         off the running median of their 9 neighbours (which follows steps and ramps, so only pulses
         leave samples off it), at most ``PULSE_WIDTH`` samples a run and quiet after them,
-        is it crowded: more than ``CROWDED_OFF`` samples off, more than any spike makes).
+        is it crowded: more than ``CROWDED_OFF`` samples off, more than any spike makes,
+        are its samples off sparse: no more runs and samples than a spike's pulses make, overlapping
+        or not, the last perhaps still going on; are they strong: pulses ``pulse_vote_sigmas`` off).
 
         Every real signal reaches us through the sensor's G(s) (overdamped, poles at 4.5 and 18 rad/s):
         its sample-to-sample change is a few per cent of its step at most, so a jump far above the
@@ -787,9 +804,20 @@ class Monitor:
         # a few crests too, but keeps making them (measured: 2 of 120 onsets at 6-20 Hz passed for
         # spikes on the old rule, 1 to 6 samples off anywhere in the window)
         quiet = ~is_off[:, -PULSE_QUIET:].any(axis=1)
-        pulse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * runs) & quiet
+        sparse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * PULSE_RUNS)
+        # ... and a pulse rises from its baseline within a sample: the samples beside it sit near their
+        # running median, where a slow oscillation's crest has shoulders (measured on the campaign's
+        # 3-10 Hz crests that passed for pulses: 3.3-5.8 sigmas, a third to two thirds of the crest;
+        # spikes: 0.1-2.8 sigmas, under a tenth of the pulse)
+        beside = np.zeros_like(is_off)
+        beside[:, 1:] |= is_off[:, :-1]
+        beside[:, :-1] |= is_off[:, 1:]
+        shoulders = np.max(np.where(beside & ~is_off, off, 0.0), axis=1, initial=0.0)
+        sharp = shoulders <= np.maximum(self.config.pulse_shoulder_sigmas * noise, PULSE_SHOULDER * off.max(axis=1))
+        pulse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * runs) & quiet & sharp
         crowded = n_off > CROWDED_OFF
-        return step / noise > self.config.transient_sigmas, jump, pulse, crowded
+        strong = pulse & (off.max(axis=1) > self.config.pulse_vote_sigmas * noise)
+        return step / noise > self.config.transient_sigmas, jump, pulse, crowded, sparse, strong
 
     def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Range check per window: (short/open circuit class where the last hop sits on a rail, else -1;
@@ -818,6 +846,7 @@ class Monitor:
             if now and not self._lost[ch]:
                 self.counters.timeouts += 1
                 self._streak[ch] = 0
+                self._held[ch] = False
                 self._streak_prob[ch] = 0
             self._lost[ch] = now
             if now:
@@ -833,6 +862,8 @@ class Monitor:
         at_rail: set[int] = result.pop(RAIL, set())  # type: ignore[arg-type, assignment]
         pulses: set[int] = result.pop(PULSE, set())  # type: ignore[arg-type, assignment]
         crowded: set[int] = result.pop(CROWDED, set())  # type: ignore[arg-type, assignment]
+        sparse: set[int] = result.pop(SPARSE, set())  # type: ignore[arg-type, assignment]
+        strong: set[int] = result.pop(STRONG, set())  # type: ignore[arg-type, assignment]
         moving.discard(T1)  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
@@ -850,6 +881,7 @@ class Monitor:
             if self._lost[ch] or ch not in result:
                 continue
             cls, prob = result[ch]
+            by_pulses = False  # the vote is the pulse check's, not the CNN's
             self.last_class[ch] = FaultClass(cls)
             if self.latched[ch] is not None:
                 continue
@@ -903,8 +935,27 @@ class Monitor:
             no_jump = cls == FaultClass.spike and (ch not in abrupt or ch in crowded)
             # an engine transient seen through a pressure's dynamics can pass for a slow oscillation
             unsure = cls == FaultClass.periodic_disturbance and transient and prob[cls] < cfg.transient_periodic_p
+            if (cfg.pulse_vote and cls in (FaultClass.normal, *SLOW) and ch in strong and ch in abrupt
+                    and ch not in crowded and ch not in at_rail):
+                # isolated pulses, quiet after, far beyond any noise, and a jump no engine makes: a spike
+                # vote whatever the CNN says (it is slow to see a lone small pulse, or the lever's); never
+                # a quick one. (At 6 robust sigmas a 4.6-sigma noise sample passed: 1 false spike in 10 h)
+                cls, prob = int(FaultClass.spike), 0.5 * np.eye(len(FaultClass))[FaultClass.spike]
+                by_pulses = True
+            if (cfg.hold_jumps and ch in abrupt and ch not in crowded and ch not in at_rail and (
+                    cls == FaultClass.normal or (doubtful and cls in SLOW)
+                    or (cls == FaultClass.spike and ch not in sparse))):
+                # a jump no engine makes, in a window the CNN calls normal or a doubtful bias/drift:
+                # something abrupt at the window's very end (the first pulse of a spike, the first
+                # crest of a periodic disturbance), where the CNN has never seen a fault begin (its
+                # training windows have their onset by 75 %). It starts a streak, without a class:
+                # the next hop's vote names it (it confirms a spike or a periodic one hop sooner)
+                self._held[ch] |= self._streak[ch] == 0
+                self._streak[ch] = max(self._streak[ch], 1)
+                continue
             if cls == FaultClass.normal or (doubtful and cls in SLOW) or no_jump or unsure:
                 self._streak[ch] = 0
+                self._held[ch] = False
                 self._streak_prob[ch] = 0
                 changed |= self._set(ch, Health.normal)
                 continue
@@ -924,6 +975,10 @@ class Monitor:
                 p[[FaultClass.short_circuit, FaultClass.open_circuit]] = -1.0
             if p.max() <= 0.0:
                 continue  # no class fits the latest window yet: keep the streak, decide next hop
+            if cls == FaultClass.spike and ch not in pulses and prob[cls] < cfg.sure_spike_p:
+                # the CNN is unsure of a spike the pulse check does not see: a periodic disturbance
+                # just begun looks like one (28-35 Hz, 0.3 s in); keep the streak, decide next hop
+                continue
             found = Health(int(np.argmax(p)))
             # the lever's bias or drift waits for the engine to have had time to answer, unless the
             # reading jumped: a bias step, which no lever move through G(s) makes
@@ -935,6 +990,11 @@ class Monitor:
             if (found == cls == FaultClass.bias and ch != PLA and ch in abrupt
                     and np.isfinite(evidence[ch]) and not doubtful):
                 needed = min(needed, cfg.confirm_bias_step)  # three kinds of evidence: CNN, jump, residual
+            if (found == FaultClass.spike and self._held[ch] and self._streak[ch] - 1 < needed and not by_pulses
+                    and not (found == cls and prob[cls] >= (cfg.quick_spike_p if ch in pulses else cfg.sure_spike_p))):
+                # a spike on the held jump and one CNN vote needs that vote as sure as a quick one (a
+                # periodic disturbance's first crests: the CNN 0.63-0.83 sure of a spike, then periodic)
+                continue
             if self._streak[ch] >= needed:
                 self.latched[ch] = found
                 self.detections.append(Detection(b, NAMES[ch], found, float(p[found] / self._streak[ch])))
@@ -1022,6 +1082,7 @@ class Monitor:
         for c in targets:
             self.latched[c] = None
             self._streak[c] = 0
+            self._held[c] = False
             self._streak_prob[c] = 0
             if not self._lost[c] and self.health[c] != Health.not_available:
                 self.health[c] = Health.normal

@@ -187,6 +187,70 @@ def test_spike_train_found_quickly_whatever_its_phase_to_the_hop(classifier: Cla
     assert max(delays) <= 0.75  # three hops at most
 
 
+def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifier: Classifier) -> None:
+    # the CNN never saw a window whose first pulse lies in its last 0.64 s (training onsets are by
+    # 75 %): the jump holds the hop, and the isolated pulse, quiet after, is a spike vote of its own
+    def delays(config: MonitorConfig) -> list[float]:
+        out = []
+        for k in range(25):
+            start = 6.0 + 0.01 * k
+            m = Monitor(classifier, config=config)
+            m.feed(flight(8.0, [{"channel": "T25", "class": "spike", "start_s": start, "pulses": [[0.0, 1, 0.1]]}],
+                          seed=30 + k))
+            assert [(d.channel, d.health.name) for d in m.detections] == [("T25", "spike")]
+            out.append(m.detections[0].time - START - start)
+        return out
+
+    now = delays(MonitorConfig())
+    before = delays(MonitorConfig(pulse_vote=False, hold_jumps=False))
+    assert max(now) <= 0.6  # a hop within 0.06 s of the onset sees no pulse yet: three hops at most
+    assert sum(d > 0.5 for d in now) <= 1, now
+    assert sum(d > 0.5 for d in before) >= 3, before  # the case this guards
+
+
+def test_a_periodic_onset_at_28_hz_is_no_spike_whatever_its_phase(classifier: Classifier) -> None:
+    # 0.3 s into a 28 Hz disturbance the CNN is unsure whether it sees a spike; with the pulse check
+    # seeing none (too many crests), that vote waits for the next hop, where the CNN sees the oscillation
+    def found(config: MonitorConfig) -> list[list[tuple[str, str]]]:
+        out = []
+        for k in range(25):
+            fault = {"channel": "T1", "class": "periodic_disturbance", "start_s": 6.0 + 0.01 * k,
+                     "magnitude": 0.085, "frequency_hz": 28.6}
+            m = Monitor(classifier, config=config)
+            m.feed(flight(8.0, [fault], seed=40 + k))
+            out.append([(d.channel, d.health.name) for d in m.detections])
+        return out
+
+    assert found(MonitorConfig()) == [[("T1", "periodic_disturbance")]] * 25
+    assert any(f == [("T1", "spike")] for f in found(MonitorConfig(sure_spike_p=0.0)))  # the case this guards
+
+
+def test_pulses_strong_enough_for_a_vote_of_their_own_are_beyond_any_noise(classifier: Classifier) -> None:
+    # a 4.6-sigma noise sample measured 6 robust sigmas off its running median made a false spike
+    # in 10 fault-free hours; a pulse vote needs 9
+    rng = np.random.default_rng(0)
+    x = rng.standard_normal((3, 256))
+    x[1, 200] += 7.0
+    x[2, 200] += 12.0
+    moving, abrupt, pulse, crowded, sparse, strong = Monitor(classifier)._moving(x)
+    assert pulse.tolist() == [False, True, True] and sparse.tolist() == [False, True, True]
+    assert strong.tolist() == [False, False, True]
+
+
+def test_a_pulse_rises_from_its_baseline_a_slow_crest_has_shoulders(classifier: Classifier) -> None:
+    # a 5 Hz disturbance's first crest, 10-14 sigmas off its running median, passed for a spike's
+    # pulse (the CNN then 0.98 sure of a spike: a false spike at once); its neighbours sit 4-6 off
+    t = np.arange(40) * 0.01
+    crest = np.random.default_rng(0).standard_normal((40, 256))
+    crest[:, 190:230] += 30.0 * np.sin(2 * np.pi * 5.0 * t) * (t < 0.1)  # half a period: one crest, quiet after
+    pulse = np.random.default_rng(1).standard_normal((40, 256))
+    pulse[:, 200] += 14.0
+    assert Monitor(classifier)._moving(pulse)[2].all()
+    assert Monitor(classifier)._moving(crest)[2].sum() <= 4
+    no_shoulders = Monitor(classifier, config=MonitorConfig(pulse_shoulder_sigmas=100.0))
+    assert no_shoulders._moving(crest)[2].sum() >= 20  # the case this guards
+
+
 def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classifier) -> None:
     # in the first seconds (2.8 s of history, then 3 hops) the residual has no evidence yet; the
     # transient gate alone once raised false drifts there, so the votes wait for it

@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -37,6 +36,7 @@ sys.path.insert(0, str(ROOT))
 from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.faults import Fault, random_fault  # noqa: E402
 from canmon.health import CLASS_NAMES, FAULTS, FaultClass  # noqa: E402
+from canmon.report import write_section  # noqa: E402
 from canmon.simulation import random_flights  # noqa: E402
 
 SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
@@ -212,17 +212,6 @@ def markdown(s: dict, meta: dict) -> str:
     return "\n".join(L)
 
 
-def write_section(path: Path, text: str) -> None:
-    begin, end = "<!-- campaign:begin -->", "<!-- campaign:end -->"
-    old = path.read_text() if path.exists() else ""
-    block = f"{begin}\n{text}\n{end}"
-    if begin in old and end in old:
-        new = re.sub(re.escape(begin) + ".*?" + re.escape(end), lambda _: block, old, flags=re.S)
-    else:
-        new = old.rstrip() + "\n\n" + block + "\n"
-    path.write_text(new)
-
-
 def cpu_model() -> str:
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -253,7 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     a = p.parse_args(argv)
     if a.render:
         saved = json.loads(a.json.read_text())
-        write_section(ROOT / "docs" / "results.md", markdown(saved["summary"], saved["meta"]))
+        write_section(ROOT / "docs" / "results.md", "campaign", markdown(saved["summary"], saved["meta"]))
         return 0
     cases = make_cases(a.faults, a.hours, a.seed)
     groups: list[list[Case]] = []
@@ -282,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     print(text)
     if not a.no_write:
         a.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
-        write_section(ROOT / "docs" / "results.md", text)
+        write_section(ROOT / "docs" / "results.md", "campaign", text)
     return 0
 
 

@@ -27,6 +27,7 @@ from canmon.classifier import DEFAULT_MODEL, MODELS_DIR, Classifier
 from canmon.dataset import Dataset
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
+from canmon.report import with_sections_of
 from canmon.train import plots
 from canmon.train.data import PAPER_SEED, SPLIT_SEED, TEST_SEED, VAL_SEED, Splits, large_test, paper_splits
 from canmon.train.export import median_ms
@@ -430,7 +431,7 @@ def write_report(
         if (cfg.figures / f"training-{tag}.png").exists():
             L.append(f"![training curves {tag} (paper Figures 7 and 8)](figures/training-{tag}.png)")
     L += ["", "## Notes", ""] + [f"- {n}" for n in extra.get("notes", [])]
-    text = "\n".join(L) + "\n"
+    text = with_sections_of("\n".join(L) + "\n", cfg.results)  # the campaign's and others' sections stay
     cfg.results.write_text(text)
     return text
 

@@ -1,0 +1,105 @@
+"""Where the shipped model errs on the large test set: by channel, and on the rails.
+
+The model's target is >= 99.5 % for every class on windows with SNR >= 5. This script shows where the
+errors that miss it come from: the lever (PLA), whose reading leads the engine, so that a lever ramp
+and a sensor drift look alike until the engine fails to follow; and biases that pushed the reading
+onto a rail, where a bias and a short or open circuit are the same reading (the fault table: short
+circuit = reading close to the low rail). Writes its section of docs/results.md.
+
+    python tools/model_errors.py            # ~2 min: simulates the large test set (seed 3000)
+    python tools/model_errors.py --no-write
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from canmon.channels import HI, LO, NAMES  # noqa: E402
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.dataset import Dataset  # noqa: E402
+from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
+from canmon.monitor import MonitorConfig  # noqa: E402
+from canmon.report import write_section  # noqa: E402
+from canmon.train.data import TEST_SEED, large_test  # noqa: E402
+
+PLA = NAMES.index("PLA")
+
+
+def on_rail(ds: Dataset, hop: int = 25) -> np.ndarray:
+    """Windows whose last ``hop`` samples sit in the monitor's short- or open-circuit band."""
+    cfg = MonitorConfig()
+    ch = ds.channel.astype(int)
+    level = (np.median(ds.x[:, -hop:], axis=1) - LO[ch]) / (HI[ch] - LO[ch])
+    return (level < cfg.rail_short) | (level > cfg.rail_open)
+
+
+def classify(ds: Dataset, model: Path | None) -> np.ndarray:
+    out = []
+    with Classifier.load(model) as clf:
+        for a in range(0, len(ds), 1024):
+            sl = slice(a, a + 1024)
+            res = ds.residual[sl] if clf.needs_residual and ds.residual is not None else None
+            out.append(clf.classify(ds.x[sl], ds.channel[sl], residual=res)[0])
+    return np.concatenate(out)
+
+
+def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
+    sel = (ds.label == FaultClass.normal) | (ds.snr >= 5)
+    lever = ds.channel == PLA
+    rail = on_rail(ds)
+    L = ["## Where the model errs (tools/model_errors.py)", "",
+         f"Production model `{model}` on the large test set ({len(ds)} windows, seed {ds.seed}), "
+         "fault windows with SNR >= 5 and all normal windows, as in the target. 'On a rail': the window's "
+         "last 0.25 s sits in the monitor's short/open-circuit band (below 6.5 % or above 95.5 % of the "
+         "range), where the fault table's short or open circuit and a large bias read the same.", "",
+         "| class | windows | accuracy | errors | of them PLA | of them on a rail | accuracy without PLA "
+         "| accuracy without PLA and rail windows |", "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for c in FaultClass:
+        m = sel & (ds.label == c)
+        wrong = m & (pred != c)
+        rest = m & ~lever
+        rest2 = rest & ~rail
+        L.append(f"| {c.name} | {m.sum()} | {100 * (1 - wrong.sum() / m.sum()):.2f} % | {wrong.sum()} | "
+                 f"{(wrong & lever).sum()} | {(wrong & rail).sum()} | "
+                 f"{100 * (1 - (wrong & rest).sum() / max(1, rest.sum())):.2f} % | "
+                 f"{100 * (1 - (wrong & rest2).sum() / max(1, rest2.sum())):.2f} % |")
+    L += ["", "The largest confusions (true -> found, channel: windows):", ""]
+    wrong = sel & (pred != ds.label)
+    keys, counts = np.unique(np.stack([ds.label[wrong], pred[wrong], ds.channel[wrong]], axis=1), axis=0,
+                             return_counts=True)
+    for i in np.argsort(-counts)[:8]:
+        t, f, ch = keys[i]
+        L.append(f"- {CLASS_NAMES[t]} -> {CLASS_NAMES[f]}, {NAMES[ch]}: {counts[i]}")
+    L.append("")
+    return "\n".join(L)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--model", type=Path, help="model file (default: the shipped one)")
+    p.add_argument("--data", type=Path, help="a saved large test set (.npz) instead of simulating it")
+    p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
+    a = p.parse_args(argv)
+    ds = Dataset.load(a.data) if a.data else large_test()
+    if ds.seed != TEST_SEED:
+        print(f"note: {a.data} has seed {ds.seed}, not the large test's {TEST_SEED}", file=sys.stderr)
+    pred = classify(ds, a.model)
+    text = markdown(ds, pred, a.model.name if a.model else "models/canmon-production-int8.onnx")
+    print(text)
+    if not a.no_write:
+        write_section(ROOT / "docs" / "results.md", "model-errors", text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
