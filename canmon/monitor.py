@@ -945,11 +945,12 @@ class Monitor:
             if (cfg.hold_jumps and ch in abrupt and ch not in crowded and ch not in at_rail and (
                     cls == FaultClass.normal or (doubtful and cls in SLOW)
                     or (cls == FaultClass.spike and ch not in sparse))):
-                # a jump no engine makes, in a window the CNN calls normal or a doubtful bias/drift:
-                # something abrupt at the window's very end (the first pulse of a spike, the first
-                # crest of a periodic disturbance), where the CNN has never seen a fault begin (its
-                # training windows have their onset by 75 %). It starts a streak, without a class:
-                # the next hop's vote names it (it confirms a spike or a periodic one hop sooner)
+                # a jump no engine makes, in a window the CNN calls normal or a doubtful bias/drift, or
+                # a spike without a spike's few pulses (an oscillation's crests): something abrupt at
+                # the window's very end (the first pulse of a spike, the first crest of a periodic
+                # disturbance), where the CNN has never seen a fault begin (its training windows have
+                # their onset by 75 %). It starts a streak (or keeps one going), without a class: the
+                # next hop's vote names it (a spike or a periodic disturbance is confirmed a hop sooner)
                 self._held[ch] |= self._streak[ch] == 0
                 self._streak[ch] = max(self._streak[ch], 1)
                 continue

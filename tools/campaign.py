@@ -168,7 +168,8 @@ def summarise(records: list[dict]) -> dict:
         "false_alarms_in_fault_flights": false_alarms_fault_flights,
         "per_class": per_class, "confusion": confusion.tolist(),
         "snr": {c: [{"bin": f"{lo}-{hi}", "n": n, "detected": d,
-                     "p50": float(np.percentile(ds, 50)) if ds else None} for (lo, hi), (n, d, ds) in zip(SNR_BINS, v)]
+                     "p50": float(np.percentile(ds, 50)) if ds else None,
+                     "p95": float(np.percentile(ds, 95)) if ds else None} for (lo, hi), (n, d, ds) in zip(SNR_BINS, v)]
                 for c, v in snr_table.items()},
         "x_realtime": flight_hours * 3600 / monitor_s if monitor_s else None,
     }
@@ -200,13 +201,14 @@ def markdown(s: dict, meta: dict) -> str:
           "|---|" + "---|" * (len(CLASS_NAMES) + 1)]
     for c in FAULTS:
         L.append(f"| {c.name} | " + " | ".join(str(x) for x in s["confusion"][int(c)]) + " |")
-    L += ["", "Detection rate (and median delay) against fault size in noise sigmas (the model's SNR bins; drift "
+    L += ["", "Detection rate (and delay p50 / p95) against fault size in noise sigmas (the model's SNR bins; drift "
           "sized at its offset 3 s after onset, short/open circuit by the step to the rail):", "",
           "| class | " + " | ".join(f"SNR {b[0]}-{b[1]}" for b in SNR_BINS) + " |",
           "|---|" + "---|" * len(SNR_BINS)]
     for c, bins in s["snr"].items():
         cells = [("-" if b["n"] == 0 else f"{b['detected']}/{b['n']}"
-                  + (f" ({b['p50']:.2f} s)" if b["p50"] is not None else "")) for b in bins]
+                  + (f" ({b['p50']:.2f} / {b['p95']:.2f} s)" if b.get("p95") is not None
+                     else f" ({b['p50']:.2f} s)" if b["p50"] is not None else "")) for b in bins]
         L.append(f"| {c} | " + " | ".join(cells) + " |")
     L.append("")
     return "\n".join(L)
