@@ -181,7 +181,7 @@ def markdown(s: dict, meta: dict) -> str:
          f"drawn from the fault table; random flight condition 0-6 km / Mach 0-0.6, noise 0.2-1 % of range, "
          f"aggressive lever steps and ramps) and {s['fault_free_hours']:.1f} fault-free flight hours (nine channels). "
          f"Monitor: {meta['config']}. Machine: {meta['machine']}; {meta['wall_s']:.0f} s wall on "
-         f"{meta['workers']} processes. Command: `{meta['command']}`.", "",
+         f"{meta['workers']} process{'es' if meta['workers'] != 1 else ''}. Command: `{meta['command']}`.", "",
          "| metric | result | target |", "|---|---|---|",
          f"| detection rate | {100 * s['detection_rate']:.2f} % ({s['detected']}/{s['faults']}) | >= 99.5 % |",
          f"| isolation accuracy (of detected) | {100 * s['isolation_accuracy']:.2f} % | >= 99 % |",
