@@ -218,6 +218,15 @@ class _Stream:
     base: int = 0  # samples trimmed off the front so far: index i is sample base + i of the stream
 
 
+def rail_band(x: np.ndarray, chans: np.ndarray, config: MonitorConfig) -> np.ndarray:
+    """Per stretch of readings (n, k) of channels ``chans``: short_circuit where its median sits on the
+    low rail (below lo + ``rail_short`` R), open_circuit on the top rail (above lo + ``rail_open`` R),
+    else -1: the monitor's range check."""
+    frac = (np.median(x, axis=1) - LO[chans]) / RANGE[chans]
+    return np.where(frac < config.rail_short, int(FaultClass.short_circuit),
+                    np.where(frac > config.rail_open, int(FaultClass.open_circuit), -1))
+
+
 def _noise_in_r(history: np.ndarray) -> np.ndarray:
     """(..., T, 9) histories -> (..., 9) noise sigma per channel in units of R (floor 0.1 % of R)."""
     with np.errstate(invalid="ignore"):
@@ -823,14 +832,7 @@ class Monitor:
         """Range check per window: (short/open circuit class where the last hop sits on a rail, else -1;
         did the first hop sit off the rails, so that the window holds the arrival)."""
         hop = self._hop_samples
-
-        def band(frac: np.ndarray) -> np.ndarray:
-            return np.where(frac < self.config.rail_short, int(FaultClass.short_circuit),
-                            np.where(frac > self.config.rail_open, int(FaultClass.open_circuit), -1))
-
-        last = band((np.median(x[:, -hop:], axis=1) - LO[chans]) / RANGE[chans])
-        first = band((np.median(x[:, :hop], axis=1) - LO[chans]) / RANGE[chans])
-        return last, first < 0
+        return rail_band(x[:, -hop:], chans, self.config), rail_band(x[:, :hop], chans, self.config) < 0
 
     # --- decisions -------------------------------------------------------------------------------
 

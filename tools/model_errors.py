@@ -24,23 +24,22 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from canmon.channels import HI, LO, NAMES  # noqa: E402
+from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.dataset import Dataset  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
-from canmon.monitor import MonitorConfig  # noqa: E402
+from canmon.monitor import MonitorConfig, rail_band  # noqa: E402
 from canmon.report import write_section  # noqa: E402
 from canmon.train.data import TEST_SEED, large_test  # noqa: E402
 
 PLA = NAMES.index("PLA")
 
 
-def on_rail(ds: Dataset, hop: int = 25) -> np.ndarray:
-    """Windows whose last ``hop`` samples sit in the monitor's short- or open-circuit band."""
+def on_rail(ds: Dataset) -> np.ndarray:
+    """Windows whose last hop sits in the monitor's short- or open-circuit band (its range check)."""
     cfg = MonitorConfig()
-    ch = ds.channel.astype(int)
-    level = (np.median(ds.x[:, -hop:], axis=1) - LO[ch]) / (HI[ch] - LO[ch])
-    return (level < cfg.rail_short) | (level > cfg.rail_open)
+    hop = round(cfg.hop_s / DT)
+    return rail_band(ds.x[:, -hop:], ds.channel.astype(int), cfg) >= 0
 
 
 def classify(ds: Dataset, model: Path | None) -> np.ndarray:
