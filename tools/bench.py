@@ -4,7 +4,7 @@ Each benchmark reports its figures as ratios to a baseline measured in the same 
 reader, cantools' decoder, pywt's CWT, the fp32 model, real time, one core). Benchmarks are not
 tests: they assert nothing, they report. Single-threaded numpy/onnxruntime unless a script says
 otherwise. The soak (`make soak`, tools/soak.py, 24 simulated hours) writes its own section; a run
-of this script keeps the latest one.
+of this script keeps the latest one (canmon.report: each script's marked section).
 """
 
 from __future__ import annotations
@@ -17,6 +17,10 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from canmon.report import with_sections_of  # noqa: E402
+
 BENCHES = [
     ("Log parsing (candump) vs can.LogReader", ["tools/bench_logs.py"]),
     ("Frame decoding vs cantools decode_message", ["tools/bench_codec.py"]),
@@ -28,23 +32,6 @@ BENCHES = [
     ("Scale: channels one core can monitor in real time", ["tools/bench_scale.py"]),
     ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/saturated_bus.py", "--seconds", "30"]),
 ]
-KEPT = ("Soak",)  # sections written by other targets (make soak): carried over from the old file
-
-
-def sections(text: str) -> dict[str, str]:
-    """A markdown file's "## " sections by title, each with its heading line."""
-    out: dict[str, str] = {}
-    for part in ("\n" + text).split("\n## ")[1:]:
-        title = part.split("\n", 1)[0].strip()
-        out[title] = "## " + part.rstrip("\n") + "\n"
-    return out
-
-
-def replace_section(text: str, prefix: str, new: str) -> str:
-    """``text`` with its sections whose title starts with ``prefix`` replaced by ``new`` (appended if none)."""
-    head, _, _ = ("\n" + text).partition("\n## ")
-    kept = [body for title, body in sections(text).items() if not title.startswith(prefix)]
-    return "\n".join([head.strip("\n") + "\n", *kept, new.rstrip("\n") + "\n"])
 
 
 def cpu_model() -> str:
@@ -69,9 +56,7 @@ def main() -> int:
         failed = f"failed (exit {r.returncode}):\n\n    {r.stderr[-500:]}"
         parts += [r.stdout.strip() if r.returncode == 0 else failed, ""]
     out = ROOT / "docs" / "benchmarks.md"
-    old = sections(out.read_text()) if out.exists() else {}
-    parts += [body for title, body in old.items() if title.startswith(KEPT)]
-    out.write_text("\n".join(parts) + "\n")
+    out.write_text(with_sections_of("\n".join(parts) + "\n", out))  # the soak's section (make soak) stays
     print("wrote docs/benchmarks.md")
     return 0
 

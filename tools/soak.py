@@ -19,8 +19,8 @@ as they come:
   the sensor frames (4 bits) roll over every 16 frames: no counter error or duplicate may appear;
 - memory: resident set size (VmRSS) every ``--sample-h`` simulated hours.
 
-``--write FILE`` puts the result in FILE's "Soak" section (replacing an older one); ``make soak``
-writes docs/benchmarks.md, whose other sections ``make bench`` rewrites while keeping this one.
+``--write FILE`` puts the result in FILE's marked "soak" section (replacing an older one; canmon.report);
+``make soak`` writes docs/benchmarks.md, whose other sections ``make bench`` rewrites while keeping this one.
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ import numpy as np  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench import cpu_model, replace_section  # noqa: E402
+from bench import cpu_model  # noqa: E402
 
 from canmon.channels import DT, INDEX, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
@@ -50,6 +50,7 @@ from canmon.codec import MONITOR_RESET, STATUS_MESSAGE, Codec  # noqa: E402
 from canmon.faults import Fault, Pulse  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
 from canmon.monitor import Monitor  # noqa: E402
+from canmon.report import write_section  # noqa: E402
 from canmon.scenario import parse_scenario  # noqa: E402
 from canmon.simulation import Simulator  # noqa: E402
 
@@ -281,8 +282,7 @@ def main(argv: list[str] | None = None) -> int:
         head = (f"Written by `make soak` on {time.strftime('%Y-%m-%d')}: {cpu_model()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}; kept by `make bench`.")
         title = SECTION if a.hours == 24 else f"Soak: {a.hours:g} simulated hours through the monitor core"
-        a.write.write_text(replace_section(a.write.read_text() if a.write.exists() else "# Benchmarks\n",
-                                           "Soak", f"## {title}\n\n{head}\n\n`{cmd}`\n\n{body}\n"))
+        write_section(a.write, "soak", f"## {title}\n\n{head}\n\n`{cmd}`\n\n{body}")
         print(f"wrote the soak section of {a.write}")
     return 0 if passed(res) else 1
 
