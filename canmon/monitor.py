@@ -83,17 +83,9 @@ from canmon.residual import HISTORY, STEP, ResidualModel, bin_features, noise_si
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
-MOVING = -1  # key of the per-hop set of channels whose level moved
-ABRUPT = -2  # key of the per-hop set of channels with a jump no engine can make
-RESIDUAL = -3  # key of the per-hop residual means (9,), in noise sigmas, NaN where unknown
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
-RAIL = -4  # key of the per-hop set of channels whose class the range check gave
-PULSE = -5  # key of the per-hop set of channels with a pulse (a sample far off its running median)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
-CROWDED = -6  # key of the per-hop set of channels with more samples off their running median than a spike makes
-SPARSE = -7  # key of the per-hop set of channels whose samples off their running median are a spike's few pulses
-STRONG = -8  # key of the per-hop set of channels with pulses ``pulse_vote_sigmas`` off: no noise makes them
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
 # the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
 # samples off in one window is no spike (a periodic disturbance keeps making crests)
@@ -165,6 +157,22 @@ class MonitorConfig:
     @property
     def timeout_s(self) -> float:
         return self.timeout_periods * DT
+
+
+@dataclass
+class HopView:
+    """What one hop saw: each channel's vote from its latest window, and the per-window checks, as
+    sets of channels."""
+
+    votes: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)  # channel -> (class, probabilities)
+    moving: set[int] = field(default_factory=set)  # level moved by ``transient_sigmas``
+    abrupt: set[int] = field(default_factory=set)  # a one-sample jump no engine makes
+    pulses: set[int] = field(default_factory=set)  # isolated sharp pulses, quiet after
+    crowded: set[int] = field(default_factory=set)  # more samples off their running median than a spike makes
+    sparse: set[int] = field(default_factory=set)  # samples off: no more than a spike's pulses
+    strong: set[int] = field(default_factory=set)  # pulses ``pulse_vote_sigmas`` off: no noise makes them
+    at_rail: set[int] = field(default_factory=set)  # the range check gave the class
+    residual: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # see Monitor._hop_residuals
 
 
 @dataclass
@@ -578,13 +586,14 @@ class Monitor:
     # --- classification --------------------------------------------------------------------------
 
     def _classify_hops(self, hops: np.ndarray, tt: np.ndarray, before_tick: list[np.ndarray],
-                       lost: np.ndarray, count: bool = True) -> list[dict[int, tuple[int, np.ndarray]]]:
-        """For each hop (an index into the ticks): channel -> (class, probabilities) of its latest window.
+                       lost: np.ndarray, count: bool = True) -> list[HopView]:
+        """For each hop (an index into the ticks): what it saw (:class:`HopView`), each channel's vote
+        from its latest window.
 
         A channel's window is the last W samples before the hop, all from one unbroken segment.
         """
         W = self.window
-        results: list[dict[int, tuple[int, np.ndarray]]] = [{} for _ in hops]
+        results = [HopView() for _ in hops]
         if count:
             self.counters.hops += len(hops)
         if not len(hops):
@@ -616,16 +625,14 @@ class Monitor:
         step = self.config.batch_windows
         rail, arrived = self._rail_check(x, chans)
         moving, abrupt, pulse, crowded, sparse, strong = self._moving(x)
-        for h in range(len(hops)):
-            results[h][MOVING] = set(chans[(hop_of == h) & moving].tolist())  # type: ignore[assignment]
-            results[h][ABRUPT] = set(chans[(hop_of == h) & abrupt].tolist())  # type: ignore[assignment]
-            results[h][PULSE] = set(chans[(hop_of == h) & pulse].tolist())  # type: ignore[assignment]
-            results[h][CROWDED] = set(chans[(hop_of == h) & crowded].tolist())  # type: ignore[assignment]
-            results[h][SPARSE] = set(chans[(hop_of == h) & sparse].tolist())  # type: ignore[assignment]
-            results[h][STRONG] = set(chans[(hop_of == h) & strong].tolist())  # type: ignore[assignment]
+        for h, view in enumerate(results):
+            mine = hop_of == h
+            view.moving, view.abrupt = set(chans[mine & moving].tolist()), set(chans[mine & abrupt].tolist())
+            view.pulses, view.crowded = set(chans[mine & pulse].tolist()), set(chans[mine & crowded].tolist())
+            view.sparse, view.strong = set(chans[mine & sparse].tolist()), set(chans[mine & strong].tolist())
         if self.residual is not None:
-            for h, hop_residual in enumerate(self._hop_residuals(hops, before_tick, lost)):
-                results[h][RESIDUAL] = hop_residual  # type: ignore[assignment]
+            for view, hop_residual in zip(results, self._hop_residuals(hops, before_tick, lost)):
+                view.residual = hop_residual
         for a in range(0, len(x), step):
             extra: dict[str, np.ndarray] = {}
             if context is not None:
@@ -644,9 +651,9 @@ class Monitor:
             prob = np.where(r[:, None] >= 0, np.eye(len(FaultClass))[np.maximum(r, 0)], prob)
             for j in range(len(cls)):
                 hop_j, ch_j = int(hop_of[a + j]), int(chans[a + j])
-                results[hop_j][ch_j] = (int(cls[j]), prob[j])
+                results[hop_j].votes[ch_j] = (int(cls[j]), prob[j])
                 if r[j] >= 0:
-                    results[hop_j].setdefault(RAIL, set()).add(ch_j)  # type: ignore[arg-type, attr-defined]
+                    results[hop_j].at_rail.add(ch_j)
         if count:
             self.counters.windows_classified += len(x)
         return results
@@ -857,20 +864,15 @@ class Monitor:
                 changed |= self._set(ch, self.latched[ch] or Health.not_available)
         return changed
 
-    def _decide(self, b: float, result: dict[int, tuple[int, np.ndarray]]) -> bool:
+    def _decide(self, b: float, hop: HopView) -> bool:
         cfg = self.config
-        moving: set[int] = result.pop(MOVING, set())  # type: ignore[arg-type, assignment]
-        abrupt: set[int] = result.pop(ABRUPT, set())  # type: ignore[arg-type, assignment]
-        at_rail: set[int] = result.pop(RAIL, set())  # type: ignore[arg-type, assignment]
-        pulses: set[int] = result.pop(PULSE, set())  # type: ignore[arg-type, assignment]
-        crowded: set[int] = result.pop(CROWDED, set())  # type: ignore[arg-type, assignment]
-        sparse: set[int] = result.pop(SPARSE, set())  # type: ignore[arg-type, assignment]
-        strong: set[int] = result.pop(STRONG, set())  # type: ignore[arg-type, assignment]
-        moving.discard(T1)  # the inlet temperature follows the flight, not the engine
+        votes, abrupt, at_rail, pulses = hop.votes, hop.abrupt, hop.at_rail, hop.pulses
+        crowded, sparse, strong = hop.crowded, hop.sparse, hop.strong
+        moving = hop.moving - {T1}  # the inlet temperature follows the flight, not the engine
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
-        evidence = self._evidence(result.pop(RESIDUAL, None))  # type: ignore[arg-type]
-        windowed = np.isin(np.arange(N_CH), [k for k in result if k >= 0])  # the channels with a window
+        evidence = self._evidence(hop.residual)
+        windowed = np.isin(np.arange(N_CH), list(votes))  # the channels with a window
         self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
         mag[PLA] = 0.0  # the lever leads the engine: its residual is large in every transient
@@ -880,9 +882,9 @@ class Monitor:
 
         changed = False
         for ch in range(N_CH):
-            if self._lost[ch] or ch not in result:
+            if self._lost[ch] or ch not in votes:
                 continue
-            cls, prob = result[ch]
+            cls, prob = votes[ch]
             by_pulses = False  # the vote is the pulse check's, not the CNN's
             self.last_class[ch] = FaultClass(cls)
             if self.latched[ch] is not None:
