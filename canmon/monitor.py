@@ -820,7 +820,8 @@ class Monitor:
         # a few crests too, but keeps making them (measured: 2 of 120 onsets at 6-20 Hz passed for
         # spikes on the old rule, 1 to 6 samples off anywhere in the window)
         quiet = ~is_off[:, -PULSE_QUIET:].any(axis=1)
-        sparse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * PULSE_RUNS)
+        few_runs = (runs >= 1) & (runs <= PULSE_RUNS)
+        sparse = few_runs & (n_off <= PULSE_WIDTH * PULSE_RUNS)
         # ... and a pulse rises from its baseline within a sample: the samples beside it sit near their
         # running median, where a slow oscillation's crest has shoulders (measured on the campaign's
         # 3-10 Hz crests that passed for pulses: 3.3-5.8 sigmas, a third to two thirds of the crest;
@@ -829,10 +830,11 @@ class Monitor:
         beside[:, 1:] |= is_off[:, :-1]
         beside[:, :-1] |= is_off[:, 1:]
         shoulders = np.max(np.where(beside & ~is_off, off, 0.0), axis=1, initial=0.0)
-        sharp = shoulders <= np.maximum(self.config.pulse_shoulder_sigmas * noise, PULSE_SHOULDER * off.max(axis=1))
-        pulse = (runs >= 1) & (runs <= PULSE_RUNS) & (n_off <= PULSE_WIDTH * runs) & quiet & sharp
+        peak = off.max(axis=1)
+        sharp = shoulders <= np.maximum(self.config.pulse_shoulder_sigmas * noise, PULSE_SHOULDER * peak)
+        pulse = few_runs & (n_off <= PULSE_WIDTH * runs) & quiet & sharp
         crowded = n_off > CROWDED_OFF
-        strong = pulse & (off.max(axis=1) > self.config.pulse_vote_sigmas * noise)
+        strong = pulse & (peak > self.config.pulse_vote_sigmas * noise)
         return step / noise > self.config.transient_sigmas, jump, pulse, crowded, sparse, strong
 
     def _rail_check(self, x: np.ndarray, chans: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,5 +33,5 @@ def sections(text: str) -> list[str]:
 def with_sections_of(new_text: str, old_path: Path) -> str:
     """``new_text`` followed by the marked sections of the file it replaces that it lacks."""
     old = old_path.read_text() if old_path.exists() else ""
-    kept = [s for s in sections(old) if s.split(" -->", 1)[0] + " -->" not in new_text]
+    kept = [m.group(0) for m in _SECTION.finditer(old) if f"<!-- {m.group('name')}:begin -->" not in new_text]
     return new_text.rstrip() + "\n" + "".join(f"\n{s}\n" for s in kept) if kept else new_text
