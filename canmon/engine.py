@@ -46,6 +46,11 @@ def nl_demand(pla: np.ndarray) -> np.ndarray:
     return 60.0 + 40.0 * np.clip((pla - IDLE_PLA) / (MAX_PLA - IDLE_PLA), -0.1, 1.05)
 
 
+def spool_lag_s(nl_corr: np.ndarray) -> np.ndarray:
+    """Time constant (s) of the gas generator's answer to its speed demand: slower towards idle."""
+    return 0.45 + 0.9 * np.clip((100.0 - nl_corr) / 40.0, 0.0, 1.5)
+
+
 def gas_path(nl_corr: np.ndarray, t1: np.ndarray, p1: np.ndarray) -> dict[str, np.ndarray]:
     """Steady-state maps of the gas path for a corrected speed, in physical units."""
     f = np.clip((nl_corr - 50.0) / 50.0, 0.0, 1.2)  # power fraction: idle 0.2, max 1.0
@@ -108,7 +113,7 @@ class Engine:
             self.disturbance = a_ou * self.disturbance + kicks[i]
             demand = nl_demand(self.lever) + self.disturbance
             self.nl_ref = self.nl_ref + np.clip(demand - self.nl_ref, -DECEL_LIMIT * DT, ACCEL_LIMIT * DT)
-            tau_spool = 0.45 + 0.9 * np.clip((100.0 - self.nl_corr) / 40.0, 0.0, 1.5)  # slower at idle
+            tau_spool = spool_lag_s(self.nl_corr)
             self.nl_corr = self.nl_corr + (self.nl_ref - self.nl_corr) * (1.0 - np.exp(-DT / tau_spool))
             ss = gas_path(self.nl_corr, self.t1, self.p1)
             for k, a in alpha.items():

@@ -35,11 +35,14 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
   residual grows, else bias. Channels latched faulty, or lost, are left out of every prediction;
   the kept hops are recomputed when that set changes. Until the evidence is there (2.8 s of
   history and 3 hops, after the start or a gap) bias/drift votes wait, ``residual_wait_hops``
-  at most. Where no residual can be had (the lever, PLA, which leads the engine by up to ~2 s; a
-  broken history; ``residual=False``) the engine-transient gate decides: while
-  ``transient_channels`` or more other channels moved within ``transient_hops`` hops, bias and
-  drift votes do not count; PLA's need ``confirm_lever`` hops, and out of a transient a residual
-  of ``lever_residual_sigmas`` (the engine has answered the lever by then);
+  at most. The lever (PLA) leads the engine, so no other channel predicts it: its evidence is
+  ``canmon.lever``'s (its reading drives a model of the control law and the spool, whose NL is
+  compared with NL's reading; ``lever_evidence``), doubtful while NL or T1, the readings that model
+  runs on, show evidence of their own. Where no residual can be had (a broken history;
+  ``residual=False``) the engine-transient gate decides: while ``transient_channels`` or more
+  other channels moved within ``transient_hops`` hops, bias and drift votes do not count; PLA's
+  need ``confirm_lever`` hops, and out of a transient (``lever_evidence=False``: the learned
+  model's residual) a residual of ``lever_residual_sigmas`` (the engine has answered the lever by then);
 - a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``) and a
   window no more crowded with samples off their running median than a spike makes (``CROWDED_OFF``);
   a periodic vote in an engine transient needs the CNN ``transient_periodic_p`` sure; isolated
@@ -78,13 +81,27 @@ from canmon.codec import (
 )
 from canmon.errors import ModelError
 from canmon.health import LEVEL_FAULTS, FaultClass, Health
-from canmon.residual import HISTORY, STEP, ResidualModel, bin_features, noise_sigma, normalised, window_points
+from canmon.lever import PER_NL as LEVER_PER_NL
+from canmon.lever import TAIL_R as LEVER_TAIL_R
+from canmon.lever import lever_residuals
+from canmon.residual import (
+    HISTORY,
+    LEVER_RESIDUAL,
+    STEP,
+    ResidualModel,
+    bin_features,
+    lever_window,
+    noise_sigma,
+    normalised,
+    window_points,
+)
 
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
 SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look like
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
+NL = NAMES.index("NL")
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
 # the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
@@ -126,7 +143,8 @@ class MonitorConfig:
     transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
     transient_hops: int = 4  # ... within this many hops (1 s)
     transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
-    transient_periodic_p: float = 0.8  # in an engine transient a periodic vote needs the CNN this sure
+    transient_periodic_p: float = 0.9  # in an engine transient a periodic vote needs the CNN this sure
+    periodic_latest_p: float = 0.9  # a periodic disturbance confirms on a vote this sure (else waits a hop)
     jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
     rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
     rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
@@ -145,6 +163,8 @@ class MonitorConfig:
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
+    lever_evidence: bool = True  # PLA's evidence is its own model's (canmon.lever), as for the other channels
+    lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
 
@@ -274,14 +294,17 @@ class Monitor:
         self._tail_r = self.residual.tail_r if self.residual is not None else np.zeros((N_CH + 1, N_CH))
         self._has_tail_r = bool(self._tail_r.any())  # a card from before the tails: sigma-based tails
         self._model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
+        self._sigma_r = np.full(N_CH, np.nan)  # the latest hop's noise sigmas, units of R
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._hop_samples = self._hop_ticks * round(TICK_S / DT)
         # the CNN takes each window's residual when its model has the residual planes
         self._window_residual = self.residual is not None and bool(getattr(classifier, "needs_residual", False))
         if self._window_residual:
             self._check_residual_of(classifier)
+        # the lever's evidence: its own model (canmon.lever) over the history a window's residual has
+        self._lever_history = HISTORY - 1 + self.window if cfg.lever_evidence and self.residual is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
-                            HISTORY - 1 + self.window if self._window_residual else 0)
+                            HISTORY - 1 + self.window if self._window_residual else 0, self._lever_history)
         # the windows' residuals: the prediction at each point, kept while a window still holds it
         self._points = window_points(self.window)
         self._point_cache: dict[tuple[int, int, int, int], np.ndarray] = {}
@@ -333,6 +356,10 @@ class Monitor:
                 f"model {where} was trained on the residuals of residual model sha256 "
                 f"{str(want.get('sha256'))[:12]}... (step {want.get('step')}), the monitor loaded "
                 f"{self.residual.path} (sha256 {str(got)[:12]}..., step {STEP}): rebuild one to match (make model)")
+        if want.get("lever") != LEVER_RESIDUAL:
+            raise ModelError(
+                f"model {where} was trained on lever residuals {want.get('lever') or 'of the learned model'}, "
+                f"this canmon gives the CNN {LEVER_RESIDUAL}'s: rebuild it (make model)")
 
     # --- intake ----------------------------------------------------------------------------------
 
@@ -642,8 +669,10 @@ class Monitor:
             cls, prob = self.classifier.classify(x[a : a + step], chans[a : a + step], **extra)
             # the range check overrides the CNN (a window that starts inside a short/open circuit
             # looks flat to it, one that holds its onset looks like a bias step); a drift that ran
-            # into the rail stays a drift (it has no jump: a short or open circuit does)
-            r = np.where((cls != FaultClass.drift) | abrupt[a : a + step], rail[a : a + step], -1)
+            # into the rail stays a drift (it has no jump: a short or open circuit does), if the window
+            # holds its arrival (one wholly on the rail, after a reset, is the rail's whatever the CNN says)
+            r = np.where((cls != FaultClass.drift) | abrupt[a : a + step] | ~arrived[a : a + step],
+                         rail[a : a + step], -1)
             # ... and a reading that went onto the rail smoothly, without a jump, drifted there
             r = np.where((rail[a : a + step] >= 0) & arrived[a : a + step] & ~abrupt[a : a + step],
                          int(FaultClass.drift), r)
@@ -669,13 +698,14 @@ class Monitor:
         a hop where another channel lacks an unbroken history gets NaN. :meth:`_decide` recomputes a
         hop whose left-out set has changed since (a latch or a reset earlier in the same batch).
         """
-        hist = self._aligned_history(hops, before_tick, HISTORY - 1 + self._hop_samples)
+        short = HISTORY - 1 + self._hop_samples
+        hist = self._aligned_history(hops, before_tick, max(short, self._lever_history))
         left_out = lost[hops] | self._latched_mask()[None, :]
         out = np.full((len(hops), N_CH), np.nan)
         for mask in np.unique(left_out, axis=0):
             sel = np.flatnonzero((left_out == mask).all(axis=1))
             out[sel] = self._residual_means(hist[sel], mask)
-        sigma = _noise_in_r(hist)  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
+        sigma = _noise_in_r(hist[:, -short:])  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
         return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
 
     def _aligned_history(self, hops: np.ndarray, before_tick: list[np.ndarray], T: int) -> np.ndarray:
@@ -758,25 +788,37 @@ class Monitor:
                     P[j, k] = self._point_cache[key(h, k)]
             u = normalised(self._aligned_history(hops[has], before_tick, W), None)
             r = (u - P[:, self._points]).astype(np.float32)
+            # the lever's: its own model, over the history each hop has (as window_residuals runs it)
+            span = np.minimum(length[has], HISTORY - 1 + W)
+            for n in np.unique(span).tolist():
+                sel = np.flatnonzero(span == n)
+                r[sel, :, PLA] = lever_window(self._aligned_history(hops[has[sel]], before_tick, n), W)
             r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
+            r[left_out[has][:, NL] | left_out[has][:, T1], :, PLA] = np.nan
             out[has] = r
             oldest = int(end[:, 0].max()) - 1 - STEP * n_points - 2 * self._hop_samples
             if len(self._point_cache) > 4 * n_points:
                 self._point_cache = {kk: v for kk, v in self._point_cache.items() if kk[0] >= oldest}
         return out
 
-    def _residual_means(self, hist: np.ndarray, left_out: np.ndarray) -> np.ndarray:
-        """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown)."""
+    def _residual_means(self, hist: np.ndarray, left_out: np.ndarray, lever: bool = True) -> np.ndarray:
+        """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown;
+        the lever's too with ``lever=False``, which spares its model's run)."""
         assert self.residual is not None
         out = np.full((len(hist), N_CH), np.nan)
         if left_out.sum() > self.config.residual_max_left_out:
             return out  # the model was trained with one channel missing at most: no evidence
-        full = np.flatnonzero(~np.isnan(hist[:, :, ~left_out]).any(axis=(1, 2)))
+        short = hist[:, -(HISTORY - 1 + self._hop_samples):]
+        full = np.flatnonzero(~np.isnan(short[:, :, ~left_out]).any(axis=(1, 2)))
         if len(full):
-            h = hist[full]
+            h = short[full]
             r = self.residual.mean_residuals(h, self._hop_samples, left_out)  # (g, 9), units of R
             sigma = _noise_in_r(h)  # (g, 9)
             out[full] = np.where(left_out, np.nan, r / sigma)
+            if lever and self._lever_history and not left_out[PLA]:
+                # the lever's: its own model's, over the longer history (NaN where it is not all there)
+                own = lever_residuals(hist[full], left_out)[:, -self._hop_samples:].mean(axis=1)
+                out[full, PLA] = own / sigma[:, PLA]
         return out
 
     def _latched_mask(self) -> np.ndarray:
@@ -877,7 +919,11 @@ class Monitor:
         windowed = np.isin(np.arange(N_CH), list(votes))  # the channels with a window
         self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
-        mag[PLA] = 0.0  # the lever leads the engine: its residual is large in every transient
+        lever = bool(self._lever_history)  # the lever's evidence is its own model's (canmon.lever)
+        # never another channel's strongest: the learned model's lever residual is large in every
+        # transient, and the lever's own model's echoes NL's faults (an NL drift, 25 sigmas, was held
+        # back as weaker than the lever's 58, with T45 latched)
+        mag[PLA] = 0.0
 
         def strongest_other(ch: int) -> float:
             return float(np.max(np.delete(mag, ch)))
@@ -893,18 +939,26 @@ class Monitor:
                 continue
             # the rest of the engine moves too
             transient = len(recent - {ch}) >= cfg.transient_channels
-            if ch != PLA and np.isfinite(evidence[ch]):
+            if (ch != PLA or lever) and np.isfinite(evidence[ch]):
                 # analytical redundancy: a bias or drift must show against what the other channels
                 # predict, and more than on any other; or, with this channel left out, the others
                 # must agree among themselves (a fault here moves their predictions; one elsewhere stays)
+                tail = cfg.lever_tail if ch == PLA else cfg.residual_tail  # the lever's model: a heavier tail
                 need = max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas,
-                           cfg.residual_tail * self._model_error[ch])
+                           tail * self._model_error[ch])
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
                                         and self._others_without(ch) >= max(need, 0.5 * e))
                 # ... and it must be this channel's own: not another's fault seen through the predictions
                 doubtful = doubtful or (cls in SLOW and self._leans_on_another(ch, evidence, need))
-            elif ch != PLA and self.residual is not None and self._no_evidence[ch] <= cfg.residual_wait_hops:
+                # the lever's model runs on NL and T1: their own fault moves it
+                doubtful = doubtful or (ch == PLA and cls in SLOW
+                                        and self._lever_leans_on_its_inputs(evidence, transient))
+                # ... but a lever bias that jumped needs no more (no lever move through G(s) jumps, and
+                # the lever's model is slow, the spool's lag, or blind, the schedule's ends)
+                doubtful = doubtful and not (ch == PLA and cls == FaultClass.bias and ch in abrupt)
+            elif ((ch != PLA or lever) and self.residual is not None
+                  and self._no_evidence[ch] <= cfg.residual_wait_hops):
                 # the residual's history (2.8 s) and its hops are not there yet: just after the
                 # start or a gap, when the transient gate alone once raised false drifts; wait for them
                 doubtful = True
@@ -912,12 +966,12 @@ class Monitor:
                 # ... and this channel's change is smooth like the engine's (the lever leads the
                 # engine by up to ~2 s, so its residual is large in every move: it is left to this gate)
                 doubtful = transient and not (cls == FaultClass.bias and ch in abrupt)
-                if ch == PLA and not doubtful and np.isfinite(evidence[ch]):
+                if ch == PLA and not lever and not doubtful and np.isfinite(evidence[ch]):
                     # out of a transient the engine has answered the lever: an offset must show, and
                     # be the lever's own (an NL drift moved the lever's prediction: a false lever drift)
                     need = cfg.lever_residual_sigmas
                     doubtful = abs(evidence[ch]) < need or (cls in SLOW and self._leans_on_another(ch, evidence, need))
-            if cls == FaultClass.normal and ch != PLA and np.isfinite(evidence[ch]):
+            if cls == FaultClass.normal and (ch != PLA or lever) and np.isfinite(evidence[ch]):
                 # the residual alone: an offset too small, or a drift too slow, for the CNN to see in
                 # one window; stricter: well above what the model itself misses by on fault-free
                 # flights, and the others consistent once this channel is left out
@@ -925,7 +979,8 @@ class Monitor:
                 own = self._model_error[ch] if self._has_tail_r else self._tail[ch]  # older cards: sigmas
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
                             cfg.residual_alone_tail * own)
-                if e >= alone and not self._leans_on_another(ch, evidence, alone):
+                if (e >= alone and not self._leans_on_another(ch, evidence, alone)
+                        and not (ch == PLA and self._lever_leans_on_its_inputs(evidence, transient))):
                     others = self._others_without(ch)
                     if math.isinf(others):
                         # one channel is left out already and the model takes no second: the others
@@ -949,7 +1004,7 @@ class Monitor:
                 cls, prob = int(FaultClass.spike), 0.5 * np.eye(len(FaultClass))[FaultClass.spike]
                 by_pulses = True
             if (cfg.hold_jumps and ch in abrupt and ch not in crowded and ch not in at_rail and (
-                    cls == FaultClass.normal or (doubtful and cls in SLOW)
+                    cls == FaultClass.normal or (doubtful and cls in SLOW) or cls == FaultClass.drift
                     or (cls == FaultClass.spike and ch not in sparse))):
                 # a jump no engine makes, in a window the CNN calls normal or a doubtful bias/drift, or
                 # a spike without a spike's few pulses (an oscillation's crests): something abrupt at
@@ -987,14 +1042,20 @@ class Monitor:
                 # just begun looks like one (28-35 Hz, 0.3 s in); keep the streak, decide next hop
                 continue
             found = Health(int(np.argmax(p)))
+            if found == cls == FaultClass.periodic_disturbance and prob[cls] < cfg.periodic_latest_p:
+                # the latest window has seen most of an oscillation: the CNN grows surer of a real one
+                # (noise it once took for one, in steady flight: p 0.94-0.99, then 0.62-0.64 a hop
+                # later, 2 false alarms in 10 h of the seed-7 campaign); keep the streak, decide next hop
+                continue
             # the lever's bias or drift waits for the engine to have had time to answer, unless the
             # reading jumped: a bias step, which no lever move through G(s) makes
-            lever_wait = ch == PLA and not (found == FaultClass.bias and ch in abrupt)
+            lever_wait = ch == PLA and not (found == FaultClass.bias and ch in abrupt) and not (
+                lever and np.isfinite(evidence[ch]))  # (its own model's evidence has seen the engine answer)
             needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
             if found == cls and ((found in QUICK and ch in at_rail) or (
                     found == FaultClass.spike and ch in pulses and prob[cls] >= cfg.quick_spike_p)):
                 needed = cfg.confirm_quick  # the CNN and a second kind of evidence agree
-            if (found == cls == FaultClass.bias and ch != PLA and ch in abrupt
+            if (found == cls == FaultClass.bias and (ch != PLA or lever) and ch in abrupt
                     and np.isfinite(evidence[ch]) and not doubtful):
                 needed = min(needed, cfg.confirm_bias_step)  # three kinds of evidence: CNN, jump, residual
             if (found == FaultClass.spike and self._held[ch] and self._streak[ch] - 1 < needed and not by_pulses
@@ -1035,7 +1096,11 @@ class Monitor:
         # units of R, for the channel left out now, if one is)
         used = kept[-1][1]
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
-        self._model_error = self._tail_r[row] / np.nan_to_num(sigma, nan=1.0)
+        tail = self._tail_r[row].copy()
+        if self._lever_history:
+            tail[PLA] = LEVER_TAIL_R
+        self._model_error = tail / np.nan_to_num(sigma, nan=1.0)
+        self._sigma_r = sigma  # this hop's noise sigmas, units of R
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
@@ -1050,12 +1115,12 @@ class Monitor:
         growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
         return int(FaultClass.drift if growing else FaultClass.bias)
 
-    def _evidence_without(self, ch: int) -> np.ndarray:
+    def _evidence_without(self, ch: int, lever: bool = False) -> np.ndarray:
         """Every channel's evidence over the kept hops with ``ch`` left out too (NaN where that leaves
-        too many out for the model)."""
+        too many out for the model; the lever's unless ``lever``)."""
         gone = np.zeros(N_CH, bool)
         gone[ch] = True
-        return np.mean([self._residual_means(h[None], used | gone)[0] for _, used, h in self._recent_residual],
+        return np.mean([self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual],
                        axis=0)
 
     def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float) -> bool:
@@ -1070,10 +1135,32 @@ class Monitor:
         mag[[ch, PLA]] = 0.0
         own = abs(float(evidence[ch]))
         for k in sorted({PLA, int(np.argmax(mag))} - {ch}):
-            e = self._evidence_without(k)[ch]
+            e = self._evidence_without(k, lever=ch == PLA)[ch]
             if np.isfinite(e) and abs(e) < min(need, 0.5 * own):
                 return True
         return False
+
+    def _lever_leans_on_its_inputs(self, evidence: np.ndarray, transient: bool) -> bool:
+        """Is the lever's evidence a fault of NL or T1, the readings its model runs on? NL reading 1 %
+        high makes the lever's residual 2 deg low (``canmon.lever.PER_NL``): where NL's own residual
+        (predicted without the lever) is off by ``residual_sigmas`` and, so converted, makes at least
+        half of the lever's, with its sign, the lever's evidence is NL's (a small NL bias, 3-5 sigmas
+        of NL's noise, is 10-20 of a quiet lever's; an NL drift reaches the lever's residual before
+        NL's own confirms: 3 and 5 false lever drifts in the campaign before this). T1 (the corrected
+        speed's temperature): its own evidence where it counts."""
+        cfg = self.config
+        without = self._evidence_without(PLA)
+        own = float(evidence[PLA])
+        # (with another channel left out already the model takes no second: NL's evidence as it is)
+        nl = without[NL] if np.isfinite(without[NL]) else evidence[NL]
+        if np.isfinite(nl) and abs(nl) >= cfg.residual_sigmas:
+            nl_pct = nl * self._sigma_r[NL] * RANGE[NL]
+            expected = LEVER_PER_NL * nl_pct / RANGE[PLA] / self._sigma_r[PLA]  # in the lever's sigmas
+            if np.isfinite(expected) and expected * own > 0 and abs(expected) >= 0.5 * abs(own):
+                return True
+        t1_need = max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas,
+                      cfg.residual_tail * self._model_error[T1])
+        return bool(np.isfinite(without[T1]) and abs(without[T1]) >= t1_need)
 
     def _others_without(self, ch: int) -> float:
         """The largest evidence on another channel (but the lever) once ``ch`` is left out too

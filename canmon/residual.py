@@ -30,18 +30,21 @@ import numpy as np
 from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
 
-__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "STEP", "ResidualModel", "bin_features", "noise_sigma", "normalised",
-           "window_points"]
+__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "LEVER_RESIDUAL", "STEP", "ResidualModel", "bin_features",
+           "lever_window", "noise_sigma", "normalised", "window_points"]
 
 DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
 EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
 HISTORY = EDGES[-1]  # samples of history a prediction needs (ending at the predicted sample)
 N_CH = len(NAMES)
+PLA = NAMES.index("PLA")
 # window residuals: a prediction every STEP samples back from the window's last one, held over the
 # STEP - 1 samples before it; the monitor's hops are whole 50 ms ticks (5 samples), so the points of
 # one hop's window are those of the last hop's, shifted, and it computes only the newest
 STEP = 5
 _LAYERS = ("w1", "b1", "w2", "b2", "w3", "b3")
+# what a window's PLA residual is, recorded in the CNN's card: a CNN trained on another kind is refused
+LEVER_RESIDUAL = "canmon.lever/1"
 
 
 def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.ndarray:
@@ -189,7 +192,7 @@ class ResidualModel:
         return u[:, -last:, :] - self.predict_normalised(bin_features(u, last), missing)
 
     def window_residuals(self, history: np.ndarray, window: int, missing: np.ndarray | None = None,
-                         step: int = STEP, chunk: int = 16) -> np.ndarray:
+                         step: int = STEP, chunk: int = 16, lever: bool = True) -> np.ndarray:
         """history (g, T, 9) physical units -> (g, window, 9) float32 residuals of the last ``window`` samples.
 
         What the classifier's residual plane sees (the dataset and the monitor both compute it this
@@ -197,7 +200,8 @@ class ResidualModel:
         (:func:`window_points`) and held over the ``step - 1`` samples before it: it is smooth in
         time (its inputs are bin means), while every reading counts. Where T is under
         ``HISTORY + window - 1`` (but at least ``window``), the first samples, whose prediction
-        lacks its history, are NaN.
+        lacks its history, are NaN. The lever's (PLA's) is :func:`lever_window`'s (``lever=False``:
+        the learned model's, which the lever leads by up to ~4 s: ``tools/lever_study.py``).
         """
         g, T, _ = history.shape
         if T < window:
@@ -212,7 +216,19 @@ class ResidualModel:
             if valid.any():
                 p[:, valid] = self.predict_normalised(bin_features(u, 0, at[valid]), missing)
             out[a : a + chunk] = u[:, -window:] - p[:, window_points(window, step)]
+        if lever:
+            out[:, :, PLA] = lever_window(history, window, missing)
         return out
+
+
+def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None) -> np.ndarray:
+    """(g, window) the lever's residual (:func:`canmon.lever.lever_residuals`, units of R) over the last
+    ``window`` samples, its model run over the last ``HISTORY - 1 + window`` samples of ``history``
+    (g, T, 9) (all of them if fewer): what a window's residual plane gets for PLA."""
+    from canmon.lever import lever_residuals  # scipy's filters: not for canmon.features' numpy-only import
+
+    h = history[:, -min(history.shape[1], HISTORY - 1 + window) :]
+    return lever_residuals(h, missing)[:, -window:].astype(np.float32)
 
 
 def window_points(window: int, step: int = STEP) -> np.ndarray:

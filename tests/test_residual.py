@@ -217,7 +217,7 @@ def test_window_residuals_hold_each_prediction_over_its_step(model: ResidualMode
     reading, sigma = flights[0][0][:900], flights[1][0]
     h = np.stack([reading[a : a + HISTORY - 1 + 256] for a in (0, 130, 333)])
     every = model.residuals(h, 256)  # a prediction for every sample
-    held = model.window_residuals(h, 256)
+    held = model.window_residuals(h, 256, lever=False)  # the lever's own model: tests/test_lever.py
     assert held.shape == (3, 256, N_CH) and held.dtype == np.float32
     # at every STEP-th sample back from the last the prediction is that sample's own ...
     np.testing.assert_allclose(held[:, ::-STEP], every[:, ::-STEP], atol=1e-5)
@@ -230,14 +230,15 @@ def test_window_residuals_hold_each_prediction_over_its_step(model: ResidualMode
 
 def test_window_residuals_are_nan_where_the_history_is_short(model: ResidualModel, flights) -> None:
     reading = flights[0][0][:600]
-    full = model.window_residuals(reading[None, -(HISTORY - 1 + 256) :], 256)[0]
+    full = model.window_residuals(reading[None, -(HISTORY - 1 + 256) :], 256, lever=False)[0]
     assert np.isfinite(full).all()
-    short = model.window_residuals(reading[None, -300:], 256)[0]  # 300 samples: 45 of history before the window
+    # 300 samples: 45 of history before the window (the lever's own model: tests/test_lever.py)
+    short = model.window_residuals(reading[None, -300:], 256, lever=False)[0]
     known = np.isfinite(short).all(axis=1)
     first = int(np.argmax(known))
     assert first > 0 and (256 - first) % STEP == 0 and known[first:].all() and not known[:first].any()
     np.testing.assert_allclose(short[first:], full[first:], atol=1e-6)  # the same samples, the same history
-    only = model.window_residuals(reading[None, -256:], 256)[0]  # the last sample alone has its history
+    only = model.window_residuals(reading[None, -256:], 256, lever=False)[0]  # the last sample alone has its history
     assert np.isnan(only[:-STEP]).all() and np.isfinite(only[-STEP:]).all()
     with pytest.raises(ValueError, match="at least 256 samples"):
         model.window_residuals(reading[None, :200], 256)
@@ -245,17 +246,26 @@ def test_window_residuals_are_nan_where_the_history_is_short(model: ResidualMode
 
 def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
     ds = simulate_windows(25, seed=31, residual_model=model)
-    assert ds.residual is not None and ds.residual.shape == ds.x.shape and np.isfinite(ds.residual).all()
+    assert ds.residual is not None and ds.residual.shape == ds.x.shape
+    # known everywhere, but the lever's where its model's NL or T1 had a fault that moves its level
+    # (left out of the predictions, as the monitor leaves a latched channel out)
+    lever = ds.channel == NAMES.index("PLA")
+    assert np.isfinite(ds.residual[~lever]).all()
+    assert np.isfinite(ds.residual[lever]).all(axis=1).mean() > 0.9
     sigma_r = ds.sigma / RANGE[ds.channel]
-    # a bias shows on its own residual from its onset on: the offset over the noise is its SNR
+    # a bias shows on its own residual from its onset on: the offset over the noise is its SNR (the
+    # lever's from the time the spool answers it, up to 1.8 s: by the window's end, with 1.5 s to go)
     for i in np.flatnonzero((ds.label == FaultClass.bias) & (ds.snr >= 5)):
         on = int(ds.onset[i])
-        shift = abs(ds.residual[i, on + 8 :].mean() - ds.residual[i, : on - 2].mean()) / sigma_r[i]
+        after = ds.residual[i, -30:] if lever[i] else ds.residual[i, on + 8 :]
+        if lever[i] and on > 256 - 150:
+            continue
+        shift = abs(after.mean() - ds.residual[i, : on - 2].mean()) / sigma_r[i]
         assert shift > 0.5 * ds.snr[i], (i, shift, ds.snr[i])
     # a healthy channel's stays near the noise: well under any fault this size
     normal = ds.label == FaultClass.normal
     level = np.abs(ds.residual[normal, -64:].mean(axis=1)) / sigma_r[normal]
-    assert np.median(level) < 2.0, np.percentile(level, [50, 90])
+    assert np.nanmedian(level) < 2.0, np.nanpercentile(level, [50, 90])
     assert ds.subset(np.arange(3)).residual.shape == (3, 256)
     # and the datasets without a model (the paper's inputs need none) have none
     assert simulate_windows(2, seed=31).residual is None

@@ -77,15 +77,19 @@ def test_training_withholds_the_residual_of_some_windows(tiny) -> None:
     spec = result.spec
     known = spec.planes.index("residual_known")
     full = features(train, spec)
-    assert (full[:, known] == 1.0).all()
-    some = features(train, spec, drop_residual=0.5, seed=3)
+    # known, but the lever's where its model's NL or T1 had a fault that moves its level (left out)
+    has = np.isfinite(train.residual).all(axis=1)
+    assert (full[has, known] == 1.0).all() and (full[~has, known] == 0.0).all()
+    assert (train.channel[~has] == 0).all()
+    some = features(train, spec, drop_residual=0.5, seed=3)[has]
+    full = full[has]
     frac = some[:, known].mean(axis=(1, 2))  # per window: the share of its time cells known
     assert 0.3 < (frac < 1.0).mean() < 0.7  # about half withheld ...
     assert (frac == 0.0).any() and ((frac > 0.0) & (frac < 1.0)).any()  # ... wholly, or its first part
     cells = some[:, known, 0]
     assert (np.diff(cells, axis=1) >= 0).all()  # never known before unknown: a missing start, as after a gap
     np.testing.assert_array_equal(some[frac == 1.0], full[frac == 1.0])
-    np.testing.assert_array_equal(some, features(train, spec, drop_residual=0.5, seed=3))  # seeded
+    np.testing.assert_array_equal(some, features(train, spec, drop_residual=0.5, seed=3)[has])  # seeded
 
 
 def test_training_is_deterministic() -> None:

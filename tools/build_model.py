@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
-from canmon.residual import STEP, ResidualModel  # noqa: E402
+from canmon.residual import LEVER_RESIDUAL, STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train import plots  # noqa: E402
 from canmon.train.data import (  # noqa: E402
@@ -214,7 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         if res_model is not None:  # the residuals its inputs were built with: the monitor checks them
             card["residual"] = {"file": res_model.path.name if res_model.path else None,
-                                "sha256": res_model.card["sha256"], "step": STEP}
+                                "sha256": res_model.card["sha256"], "step": STEP, "lever": LEVER_RESIDUAL}
         card_file = path.with_suffix(".json")
         ex.write_card(card, card_file)
         with Classifier.load(path, expected_window=args.window) as clf:

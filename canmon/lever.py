@@ -1,0 +1,134 @@
+"""The lever's residual: its reading against what the gas-generator speed NL says the lever was.
+
+The other channels follow the engine, and :mod:`canmon.residual` predicts each of them from the
+rest. The lever (PLA) leads the engine: a pilot's step reaches NL through the ECU's speed-demand
+schedule, its acceleration limits and the spool's lag, over up to ~4 s, so NL at t cannot tell the
+lever at t (the learned model's PLA residual, over a window's last second: p99.9 32 deg on
+fault-free flights, ``tools/lever_study.py``; this module's: 2.0 deg).
+Run the other way, the lever's reading predicts NL: this module drives a model of the ECU's control
+law (``canmon.engine``'s schedule and limits, which the ECU's own monitor knows) and of the spool's
+lag with the lever's reading, and compares the NL it predicts with NL's reading. A lever sensor's
+bias or drift moves the predicted NL and not the engine: the residual, in lever units (1 deg of
+lever = 0.5 % of NL demand), grows to the fault's size as fast as the spool answers (0.5-1.8 s;
+a 6 deg bias: 18 % of it in the last second's mean 1 s after its onset, 65 % at 2 s, 88 % at 3 s).
+
+Both readings come through the sensors' G(s) (``canmon.sensor``); the rate limit does not commute
+with it, so the lever's reading is first deconvolved (G's second-order part inverted, rolled off by
+a critically damped low-pass of ``ROLL_OFF`` rad/s), the model's NL is filtered by G's second-order
+part again and NL's reading by the same low-pass (measured in ``tools/lever_study.py``: without the
+deconvolution, p99.9 of the 1 s mean error 4.5 deg; with it, 2.4 deg, over whole flights).
+
+Stateless over a history, like :meth:`ResidualModel.window_residuals`: the model starts at the
+history's first samples, settled at NL's reading; over its first ``WARM`` samples an observer pulls
+it to NL's reading (so a history that starts mid-transient is caught up with), and those are not
+given; then it runs free, so the window's residual is the lever's alone.
+
+    r = lever_residuals(history)   # history (g, T, 9) physical units -> (g, T) units of PLA's range
+"""
+
+from __future__ import annotations
+
+from functools import cache
+
+import numpy as np
+from scipy.signal import cont2discrete, lfilter, lfilter_zi
+
+from canmon.channels import DT, INDEX, RANGE
+from canmon.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
+from canmon.sensor import WN, XI, discrete_filter
+
+__all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "lever_residuals"]
+
+PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
+ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
+# the limit sees the demand smoothed over this (s): the deconvolution's noise, clipped by the
+# limit's unequal up and down rates, would otherwise bias the model (measured: 14 rad/s without it,
+# p99.9 4.0 deg; 10 rad/s without it, 3.1; 14 rad/s with 30 ms, 2.4; with 60 ms, 2.6)
+DEMAND_SMOOTHING_S = 0.03
+# the first samples of a history are the model's warm-up, where an observer pulls it to NL's reading
+# (started settled, it was off by up to 18 deg a window later; tools/lever_study.py); then it runs free
+WARM = 255  # the samples a window's history has before it (canmon.residual.HISTORY - 1)
+GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the speed error
+# p99.9 of a window's last-second mean residual on fault-free aggressive flights, units of R
+# (tools/lever_study.py, 40 flights, 8,000 windows: 1.99 deg; the largest 2.50): what the model
+# itself can be off by, as a residual card's tails say
+TAIL_R = 0.0166
+PER_NL = -1.0 / (40.0 / (MAX_PLA - IDLE_PLA))  # deg of lever residual per % of NL reading high: -2
+_SETTLE = 10  # samples of NL's reading averaged for the model's starting speed
+_DEMAND_GAIN = 40.0 / (MAX_PLA - IDLE_PLA)  # % of NL demand per degree of lever (inside the schedule)
+
+
+@cache
+def _filters() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """(deconvolution, low-pass, sensor) as (b, a): G's second-order part inverted and rolled off, the
+    roll-off alone, G's second-order part (ZOH, as the sensors apply it)."""
+    w = ROLL_OFF
+    den = [1.0, 2.0 * w, w * w]
+    inv = np.array([1.0, 2.0 * XI * WN, WN * WN]) / (WN * WN) * w * w
+    db, da, _ = cont2discrete((inv, den), DT, method="bilinear")
+    lb, la, _ = cont2discrete(([w * w], den), DT, method="zoh")
+    return (np.ravel(db), np.ravel(da)), (np.ravel(lb), np.ravel(la)), discrete_filter()
+
+
+@cache
+def _spool_gain() -> tuple[np.ndarray, np.ndarray]:
+    """The spool's per-sample gain 1 - exp(-DT / lag) tabulated over corrected speed (0.01 % steps):
+    one interpolation a sample instead of seven array operations (the loop is the model's cost)."""
+    grid = np.linspace(0.0, 160.0, 16001)
+    return grid, 1.0 - np.exp(-DT / spool_lag_s(grid))
+
+
+def _settled(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
+    """Filter x (g, T) along time from a steady state at its first sample (DC gain 1)."""
+    b, a = ba
+    return lfilter(b, a, x, axis=1, zi=lfilter_zi(b, a)[None, :] * x[:, :1])[0]
+
+
+def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+    """history (g, T, 9) physical units, aligned in time -> (g, T) lever residual in units of PLA's range.
+
+    Residual = the lever's reading minus the lever that NL's reading implies (positive: the lever
+    reads high). NaN for the first ``WARM`` samples, and everywhere in a row whose PLA, NL or T1
+    history has a NaN, or when NL or T1 is ``missing`` (9,) bool (the residual needs both).
+    """
+    h = np.asarray(history, np.float64)
+    g, T, _ = h.shape
+    out = np.full((g, T), np.nan)
+    if missing is not None and (missing[NL] or missing[T1]):
+        return out
+    ok = np.flatnonzero(np.isfinite(h[:, :, [PLA, NL, T1]]).all(axis=(1, 2)))
+    if not len(ok) or T <= WARM:
+        return out
+    deconv, roll, sensor = _filters()
+    pla, nl = h[ok, :, PLA], h[ok, :, NL]
+    theta = np.sqrt(np.median(h[ok, :, T1], axis=1) / 288.15)[:, None]  # T1 holds still in a flight
+    a = 1.0 - np.exp(-DT / DEMAND_SMOOTHING_S)
+    demand = _settled((np.array([a]), np.array([1.0, a - 1.0])), nl_demand(_settled(deconv, pla)))
+    measured = _settled(roll, nl) / theta  # NL's reading, corrected, through the same roll-off
+    x = nl[:, :_SETTLE].mean(axis=1) / theta[:, 0]  # corrected speed, started settled ...
+    ref = x.copy()
+    b, den = sensor
+    z1, z2 = (z * x for z in lfilter_zi(b, den))  # ... and G's state with it
+    speed = np.empty_like(pla)
+    up, down = ACCEL_LIMIT * DT, DECEL_LIMIT * DT
+    grid, gain = _spool_gain()
+    for i in range(T):  # the schedule's rate limit and the spool: engine.Engine.run's recurrence
+        step = demand[:, i] - ref
+        np.clip(step, -down, up, out=step)
+        ref += step
+        x += (ref - x) * np.interp(x, grid, gain)
+        speed[:, i] = x
+        if i < WARM:
+            # the warm-up: an observer, pulled to NL's reading through G (a history starts anywhere
+            # in a flight, mid-transient, where no guess of the speed demand is right)
+            y = b[0] * x + z1
+            z1 = b[1] * x - den[1] * y + z2
+            z2 = b[2] * x - den[2] * y
+            e = measured[:, i] - y
+            x += GAIN_SPEED * e
+            ref += GAIN_DEMAND * e
+    r = np.full_like(speed, np.nan)
+    r[:, WARM:] = lfilter(b, den, speed[:, WARM:], axis=1, zi=np.stack([z1, z2], axis=1))[0] - measured[:, WARM:]
+    r /= _DEMAND_GAIN * RANGE[PLA]
+    out[ok] = r
+    return out

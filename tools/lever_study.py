@@ -1,0 +1,92 @@
+"""How well is the lever's reading explained: the learned residual (canmon.residual) against the
+forward model of the control law (canmon.lever), on fault-free aggressive flights and on lever faults.
+
+    python tools/lever_study.py                 # 40 flights of 60 s, seed 5
+    python tools/lever_study.py --flights 100
+
+Every window is judged as the monitor sees it: the window's residual from its own history (the 2.55 s
+before it and the window, 5.1 s), at windows ending every 0.25 s. Printed: on fault-free flights,
+the 99th / 99.9th percentile and the largest |mean residual| over each window's last second (deg of
+lever); for lever biases and drifts, that mean at windows ending 1, 2 and 3 s after the onset, as a
+fraction of the offset the fault has reached by then (median, and the 5th percentile).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from canmon.channels import DT, RANGE  # noqa: E402
+from canmon.faults import Fault  # noqa: E402
+from canmon.health import FaultClass  # noqa: E402
+from canmon.lever import lever_residuals  # noqa: E402
+from canmon.residual import HISTORY, ResidualModel  # noqa: E402
+from canmon.simulation import random_flights  # noqa: E402
+
+PLA_R = float(RANGE[0])
+
+
+def learned_window(model: ResidualModel, hist: np.ndarray) -> np.ndarray:
+    """(n, 256) the learned model's PLA residual (deg) over the window at the end of each history."""
+    return model.window_residuals(hist, 256, lever=False)[:, :, 0] * PLA_R
+
+
+def windows(readings: np.ndarray, ends: np.ndarray, span: int = HISTORY - 1 + 256) -> np.ndarray:
+    """(n * len(ends), span, 9): each flight's history of ``span`` samples ending at each of ``ends``."""
+    return np.stack([readings[:, e - span : e] for e in ends], axis=1).reshape(-1, span, readings.shape[2])
+
+
+def last_second(fn, hist: np.ndarray) -> np.ndarray:
+    """The mean residual (deg) over each window's last second."""
+    return fn(hist)[:, -int(round(1.0 / DT)) :].mean(axis=1)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--flights", type=int, default=40)
+    ap.add_argument("--seconds", type=float, default=60.0)
+    ap.add_argument("--seed", type=int, default=5)
+    args = ap.parse_args(argv)
+    model = ResidualModel.load()
+    residuals = {"learned (canmon.residual)": lambda h: learned_window(model, h),
+                 "forward (canmon.lever)": lambda h: lever_residuals(h) * PLA_R}
+    seeds = list(range(args.seed * 10_000, args.seed * 10_000 + args.flights))
+    clean, sigma = random_flights(seeds, args.seconds, args.seed)
+    span = HISTORY - 1 + 256
+    T = clean.shape[1]
+    ends = np.arange(span + 500, T + 1, 25)
+    print(f"{args.flights} fault-free flights of {args.seconds:.0f} s (seed {args.seed}), {len(ends)} windows each; "
+          f"lever noise sigma {sigma[:, 0].min():.2f}-{sigma[:, 0].max():.2f} deg")
+    hist = windows(clean, ends)
+    for name, fn in residuals.items():
+        a = np.abs(last_second(fn, hist))
+        p = np.percentile(a, [99, 99.9])
+        print(f"  {name:26s} window's last second |mean|: p99 {p[0]:6.2f}, p99.9 {p[1]:6.2f}, max {a.max():6.2f} deg")
+    onset = args.seconds / 2
+    i0 = int(round(onset / DT))
+    rng = np.random.default_rng(args.seed)
+    signs = rng.choice((-1.0, 1.0), args.flights)
+    cases = {"bias 0.05 R (6 deg)": ([Fault("PLA", FaultClass.bias, onset, magnitude=0.05 * g) for g in signs],
+                                     lambda t: 0.05 * PLA_R),
+             "drift 0.02 R/s (2.4 deg/s)": ([Fault("PLA", FaultClass.drift, onset, rate=0.02 * g) for g in signs],
+                                            lambda t: 0.02 * PLA_R * t)}
+    for cname, (faults, size) in cases.items():
+        readings, _ = random_flights(seeds, args.seconds, args.seed, faults=list(faults))
+        for name, fn in residuals.items():
+            seen = []
+            for after in (1.0, 2.0, 3.0):
+                m = last_second(fn, windows(readings, np.array([i0 + int(round(after / DT))]))) * signs
+                f = m / size(after)
+                seen.append(f"{after:.0f} s: {np.median(f):5.2f} (p5 {np.percentile(f, 5):5.2f})")
+            print(f"  {cname:26s} {name:26s} seen " + ", ".join(seen))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
