@@ -53,9 +53,9 @@ GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the
 # (tools/lever_study.py, 40 flights, 8,000 windows: 1.99 deg; the largest 2.50): what the model
 # itself can be off by, as a residual card's tails say
 TAIL_R = 0.0166
-PER_NL = -1.0 / (40.0 / (MAX_PLA - IDLE_PLA))  # deg of lever residual per % of NL reading high: -2
 _SETTLE = 10  # samples of NL's reading averaged for the model's starting speed
 _DEMAND_GAIN = 40.0 / (MAX_PLA - IDLE_PLA)  # % of NL demand per degree of lever (inside the schedule)
+PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: -2
 
 
 @cache

@@ -943,9 +943,7 @@ class Monitor:
                 # analytical redundancy: a bias or drift must show against what the other channels
                 # predict, and more than on any other; or, with this channel left out, the others
                 # must agree among themselves (a fault here moves their predictions; one elsewhere stays)
-                tail = cfg.lever_tail if ch == PLA else cfg.residual_tail  # the lever's model: a heavier tail
-                need = max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas,
-                           tail * self._model_error[ch])
+                need = self._need(ch, transient)
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
                                         and self._others_without(ch) >= max(need, 0.5 * e))
@@ -1158,9 +1156,14 @@ class Monitor:
             expected = LEVER_PER_NL * nl_pct / RANGE[PLA] / self._sigma_r[PLA]  # in the lever's sigmas
             if np.isfinite(expected) and expected * own > 0 and abs(expected) >= 0.5 * abs(own):
                 return True
-        t1_need = max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas,
-                      cfg.residual_tail * self._model_error[T1])
-        return bool(np.isfinite(without[T1]) and abs(without[T1]) >= t1_need)
+        return bool(np.isfinite(without[T1]) and abs(without[T1]) >= self._need(T1, transient))
+
+    def _need(self, ch: int, transient: bool) -> float:
+        """The evidence a bias/drift vote of ``ch`` needs: ``residual_sigmas`` (``..._transient``) and
+        ``residual_tail`` times the model's own error now (the lever's model: ``lever_tail``, a heavier tail)."""
+        cfg = self.config
+        tail = cfg.lever_tail if ch == PLA else cfg.residual_tail
+        return max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas, tail * self._model_error[ch])
 
     def _others_without(self, ch: int) -> float:
         """The largest evidence on another channel (but the lever) once ``ch`` is left out too
