@@ -35,6 +35,7 @@ from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, INDEX, RANGE
 from canmon.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
+from canmon.residual import HISTORY
 from canmon.sensor import WN, XI, discrete_filter
 
 __all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "lever_residuals"]
@@ -47,7 +48,7 @@ ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
 DEMAND_SMOOTHING_S = 0.03
 # the first samples of a history are the model's warm-up, where an observer pulls it to NL's reading
 # (started settled, it was off by up to 18 deg a window later; tools/lever_study.py); then it runs free
-WARM = 255  # the samples a window's history has before it (canmon.residual.HISTORY - 1)
+WARM = HISTORY - 1  # the samples a window's history has before it
 GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the speed error
 # p99.9 of a window's last-second mean residual on fault-free aggressive flights, units of R
 # (tools/lever_study.py, 40 flights, 8,000 windows: 1.99 deg; the largest 2.50): what the model

@@ -6,15 +6,17 @@ import can
 import numpy as np
 import pytest
 
-from canmon.channels import INDEX, NAMES
+from canmon.channels import DT, INDEX, NAMES
 from canmon.classifier import Classifier
 from canmon.codec import SENSOR_MESSAGES, Codec
 from canmon.emulator import Emulator
 from canmon.errors import ModelError
-from canmon.health import Health
+from canmon.faults import Fault
+from canmon.health import FaultClass, Health
 from canmon.monitor import Monitor, MonitorConfig
 from canmon.residual import HISTORY, ResidualModel
 from canmon.scenario import parse_scenario
+from canmon.simulation import random_flights
 
 START = 1000.0
 CRUISE = {"seed": 3, "flight": {"altitude_m": 2000, "mach": 0.2}, "manoeuvre": {"kind": "hold", "start": "cruise"}}
@@ -353,11 +355,6 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
     # the slowest drift of the fault table (2.4 deg/s) in flights of aggressive lever steps and ramps:
     # the lever's own model (canmon.lever) sees the engine not answer it; without it (the learned
     # model's residual, and the engine-transient gate) it is found 1-5 s later, or not at all
-    from canmon.channels import DT
-    from canmon.faults import Fault
-    from canmon.health import FaultClass
-    from canmon.simulation import random_flights
-
     codec = Codec()
     for seed in range(40, 45):
         fault = Fault("PLA", FaultClass.drift, start_s=8.0, rate=0.02)
@@ -378,11 +375,6 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
 def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifier: Classifier) -> None:
     # NL reading low makes the lever's residual high (2 deg per %): the lever's evidence is NL's
     # where NL's own residual, predicted without the lever, explains it
-    from canmon.channels import DT
-    from canmon.faults import Fault
-    from canmon.health import FaultClass
-    from canmon.simulation import random_flights
-
     codec = Codec()
     found = {}
     for check in (True, False):
