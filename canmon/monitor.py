@@ -90,7 +90,6 @@ from canmon.residual import (
     STEP,
     ResidualModel,
     bin_features,
-    lever_window,
     noise_sigma,
     normalised,
     window_points,
@@ -102,6 +101,8 @@ SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look 
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
 NL = NAMES.index("NL")
+_LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.lever's model reads
+_LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MB)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
 # the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
@@ -308,6 +309,8 @@ class Monitor:
         # the windows' residuals: the prediction at each point, kept while a window still holds it
         self._points = window_points(self.window)
         self._point_cache: dict[tuple[int, int, int, int], np.ndarray] = {}
+        # the lever model's residual series, by the readings it ran on (see _lever_residuals)
+        self._lever_cache: dict[bytes, np.ndarray] = {}
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
         self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
         self._streams = [_Stream() for _ in SENSOR_MESSAGES]
@@ -788,11 +791,12 @@ class Monitor:
                     P[j, k] = self._point_cache[key(h, k)]
             u = normalised(self._aligned_history(hops[has], before_tick, W), None)
             r = (u - P[:, self._points]).astype(np.float32)
-            # the lever's: its own model, over the history each hop has (as window_residuals runs it)
+            # the lever's: its own model, over the history each hop has (as residual.lever_window runs it)
             span = np.minimum(length[has], HISTORY - 1 + W)
             for n in np.unique(span).tolist():
                 sel = np.flatnonzero(span == n)
-                r[sel, :, PLA] = lever_window(self._aligned_history(hops[has[sel]], before_tick, n), W)
+                lever = self._lever_residuals(self._aligned_history(hops[has[sel]], before_tick, n), None)
+                r[sel, :, PLA] = lever[:, -W:]
             r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
             r[left_out[has][:, NL] | left_out[has][:, T1], :, PLA] = np.nan
             out[has] = r
@@ -817,8 +821,25 @@ class Monitor:
             out[full] = np.where(left_out, np.nan, r / sigma)
             if lever and self._lever_history and not left_out[PLA]:
                 # the lever's: its own model's, over the longer history (NaN where it is not all there)
-                own = lever_residuals(hist[full], left_out)[:, -self._hop_samples:].mean(axis=1)
+                own = self._lever_residuals(hist[full], left_out)[:, -self._hop_samples:].mean(axis=1)
                 out[full, PLA] = own / sigma[:, PLA]
+        return out
+
+    def _lever_residuals(self, hist: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
+        """:func:`canmon.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
+        window plane, its evidence and its evidence without another channel (``_evidence_without``) run
+        the lever's model over the same readings. Kept by the bytes of the readings it reads (PLA, NL,
+        T1), so no caller needs to know where its history came from. (``make bench``: its per-sample
+        loop, ~5 ms a run, run twice a hop, took live CPU from 5.0 to 9.8 % of a core.)"""
+        if missing is not None and (missing[NL] or missing[T1]):
+            return np.full(hist.shape[:2], np.nan)
+        keys = [row.tobytes() for row in hist[:, :, _LEVER_INPUTS]]
+        todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
+        for i, r in zip(todo, lever_residuals(hist[todo]) if todo else ()):
+            self._lever_cache[keys[i]] = r
+        out = np.stack([self._lever_cache[k] for k in keys])
+        for old in list(self._lever_cache)[: max(0, len(self._lever_cache) - _LEVER_CACHE)]:
+            del self._lever_cache[old]  # the oldest first (dicts keep insertion order)
         return out
 
     def _latched_mask(self) -> np.ndarray:

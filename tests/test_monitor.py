@@ -372,6 +372,37 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
         assert not found[False] or found[False][0][2] > found[True][0][2], (seed, found)
 
 
+def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: Classifier, monkeypatch) -> None:
+    # a hop's window plane and its evidence (and a lever vote's evidence without another channel)
+    # read the same history: its model's run is kept, not repeated
+    import canmon.monitor as monitor_module
+
+    codec = Codec()
+    readings, _ = random_flights([40], 16.0, batch_seed=3, faults=[Fault("PLA", FaultClass.drift, 8.0, rate=0.04)])
+    ids, data = codec.encode_sensor_batch(readings[0])
+    ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+    flags = np.zeros(len(ids), bool)
+    real, rows = monitor_module.lever_residuals, []
+
+    def counted(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        rows.extend(h.tobytes() for h in history)
+        return real(history, missing)
+
+    monkeypatch.setattr(monitor_module, "lever_residuals", counted)
+    found, runs = {}, {}
+    for keep in (1024, 0):
+        monkeypatch.setattr(monitor_module, "_LEVER_CACHE", keep)
+        rows.clear()
+        m = Monitor(classifier, codec)
+        for a in range(0, len(ids), 300):  # a second at a time, as live
+            sl = slice(a, a + 300)
+            m.feed_arrays(ts[sl], ids[sl], data[sl], np.full(len(ids[sl]), 8), flags[sl], flags[sl])
+        found[keep], runs[keep] = [(d.channel, d.health.name, d.time) for d in m.detections], list(rows)
+    assert found[1024] == found[0] and found[0][:1] and found[0][0][:2] == ("PLA", "drift")
+    assert len(runs[1024]) == len(set(runs[1024])) == len(set(runs[0])) > 20  # each history once
+    assert len(runs[0]) > 1.5 * len(set(runs[0]))  # the case this guards: 85 runs of 53 histories
+
+
 def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifier: Classifier) -> None:
     # NL reading low makes the lever's residual high (2 deg per %): the lever's evidence is NL's
     # where NL's own residual, predicted without the lever, explains it
