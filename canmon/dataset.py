@@ -21,7 +21,7 @@ import numpy as np
 
 from canmon.channels import DT, HI, LO, NAMES
 from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
-from canmon.faults import random_fault
+from canmon.faults import clear_of_rails, random_fault
 from canmon.features import engine_context
 from canmon.health import CLASS_NAMES, LEVEL_FAULTS, FaultClass
 from canmon.residual import HISTORY, ResidualModel
@@ -139,7 +139,8 @@ def simulate_windows(
         for r in np.flatnonzero(cls_b != FaultClass.normal).tolist():
             c = faulty[r] = int(rng.integers(len(NAMES)))
             onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
-            f = random_fault(FaultClass(int(cls_b[r])), NAMES[c], onset * DT, rng)
+            f = clear_of_rails(random_fault(FaultClass(int(cls_b[r])), NAMES[c], onset * DT, rng),
+                               t, clean[r, WARMUP:, c])
             y = np.clip(f.apply(t, noisy[r, WARMUP:, c], float(sigma[r, c]), rng), LO[c], HI[c])
             readings[r, WARMUP:, c] = y
             fault_info[r] = (onset, f.size(t[-1], float(clean[r, WARMUP + onset, c])))

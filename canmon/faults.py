@@ -27,6 +27,11 @@ BIAS_OFFSET = (0.02, 0.15)
 DRIFT_RATE = (0.02, 0.2)  # R per second
 PERIODIC_AMPLITUDE = (0.02, 0.15)
 PERIODIC_FREQUENCY = (1.0, 45.0)  # Hz, below Nyquist (50 Hz mains hum aliases to DC at 100 Hz)
+# A bias keeps the reading this far (fraction of R) from either rail. Closer, it is the fault table's
+# short or open circuit reading (a level within 5 % / 3 % of R of a rail, plus noise up to 1 % of R):
+# the same signal under two labels. On the shipped model's large test set, 26 of 2,000 biased P3, P5
+# and PLA windows ended within 8 % of R of the low rail, and 14 of them were called short circuits.
+BIAS_RAIL_CLEARANCE = 0.10
 
 
 @dataclass(frozen=True)
@@ -155,3 +160,25 @@ def random_fault(
             phase=float(rng.uniform(0, 2 * np.pi)),
         )
     raise ValueError(f"no fault model for class {kind.name!r}")
+
+
+def clear_of_rails(fault: Fault, t: np.ndarray, healthy: np.ndarray) -> Fault:
+    """``fault``, or, for a bias that would bring the ``healthy`` readings (at times ``t``) within
+    :data:`BIAS_RAIL_CLEARANCE` of a rail while it is active, the same bias with the other sign.
+
+    The draws (:func:`random_fault`) do not know the reading; the dataset and the campaign, which do,
+    pass their biases through this so that a bias is never a short or open circuit's reading."""
+    if fault.kind is not FaultClass.bias:
+        return fault
+    on = fault.active(t)
+    if not on.any():
+        return fault
+    ch = channel(fault.channel)
+    frac = (np.asarray(healthy, dtype=float)[on] - ch.lo) / ch.range
+
+    def clear(m: float) -> bool:
+        return bool(np.all((frac + m > BIAS_RAIL_CLEARANCE) & (frac + m < 1.0 - BIAS_RAIL_CLEARANCE)))
+
+    if clear(fault.magnitude) or not clear(-fault.magnitude):
+        return fault
+    return replace(fault, magnitude=-fault.magnitude)

@@ -12,7 +12,7 @@ import numpy as np
 
 from canmon.channels import DT, HI, INDEX, LO, NAMES, RANGE
 from canmon.engine import Engine, steady_state
-from canmon.faults import Fault
+from canmon.faults import Fault, clear_of_rails
 from canmon.scenario import Scenario
 from canmon.sensor import SensorArray, draw_sigma
 
@@ -91,8 +91,9 @@ def random_flights(seeds: list[int], duration_s: float, batch_seed: int,
 
     Each flight draws its altitude (0-6 km), Mach number (0-0.6), noise and an aggressive lever
     profile (steps, ramps or random levels; holds of 1-8 s, ramps of 0.5-6 s); ``faults[i]``, if
-    given, is applied to flight i. The campaign (tools/campaign.py) and the residual model's
-    training (tools/build_residual.py) fly these.
+    given, is applied to flight i (a bias with the sign that keeps it clear of the rails:
+    ``faults.clear_of_rails``). The campaign (tools/campaign.py) and the residual model's training
+    (tools/build_residual.py) fly these.
     """
     from canmon.engine import FlightCondition
     from canmon.scenario import Manoeuvre
@@ -110,10 +111,11 @@ def random_flights(seeds: list[int], duration_s: float, batch_seed: int,
     true = engine.run(pla)
     sigma = draw_sigma(rng, n)
     init = np.stack([steady_state(p, FlightCondition(a, m)) for p, a, m in zip(pla[:, 0], alt, mach)])
-    _, reading = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    clean, reading = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
     for i, f in enumerate(faults or []):
         if f is not None:
             ch = INDEX[f.channel]
+            f = clear_of_rails(f, t, clean[i, :, ch])
             reading[i, :, ch] = f.apply(t, reading[i, :, ch], float(sigma[i, ch]), rng)
     np.clip(reading, LO, HI, out=reading)
     return reading, sigma

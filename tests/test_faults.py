@@ -1,11 +1,16 @@
 """Scheduled faults: the right channel, the right time, the specified shape and parameter ranges."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from canmon.channels import BY_NAME, DT, INDEX
+from canmon import dataset
+from canmon.channels import BY_NAME, DT, INDEX, LO, RANGE
+from canmon.dataset import simulate_windows
 from canmon.faults import (
     BIAS_OFFSET,
+    BIAS_RAIL_CLEARANCE,
     DRIFT_RATE,
     OPEN_LEVEL,
     PERIODIC_AMPLITUDE,
@@ -13,6 +18,7 @@ from canmon.faults import (
     SHORT_LEVEL,
     SPIKE_AMPLITUDE,
     Fault,
+    clear_of_rails,
     random_fault,
 )
 from canmon.health import FAULTS, FaultClass
@@ -107,3 +113,35 @@ def test_scheduled_faults_in_simulation_on_the_right_channel() -> None:
     assert np.all(faulty.label[500:, INDEX["T5"]] == FaultClass.open_circuit)
     assert np.all(faulty.label[:, INDEX["P3"]] == 0)
     assert faulty.reading.max(axis=0).tolist() <= [c.hi for c in BY_NAME.values()]
+
+
+def test_a_bias_that_would_reach_a_rail_takes_the_other_sign() -> None:
+    p3 = BY_NAME["P3"]
+    near_low = np.full(T.shape, p3.lo + 0.12 * p3.range)  # P3 at idle: 12 % of R above the low rail
+    down = Fault("P3", FaultClass.bias, 2.0, magnitude=-0.08)
+    assert clear_of_rails(down, T, near_low).magnitude == pytest.approx(0.08)  # 4 % of R: a short's reading
+    assert clear_of_rails(down.shifted(20.0), T, near_low) == down.shifted(20.0)  # not active in these readings
+    up = Fault("P3", FaultClass.bias, 2.0, magnitude=0.08)
+    assert clear_of_rails(up, T, near_low) == up
+    mid = np.full(T.shape, p3.lo + 0.5 * p3.range)
+    assert clear_of_rails(down, T, mid) == down
+    # the reading rises towards the top rail only after the fault ends: the sign is kept
+    rising = np.where(T < 5.0, p3.lo + 0.12 * p3.range, p3.lo + 0.95 * p3.range)
+    assert clear_of_rails(replace(up, duration_s=2.0), T, rising) == replace(up, duration_s=2.0)
+    assert clear_of_rails(up, T, rising) == up  # both signs reach a rail: the draw is kept
+    drift = Fault("P3", FaultClass.drift, 2.0, rate=-0.2)
+    assert clear_of_rails(drift, T, near_low) == drift  # a drift runs into the rail as a drift
+
+
+def test_dataset_biases_stay_clear_of_the_rails(monkeypatch) -> None:
+    def tails() -> np.ndarray:
+        ds = simulate_windows(300, seed=31, classes=(FaultClass.bias,))
+        ch = ds.channel.astype(int)
+        return np.median((ds.x[:, -32:] - LO[ch, None]) / RANGE[ch, None], axis=1)
+
+    noise = 3 * 0.01  # three sigmas of the largest noise
+    tail = tails()
+    assert tail.min() > BIAS_RAIL_CLEARANCE - noise and tail.max() < 1 - BIAS_RAIL_CLEARANCE + noise
+    # the guard: the same draws, every sign kept, end some biases on the low rail (a short's reading)
+    monkeypatch.setattr(dataset, "clear_of_rails", lambda f, t, healthy: f)
+    assert tails().min() < 0.065
