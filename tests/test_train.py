@@ -200,3 +200,17 @@ def test_canmon_train_cli_writes_a_loadable_model(tmp_path, capsys) -> None:
     assert main(["classify", str(f), "--model", str(out / "production-int8.onnx")]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert len(lines) == len(ds) and set(lines) <= set(CLASS_NAMES)
+
+
+def test_a_checkpoint_trained_on_other_windows_is_trained_again(tiny, tmp_path, capsys) -> None:
+    from canmon.train.evaluate import EvalConfig, trained
+
+    _, _, train, val = tiny
+    cfg = EvalConfig(models_dir=tmp_path, progress=False)
+    path = trained("rbf", cfg, Splits(train, val, val))
+    first = path.stat().st_mtime_ns
+    assert trained("rbf", cfg, Splits(train, val, val)) == path and path.stat().st_mtime_ns == first  # kept
+    assert "training it again" not in capsys.readouterr().out
+    other = train.subset(np.arange(len(train) - 1))  # one window fewer: not the windows it learnt
+    trained("rbf", cfg, Splits(other, val, val))
+    assert "trained on other windows" in capsys.readouterr().out and path.stat().st_mtime_ns != first

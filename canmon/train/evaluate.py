@@ -31,7 +31,7 @@ from canmon.report import with_sections_of
 from canmon.train import plots
 from canmon.train.data import PAPER_SEED, SPLIT_SEED, TEST_SEED, VAL_SEED, Splits, large_test, paper_splits
 from canmon.train.export import median_ms
-from canmon.train.fit import TrainConfig, dataset_info, fit, load_checkpoint, save_checkpoint
+from canmon.train.fit import TrainConfig, dataset_digest, dataset_info, fit, load_checkpoint, save_checkpoint
 from canmon.train.metrics import SNR_LABELS, Scores
 from canmon.train.nets import n_params
 
@@ -133,14 +133,18 @@ def scores(name: str, ds: Dataset, prob_or_pred: np.ndarray) -> Scores:
     return Scores(name, ds.label.astype(int), pred.astype(int), ds.snr)
 
 
-# -- the torch models: trained here when their checkpoint is missing
+# -- the torch models: trained here when their checkpoint is missing or was trained on other windows
 
 
 def trained(model: str, cfg: EvalConfig, splits: Splits, tag: str | None = None) -> Path:
     tag = tag or model
     path = cfg.models_dir / f"{tag}.pt"
     if path.exists():
-        return path
+        had = torch.load(path, map_location="cpu", weights_only=False).get("data", {}).get("train", {})
+        if had.get("digest") == dataset_digest(splits.train):
+            return path
+        print(f"{path}: trained on other windows than this split's (simulator or fault table changed): "
+              "training it again", flush=True)
     cfg.models_dir.mkdir(parents=True, exist_ok=True)
     overrides: dict[str, Any] = {"window": cfg.window, "progress": cfg.progress}
     if tag in cfg.epochs:
@@ -522,7 +526,11 @@ def run(cfg: EvalConfig) -> list[Entry]:
         "minirocket_note": note,
         "window_study": json.loads(ws_path.read_text()) if ws_path.exists() else None,
         "production_train": f"{prod_train.get('windows', '?')} windows, seed {prod_train.get('seed', '?')}",
-        "notes": notes(entries),
+        "notes": notes(entries) + ([] if "digest" in prod_train else [
+            "The shipped model's card records no digest of its training windows: it was trained on the "
+            "dataset before `faults.clear_of_rails` (which gives 3.4 % of the production set's biases the "
+            "other sign, those that would have ended within 10 % of R of a rail); `make model` retrains it "
+            "on today's."]),
     }
     write_report(cfg, entries, splits, large, extra)
     summary = {

@@ -7,6 +7,7 @@ rebuild them (``load_checkpoint``).
 
 from __future__ import annotations
 
+import hashlib
 import math
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -240,4 +241,14 @@ def dataset_info(ds: Dataset) -> dict[str, Any]:
         "windows": len(ds),
         "runs": int(len(np.unique(ds.run))),
         "per_class": np.bincount(ds.label, minlength=7).tolist(),
+        "digest": dataset_digest(ds),
     }
+
+
+def dataset_digest(ds: Dataset) -> str:
+    """A fingerprint of the windows and their labels: the same seed and size make other windows once
+    the simulator or the fault table changes (``faults.clear_of_rails`` turned 23 of the paper split's
+    500 biases), and a checkpoint trained on them is stale."""
+    h = hashlib.sha256(np.ascontiguousarray(ds.x, np.float32).tobytes())
+    h.update(np.ascontiguousarray(ds.label, np.int64).tobytes())
+    return h.hexdigest()[:16]
