@@ -1,0 +1,69 @@
+"""Compare model files on more windows than the large test holds: 40,000 normal windows (fault-free
+runs) and 6,000 of each fault class, on seeds no split uses.
+
+The large test's 2,000 normal windows resolve about 0.4 % (95 %); a monitor looks at 1.3 million
+windows in the campaign's 10 fault-free hours, so a model's rate of errors on normal windows, and
+how sure it is when it errs, decide its false alarms. Used to choose whether a rebuilt model
+(``make model``) replaces the shipped one.
+
+    python tools/compare_models.py models/canmon-production-int8.onnx build/quick/canmon-production-int8.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.dataset import Dataset, simulate_windows  # noqa: E402
+from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
+from canmon.residual import ResidualModel  # noqa: E402
+
+NORMAL_SEED, FAULT_SEED = 7777, 8888
+
+
+def probabilities(model: Path, ds: Dataset) -> np.ndarray:
+    out = []
+    with Classifier.load(model) as clf:
+        for a in range(0, len(ds), 2048):
+            sl = slice(a, a + 2048)
+            out.append(clf.classify(ds.x[sl], ds.channel[sl], residual=ds.residual[sl])[1])
+    return np.concatenate(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("models", nargs="+", type=Path)
+    p.add_argument("--normal", type=int, default=40000, help="normal windows")
+    p.add_argument("--per-class", type=int, default=6000, help="windows of each fault class")
+    a = p.parse_args(argv)
+    residual = ResidualModel.load()
+    normal = simulate_windows(a.normal, seed=NORMAL_SEED, classes=(FaultClass.normal,), residual_model=residual)
+    faults = simulate_windows(a.per_class, seed=FAULT_SEED, classes=tuple(FaultClass)[1:], residual_model=residual)
+    seen = faults.snr >= 5
+    print(f"{len(normal)} normal windows (seed {NORMAL_SEED}); {len(faults)} fault windows (seed {FAULT_SEED}), "
+          f"accuracy at SNR >= 5")
+    print("| model | normal errors | of them as | periodic >= 0.9 sure | "
+          + " | ".join(CLASS_NAMES[1:]) + " |")
+    print("|---|---:|---|---:|" + "---:|" * 6)
+    for m in a.models:
+        pn = probabilities(m, normal)
+        top = pn.argmax(axis=1)
+        wrong = {CLASS_NAMES[c]: int((top == c).sum()) for c in range(1, 7) if (top == c).any()}
+        pf = probabilities(m, faults).argmax(axis=1)
+        acc = [100 * float((pf[seen & (faults.label == c)] == c).mean()) for c in range(1, 7)]
+        print(f"| {m} | {100 * float((top != 0).mean()):.2f} % | "
+              + ", ".join(f"{k} {v}" for k, v in wrong.items())
+              + f" | {int((pn[:, FaultClass.periodic_disturbance] >= 0.9).sum())} | "
+              + " | ".join(f"{x:.2f}" for x in acc) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
