@@ -158,9 +158,13 @@ class MonitorConfig:
     residual_hops: int = 3  # hops whose mean residual is the channel's evidence (0.75 s)
     residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
     residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
-    residual_sigmas_transient: float = 6.0  # ... while the engine is in a transient (the model's worst case)
+    # ... while the engine is in a transient: no more, since the model's own error (residual_tail), measured
+    # on flights of aggressive manoeuvres, is part of the need (6 held back biases of 4-5 sigmas on a
+    # model good to 1 there: campaign seed 2026 detection 98.8 -> 99.4 %, bias p95 1.50 -> 1.38 s, 0 false alarms)
+    residual_sigmas_transient: float = 3.0
     residual_alone_sigmas: float = 3.5  # the residual alone is a bias/drift vote from this many sigmas ...
-    residual_alone_sigmas_transient: float = 10.0  # ... or this many in a transient
+    residual_alone_sigmas_transient: float = 5.0  # ... or this many in a transient (10 before: seed 2026, one bias
+    # more of 1,008 found, 0 false alarms in 10 h either way)
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
@@ -1149,7 +1153,7 @@ class Monitor:
         predictions; the CNN, given their residuals, called them drifts before the lever's own was
         confirmed.) A fault of ``ch`` stays in its reading whatever the others' predictions lean on,
         give or take the model's error without that channel (a T45 bias at 6.2 sigmas in a
-        transient, 6 needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s)."""
+        transient, 6 then needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s)."""
         mag = np.abs(np.nan_to_num(evidence))
         mag[[ch, PLA]] = 0.0
         own = abs(float(evidence[ch]))

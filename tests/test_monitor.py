@@ -6,7 +6,7 @@ import can
 import numpy as np
 import pytest
 
-from canmon.channels import DT, INDEX, NAMES
+from canmon.channels import DT, INDEX, NAMES, RANGE
 from canmon.classifier import Classifier
 from canmon.codec import SENSOR_MESSAGES, Codec
 from canmon.emulator import Emulator
@@ -401,6 +401,30 @@ def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: C
     assert found[1024] == found[0] and found[0][:1] and found[0][0][:2] == ("PLA", "drift")
     assert len(runs[1024]) == len(set(runs[1024])) == len(set(runs[0])) > 20  # each history once
     assert len(runs[0]) > 1.5 * len(set(runs[0]))  # the case this guards: 85 runs of 53 histories
+
+
+def test_a_small_bias_in_an_engine_transient_counts_at_the_models_own_error(classifier: Classifier) -> None:
+    # NL biased by 4.5 noise sigmas while the lever steps and ramps: the residual model's own error is
+    # under 1 sigma there, so the bias shows (4.5-5 sigmas) where the older fixed floor of 6 sigmas in
+    # a transient held it back, or held it 2 s longer
+    codec = Codec()
+    found = {}
+    for floor in (MonitorConfig().residual_sigmas_transient, 6.0):
+        for seed in (46, 53, 54):
+            _, sigma = random_flights([seed], 1.0, batch_seed=seed)
+            size = 4.5 * sigma[0, INDEX["NL"]] / RANGE[INDEX["NL"]]
+            readings, _ = random_flights([seed], 16.0, batch_seed=seed,
+                                         faults=[Fault("NL", FaultClass.bias, 8.0, magnitude=-size)])
+            ids, data = codec.encode_sensor_batch(readings[0])
+            ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+            flags = np.zeros(len(ids), bool)
+            m = Monitor(classifier, codec, MonitorConfig(residual_sigmas_transient=floor))
+            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
+            found[floor, seed] = [(d.channel, d.health.name, d.time - 1008.0) for d in m.detections]
+    new = MonitorConfig().residual_sigmas_transient
+    assert all([f[:2] for f in found[new, s]] == [("NL", "bias")] and found[new, s][0][2] <= 2.0
+               for s in (46, 53, 54)), found
+    assert all(not found[6.0, s] or found[6.0, s][0][2] > found[new, s][0][2] for s in (46, 53, 54)), found
 
 
 def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifier: Classifier) -> None:
