@@ -834,7 +834,7 @@ class Monitor:
         window plane, its evidence and its evidence without another channel (``_evidence_without``) run
         the lever's model over the same readings. Kept by the bytes of the readings it reads (PLA, NL,
         T1), so no caller needs to know where its history came from. (``make bench``: its per-sample
-        loop, ~5 ms a run, run twice a hop, took live CPU from 5.0 to 9.8 % of a core.)"""
+        loop, ~5 ms a run, run twice a hop, took live CPU from 5.0 to 9.8 % of a core; once, 7.3 %.)"""
         if missing is not None and (missing[NL] or missing[T1]):
             return np.full(hist.shape[:2], np.nan)
         keys = [row.tobytes() for row in hist[:, :, _LEVER_INPUTS]]
