@@ -59,6 +59,7 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -102,7 +103,7 @@ T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
 NL = NAMES.index("NL")
 _LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.lever's model reads
-_LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MB)
+_LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MiB)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
 # the quick confirm wants the last PULSE_QUIET samples quiet after them, and more than CROWDED_OFF
@@ -832,12 +833,14 @@ class Monitor:
     def _lever_residuals(self, hist: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
         """:func:`canmon.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
         window plane, its evidence and its evidence without another channel (``_evidence_without``) run
-        the lever's model over the same readings. Kept by the bytes of the readings it reads (PLA, NL,
+        the lever's model over the same readings. Kept by a digest of the readings it reads (PLA, NL,
         T1), so no caller needs to know where its history came from. (``make bench``: its per-sample
         loop, ~5 ms a run, run twice a hop, took live CPU from 5.0 to 9.8 % of a core; once, 7.3 %.)"""
         if missing is not None and (missing[NL] or missing[T1]):
             return np.full(hist.shape[:2], np.nan)
-        keys = [row.tobytes() for row in hist[:, :, _LEVER_INPUTS]]
+        # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys; the 24 h soak's RSS
+        # was 200 MiB with them, 168 before the cache)
+        keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, _LEVER_INPUTS]]
         todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
         for i, r in zip(todo, lever_residuals(hist[todo]) if todo else ()):
             self._lever_cache[keys[i]] = r
