@@ -15,26 +15,16 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.dataset import Dataset, simulate_windows  # noqa: E402
+from model_errors import predict  # noqa: E402  (tools/, beside this script)
+
+from canmon.dataset import simulate_windows  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
 from canmon.residual import ResidualModel  # noqa: E402
 
 NORMAL_SEED, FAULT_SEED = 7777, 8888
-
-
-def probabilities(model: Path, ds: Dataset) -> np.ndarray:
-    out = []
-    with Classifier.load(model) as clf:
-        for a in range(0, len(ds), 2048):
-            sl = slice(a, a + 2048)
-            out.append(clf.classify(ds.x[sl], ds.channel[sl], residual=ds.residual[sl])[1])
-    return np.concatenate(out)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -53,10 +43,10 @@ def main(argv: list[str] | None = None) -> int:
           + " | ".join(CLASS_NAMES[1:]) + " |")
     print("|---|---:|---|---:|" + "---:|" * 6)
     for m in a.models:
-        pn = probabilities(m, normal)
+        pn = predict(normal, m)[1]
         top = pn.argmax(axis=1)
         wrong = {CLASS_NAMES[c]: int((top == c).sum()) for c in range(1, 7) if (top == c).any()}
-        pf = probabilities(m, faults).argmax(axis=1)
+        pf = predict(faults, m)[0]
         acc = [100 * float((pf[seen & (faults.label == c)] == c).mean()) for c in range(1, 7)]
         print(f"| {m} | {100 * float((top != 0).mean()):.2f} % | "
               + ", ".join(f"{k} {v}" for k, v in wrong.items())

@@ -42,14 +42,21 @@ def on_rail(ds: Dataset) -> np.ndarray:
     return rail_band(ds.x[:, -hop:], ds.channel.astype(int), cfg) >= 0
 
 
-def classify(ds: Dataset, model: Path | None) -> np.ndarray:
-    out = []
+def predict(ds: Dataset, model: Path | None) -> tuple[np.ndarray, np.ndarray]:
+    """Classes (n,) and probabilities (n, 7) of every window, in batches of 1,024."""
+    pred, prob = [], []
     with Classifier.load(model) as clf:
         for a in range(0, len(ds), 1024):
             sl = slice(a, a + 1024)
             res = ds.residual[sl] if clf.needs_residual and ds.residual is not None else None
-            out.append(clf.classify(ds.x[sl], ds.channel[sl], residual=res)[0])
-    return np.concatenate(out)
+            c, p = clf.classify(ds.x[sl], ds.channel[sl], residual=res)
+            pred.append(c)
+            prob.append(p)
+    return np.concatenate(pred), np.concatenate(prob)
+
+
+def classify(ds: Dataset, model: Path | None) -> np.ndarray:
+    return predict(ds, model)[0]
 
 
 def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
