@@ -113,6 +113,9 @@ PULSE_WIDTH = 3
 PULSE_QUIET = 8
 PULSE_SHOULDER = 0.25
 CROWDED_OFF = 20
+# A periodic disturbance is a line in the spectrum: the periodogram of a window's last LINE_SPANS
+# samples (0.5 s, 1 s), less a quadratic trend, peaks far above its median (see line_ratio)
+LINE_SPANS = (50, 100)
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
 MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
@@ -147,6 +150,11 @@ class MonitorConfig:
     transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
     transient_periodic_p: float = 0.9  # in an engine transient a periodic vote needs the CNN this sure
     periodic_latest_p: float = 0.9  # a periodic disturbance confirms on a vote this sure (else waits a hop)
+    # ... in ``confirm`` hops where a spectral line shows (line_ratio at least this), else in
+    # ``confirm_periodic_unlined`` hops (the CNN's periodic calls in noise, 0.9-1.0 sure for up to 3 hops:
+    # line ratios of at most 24, where its real onsets had 33 or more when it confirmed them)
+    periodic_line_ratio: float = 40.0
+    confirm_periodic_unlined: int = 6
     jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
     rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
     rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
@@ -197,6 +205,7 @@ class HopView:
     crowded: set[int] = field(default_factory=set)  # more samples off their running median than a spike makes
     sparse: set[int] = field(default_factory=set)  # samples off: no more than a spike's pulses
     strong: set[int] = field(default_factory=set)  # pulses ``pulse_vote_sigmas`` off: no noise makes them
+    lined: set[int] = field(default_factory=set)  # a spectral line stands out of the noise (line_ratio)
     at_rail: set[int] = field(default_factory=set)  # the range check gave the class
     residual: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # see Monitor._hop_residuals
 
@@ -259,6 +268,36 @@ def rail_band(x: np.ndarray, chans: np.ndarray, config: MonitorConfig) -> np.nda
     frac = (np.median(x, axis=1) - LO[chans]) / RANGE[chans]
     return np.where(frac < config.rail_short, int(FaultClass.short_circuit),
                     np.where(frac > config.rail_open, int(FaultClass.open_circuit), -1))
+
+
+def _detrender(n: int) -> np.ndarray:
+    """(n, n) projection that takes a least-squares quadratic out of n samples."""
+    v = np.vander(np.linspace(-1.0, 1.0, n), 3)
+    return np.eye(n) - v @ np.linalg.pinv(v)
+
+
+_DETRENDERS = {n: _detrender(n) for n in LINE_SPANS}
+
+
+def line_ratio(x: np.ndarray) -> np.ndarray:
+    """Per window (rows of x): how far the strongest line of the periodogram of its last 0.5 s, or of
+    its last 1 s, stands above that periodogram's median, the larger of the two.
+
+    Each span loses its quadratic trend first (an engine's move through G(s) is smooth), and the
+    median of the periodogram is the noise's level, whatever one line adds to it. Measured
+    (``python tools/periodic_line.py``): white noise, 13 of 400,000 windows at 40 or more, the largest
+    61; a sinusoid of 2 noise sigmas (the fault table's smallest) over the last 1 s, from 2 to 45 Hz, 43 or
+    more (at 1-1.5 Hz a quadratic takes most of a period: 3-29); over the last 0.5 s only, 6-88 % of them
+    are still under 40.
+    """
+    out = np.zeros(len(x))
+    for n in LINE_SPANS:
+        if x.shape[1] < n:
+            continue
+        y = x[:, -n:].astype(np.float64) @ _DETRENDERS[n].T
+        p = np.abs(np.fft.rfft(y, axis=1)[:, 1:]) ** 2
+        out = np.maximum(out, p.max(axis=1) / (np.median(p, axis=1) + 1e-300))
+    return out
 
 
 def _noise_in_r(history: np.ndarray) -> np.ndarray:
@@ -660,11 +699,13 @@ class Monitor:
         step = self.config.batch_windows
         rail, arrived = self._rail_check(x, chans)
         moving, abrupt, pulse, crowded, sparse, strong = self._moving(x)
+        lined = line_ratio(x) >= self.config.periodic_line_ratio
         for h, view in enumerate(results):
             mine = hop_of == h
             view.moving, view.abrupt = set(chans[mine & moving].tolist()), set(chans[mine & abrupt].tolist())
             view.pulses, view.crowded = set(chans[mine & pulse].tolist()), set(chans[mine & crowded].tolist())
             view.sparse, view.strong = set(chans[mine & sparse].tolist()), set(chans[mine & strong].tolist())
+            view.lined = set(chans[mine & lined].tolist())
         if self.residual is not None:
             for view, hop_residual in zip(results, self._hop_residuals(hops, before_tick, lost)):
                 view.residual = hop_residual
@@ -1078,6 +1119,11 @@ class Monitor:
             lever_wait = ch == PLA and not (found == FaultClass.bias and ch in abrupt) and not (
                 lever and np.isfinite(evidence[ch]))  # (its own model's evidence has seen the engine answer)
             needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
+            if found == FaultClass.periodic_disturbance and ch not in hop.lined:
+                # an oscillation the spectrum does not show yet (small, slow, or just begun) must last:
+                # the CNN's periodic calls in noise did not last (up to 3 hops; seed 11 campaign: 2 false
+                # alarms in 10 fault-free hours before this, 0 after, every other figure unchanged)
+                needed = max(needed, cfg.confirm_periodic_unlined)
             if found == cls and ((found in QUICK and ch in at_rail) or (
                     found == FaultClass.spike and ch in pulses and prob[cls] >= cfg.quick_spike_p)):
                 needed = cfg.confirm_quick  # the CNN and a second kind of evidence agree

@@ -13,7 +13,7 @@ from canmon.emulator import Emulator
 from canmon.errors import ModelError
 from canmon.faults import Fault
 from canmon.health import FaultClass, Health
-from canmon.monitor import Monitor, MonitorConfig
+from canmon.monitor import Monitor, MonitorConfig, line_ratio
 from canmon.residual import HISTORY, ResidualModel
 from canmon.scenario import parse_scenario
 from canmon.simulation import random_flights
@@ -232,6 +232,69 @@ def test_a_periodic_onset_at_28_hz_is_no_spike_whatever_its_phase(classifier: Cl
     assert found(MonitorConfig()) == [[("T1", "periodic_disturbance")]] * 25
     # (with sure_spike_p=0.0 the CNN before the lever's own residual made 2 spikes of these 25; the
     # one retrained on it makes none: the rule stays for the models it guards against)
+
+
+def test_a_spectral_line_tells_an_oscillation_from_noise() -> None:
+    rng = np.random.default_rng(1)
+    noise = line_ratio(rng.standard_normal((50_000, 256)).astype(np.float32))
+    assert np.count_nonzero(noise >= MonitorConfig().periodic_line_ratio) <= 5  # 13 of 400,000 measured
+    t = np.arange(100) * DT
+    for f in (3.0, 10.0, 25.0, 45.0):  # the fault table's smallest amplitude over 1 s: 2 sigmas
+        x = rng.standard_normal((500, 256))
+        x[:, -100:] += 2.0 * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi, (500, 1)))
+        assert line_ratio(x.astype(np.float32)).min() >= MonitorConfig().periodic_line_ratio, f
+    ramp = np.linspace(0, 50, 256) ** 2 / 50 + rng.standard_normal(256)  # an engine's smooth move
+    assert line_ratio(ramp[None].astype(np.float32))[0] < 20
+
+
+class _Hallucinating:
+    """The real classifier, but sure of a periodic disturbance on one channel for a few hops, as the
+    shipped CNN was on P3 in noise for 3 hops in a fault-free flight of the seed-11 campaign."""
+
+    def __init__(self, clf: Classifier, channel: str, calls: range) -> None:
+        self.clf, self.window, self.needs_residual = clf, clf.window, clf.needs_residual
+        self.ch, self.calls, self.n, self.forced = INDEX[channel], calls, 0, 0
+
+    def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
+        cls, prob = self.clf.classify(windows, channel, residual=residual)
+        if self.n in self.calls:
+            mine = channel == self.ch
+            cls[mine] = int(FaultClass.periodic_disturbance)
+            prob[mine] = 0.01 / 6
+            prob[mine, FaultClass.periodic_disturbance] = 0.99
+            self.forced += int(mine.sum())
+        self.n += 1
+        return cls, prob
+
+
+def test_a_periodic_call_the_spectrum_does_not_show_must_last(classifier: Classifier) -> None:
+    frames = flight(10.0, seed=11)
+
+    def found(config: MonitorConfig, hops: range) -> list[tuple[str, str]]:
+        clf = _Hallucinating(classifier, "P3", hops)
+        m = Monitor(clf, config=config)
+        for a in range(0, len(frames), 75):  # a hop's frames at a time: one hop per classifier call
+            m.feed(frames[a : a + 75])
+        assert clf.forced == len(hops)
+        return [(d.channel, d.health.name) for d in m.detections]
+
+    assert found(MonitorConfig(), range(20, 23)) == []
+    assert found(MonitorConfig(confirm_periodic_unlined=2), range(20, 23)) == [("P3", "periodic_disturbance")]
+    assert found(MonitorConfig(), range(20, 26)) == [("P3", "periodic_disturbance")]  # 6 hops: it lasted
+
+
+def test_the_smallest_periodic_disturbance_is_not_held_back_by_the_line_check(classifier: Classifier) -> None:
+    # 2 % of R, the fault table's smallest, on the noisiest sensor the simulator draws (1 % of R): from
+    # 2 Hz the spectrum shows it by the time the CNN is sure of it (at 1-1.5 Hz it must last 6 hops)
+    for seed, f in ((62, 2.0), (63, 4.0), (65, 12.0), (66, 20.0), (68, 38.0), (69, 44.0)):
+        fault = {"channel": "T45", "class": "periodic_disturbance", "start_s": 6.0, "magnitude": 0.02,
+                 "frequency_hz": f}
+        frames = flight(10.0, [fault], seed=seed, noise={"sigma_fraction": 0.01})
+        now, before = Monitor(classifier), Monitor(classifier, config=MonitorConfig(confirm_periodic_unlined=2))
+        now.feed(frames)
+        before.feed(frames)
+        assert [(d.channel, d.health.name) for d in now.detections] == [("T45", "periodic_disturbance")], f
+        assert now.detections[0].time == before.detections[0].time <= START + 6.0 + 1.25, f
 
 
 def test_pulses_strong_enough_for_a_vote_of_their_own_are_beyond_any_noise(classifier: Classifier) -> None:
