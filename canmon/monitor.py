@@ -50,6 +50,10 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
 - a hop with a jump the CNN's vote does not explain (normal, a doubtful bias/drift, a spike without
   a spike's few pulses) is held (``hold_jumps``): it starts a streak without a class, for the fault
   begins at its window's very end, where the CNN has never seen one begin;
+- a channel whose evidence is another's fault seen through its prediction (it halves once that
+  other is left out, while the other's keeps: ``echo_check``) has no bias/drift vote of its own;
+- a periodic disturbance confirms in ``confirm`` hops only where the window's spectrum shows a line
+  (``line_ratio`` at least ``periodic_line_ratio``), else in ``confirm_periodic_unlined``;
 - ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
   ``confirm_bias_step`` a bias with a jump and the residual's evidence, ``confirm_quick`` where a
   second kind of evidence agrees with the CNN (the range check on a short/open circuit, isolated
@@ -179,6 +183,7 @@ class MonitorConfig:
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
     lever_evidence: bool = True  # PLA's evidence is its own model's (canmon.lever), as for the other channels
     lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
+    echo_check: bool = True  # a channel whose evidence is another's fault seen through its prediction is not its own
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
 
@@ -930,7 +935,14 @@ class Monitor:
         # a spike is a few short pulses and quiet after them; a periodic disturbance just begun makes
         # a few crests too, but keeps making them (measured: 2 of 120 onsets at 6-20 Hz passed for
         # spikes on the old rule, 1 to 6 samples off anywhere in the window)
-        quiet = ~is_off[:, -PULSE_QUIET:].any(axis=1)
+        # quiet after a pulse, any of them: a train's later pulses may still be coming (quiet after the
+        # last one held a train's confirmation back while its pulses kept coming: seed-11 campaign, 20
+        # of 168 spikes over 0.5 s; after the first only, two pulses within 8 samples never were)
+        m = is_off.shape[1]
+        next_off = np.minimum.accumulate(np.where(is_off, np.arange(m), m)[:, ::-1], axis=1)[:, ::-1]
+        quiet_for = next_off - np.arange(m)  # quiet samples from each one on
+        ended = is_off[:, :-1] & ~is_off[:, 1:]  # a run ends before sample i + 1
+        quiet = (ended & (quiet_for[:, 1:] >= PULSE_QUIET)).any(axis=1)
         few_runs = (runs >= 1) & (runs <= PULSE_RUNS)
         sparse = few_runs & (n_off <= PULSE_WIDTH * PULSE_RUNS)
         # ... and a pulse rises from its baseline within a sample: the samples beside it sit near their
@@ -1015,9 +1027,12 @@ class Monitor:
                 need = self._need(ch, transient)
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
-                                        and self._others_without(ch) >= max(need, 0.5 * e))
+                                        and self._others_without(ch) >= max(need, 0.5 * e)
+                                        # ... unless the one that keeps it is this channel's echo
+                                        and not (cfg.echo_check and self._echoes(
+                                            self._keeps_without(ch), ch, evidence, transient)))
                 # ... and it must be this channel's own: not another's fault seen through the predictions
-                doubtful = doubtful or (cls in SLOW and self._leans_on_another(ch, evidence, need))
+                doubtful = doubtful or (cls in SLOW and self._leans_on_another(ch, evidence, need, transient))
                 # the lever's model runs on NL and T1: their own fault moves it
                 doubtful = doubtful or (ch == PLA and cls in SLOW
                                         and self._lever_leans_on_its_inputs(evidence, transient))
@@ -1037,7 +1052,8 @@ class Monitor:
                     # out of a transient the engine has answered the lever: an offset must show, and
                     # be the lever's own (an NL drift moved the lever's prediction: a false lever drift)
                     need = cfg.lever_residual_sigmas
-                    doubtful = abs(evidence[ch]) < need or (cls in SLOW and self._leans_on_another(ch, evidence, need))
+                    doubtful = abs(evidence[ch]) < need or (cls in SLOW and self._leans_on_another(
+                        ch, evidence, need, transient))
             if cls == FaultClass.normal and (ch != PLA or lever) and np.isfinite(evidence[ch]):
                 # the residual alone: an offset too small, or a drift too slow, for the CNN to see in
                 # one window; stricter: well above what the model itself misses by on fault-free
@@ -1046,7 +1062,7 @@ class Monitor:
                 own = self._model_error[ch] if self._has_tail_r else self._tail[ch]  # older cards: sigmas
                 alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
                             cfg.residual_alone_tail * own)
-                if (e >= alone and not self._leans_on_another(ch, evidence, alone)
+                if (e >= alone and not self._leans_on_another(ch, evidence, alone, transient)
                         and not (ch == PLA and self._lever_leans_on_its_inputs(evidence, transient))):
                     others = self._others_without(ch)
                     if math.isinf(others):
@@ -1195,14 +1211,15 @@ class Monitor:
         return np.mean([self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual],
                        axis=0)
 
-    def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float) -> bool:
+    def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
         """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
         collapse (under ``need`` and under half of what it was) once the lever, or the channel with
         the strongest other evidence, is left out too? (A drifting lever sensor moved the NL and P3
         predictions; the CNN, given their residuals, called them drifts before the lever's own was
         confirmed.) A fault of ``ch`` stays in its reading whatever the others' predictions lean on,
         give or take the model's error without that channel (a T45 bias at 6.2 sigmas in a
-        transient, 6 then needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s)."""
+        transient, 6 then needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s).
+        Or is it that channel's echo (:meth:`_echoes`)?"""
         mag = np.abs(np.nan_to_num(evidence))
         mag[[ch, PLA]] = 0.0
         own = abs(float(evidence[ch]))
@@ -1210,7 +1227,36 @@ class Monitor:
             e = self._evidence_without(k, lever=ch == PLA)[ch]
             if np.isfinite(e) and abs(e) < min(need, 0.5 * own):
                 return True
-        return False
+        # (a P3 bias moves the NL and the P5 predictions: P5's strongest other is NL's echo, not P3)
+        return self.config.echo_check and any(self._echoes(ch, k, evidence, transient) for k in range(N_CH)
+                                              if k != ch and mag[k] >= self._need(k, transient))
+
+    def _keeps_without(self, ch: int) -> int:
+        """The channel (not the lever) whose evidence is largest once ``ch`` is left out too."""
+        wo = np.abs(np.nan_to_num(self._evidence_without(ch)))
+        wo[[ch, PLA]] = 0.0
+        return int(np.argmax(wo))
+
+    def _echoes(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
+        """Is ``k``'s evidence ``ch``'s fault seen through ``k``'s prediction, and not the other way
+        round: with ``ch`` left out, ``k``'s falls under half of what it was (in its own
+        direction), while ``ch``'s, with ``k`` left out, keeps its need and half of itself, with its
+        sign? Where one model is poor without the other, its
+        evidence does not collapse to nothing: a P3 bias drags the P5 prediction, which leans on it, and
+        P5's evidence (10 sigmas) outgrew P3's own (6.5) while staying at 3.7 without P3, P5's model's
+        own offset there before the fault (4.1): P5's drift was confirmed, P3's bias missed (6 of the
+        three campaigns' 21 misses: seeds 2026, 7, 11). Never the lever's (its evidence is its own model's)."""
+        if PLA in (k, ch) or k == ch or not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])):
+            return False
+        k_without = self._evidence_without(ch)[k]
+        ch_without = self._evidence_without(k)[ch]
+        if not (np.isfinite(k_without) and np.isfinite(ch_without)):
+            return False
+        # signed: what is left of each in its own direction (P5's -6.7 became +4.6 without P3: no part of it)
+        k_left = k_without * np.sign(evidence[k])
+        ch_left = ch_without * np.sign(evidence[ch])
+        return bool(k_left < 0.5 * abs(evidence[k])
+                    and ch_left >= max(self._need(ch, transient), 0.5 * abs(evidence[ch])))
 
     def _lever_leans_on_its_inputs(self, evidence: np.ndarray, transient: bool) -> bool:
         """Is the lever's evidence a fault of NL or T1, the readings its model runs on? NL reading 1 %

@@ -195,6 +195,22 @@ def test_spike_train_found_quickly_whatever_its_phase_to_the_hop(classifier: Cla
     assert max(delays) <= 0.75  # three hops at most
 
 
+def test_a_pulse_train_is_confirmed_while_its_pulses_keep_coming(classifier: Classifier) -> None:
+    # the pulse check wants quiet samples after a pulse, any of them, not after the last, which held a
+    # train back a hop where its next pulse had just come: two pulses 0.2 s apart, 0.50 and 0.58 s at 2
+    # of these 10 onset phases before. Two pulses 0.09 s apart: after the first only, never quiet
+    for pulses in ([[0.0, 2, 0.08], [0.2, 1, -0.1]], [[0.0, 2, 0.14], [0.09, 1, 0.166]]):
+        delays = []
+        for k in range(10):
+            start = 6.0 + 0.025 * k
+            fault = {"channel": "T5", "class": "spike", "start_s": start, "pulses": pulses}
+            m = Monitor(classifier)
+            m.feed(flight(9.0, [fault], seed=70 + k))
+            assert [(d.channel, d.health.name) for d in m.detections] == [("T5", "spike")], (pulses, k)
+            delays.append(m.detections[0].time - START - start)
+        assert max(delays) <= 0.46, (pulses, delays)  # (0.45: the hop after the held one)
+
+
 def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifier: Classifier) -> None:
     # the CNN never saw a window whose first pulse lies in its last 0.64 s (training onsets are by
     # 75 %): the jump holds the hop, and the isolated pulse, quiet after, is a spike vote of its own
@@ -408,7 +424,7 @@ def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(c
     assert [(d.channel, d.health.name) for d in m.detections] == [("PLA", "drift")]
     # (the lever's own model now finds its drift before T45 is called: the guard shown without it)
     no_check = Monitor(classifier, config=MonitorConfig(lever_evidence=False))
-    no_check._leans_on_another = lambda ch, evidence, need: False  # type: ignore[method-assign]
+    no_check._leans_on_another = lambda ch, evidence, need, transient=False: False  # type: ignore[method-assign]
     no_check.feed(flight(16.0, [{"channel": "PLA", "class": "drift", "start_s": 6.0, "rate": 0.04}], seed=3,
                          manoeuvre={"kind": "steps", "start": "cruise"}))
     assert any(d.channel != "PLA" for d in no_check.detections)  # the case this guards
@@ -488,6 +504,30 @@ def test_a_small_bias_in_an_engine_transient_counts_at_the_models_own_error(clas
     assert all([f[:2] for f in found[new, s]] == [("NL", "bias")] and found[new, s][0][2] <= 2.0
                for s in (46, 53, 54)), found
     assert all(not found[6.0, s] or found[6.0, s][0][2] > found[new, s][0][2] for s in (46, 53, 54)), found
+
+
+def test_a_p3_bias_is_not_taken_for_p5s_whose_prediction_leans_on_p3(classifier: Classifier) -> None:
+    # a P3 bias of 6 noise sigmas drags the P5 (and NL) predictions: P5's evidence outgrows P3's own and,
+    # P5's model being poor without P3, stays above the need without P3. It halves, though, while P3's
+    # keeps without P5: P5's is P3's echo (6 of the three campaigns' 21 misses were such P3 biases)
+    codec = Codec()
+    found = {}
+    for echo in (True, False):
+        for seed, sign in ((0, 1), (0, -1), (13, 1), (24, 1), (24, -1)):
+            _, sigma = random_flights([seed], 1.0, batch_seed=seed)
+            size = sign * 6.0 * sigma[0, INDEX["P3"]] / RANGE[INDEX["P3"]]
+            readings, _ = random_flights([seed], 16.0, batch_seed=seed,
+                                         faults=[Fault("P3", FaultClass.bias, 8.0, magnitude=size)])
+            ids, data = codec.encode_sensor_batch(readings[0])
+            ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+            flags = np.zeros(len(ids), bool)
+            m = Monitor(classifier, codec, MonitorConfig(echo_check=echo))
+            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
+            found[echo, seed, sign] = [(d.channel, d.health.name) for d in m.detections]
+    now = [v for (echo, *_), v in found.items() if echo]
+    before = [v for (echo, *_), v in found.items() if not echo]
+    assert now == [[("P3", "bias")]] * 5, found
+    assert sum(v == [("P3", "bias")] for v in before) <= 1, found  # the case this guards (measured: 0 of 5)
 
 
 def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifier: Classifier) -> None:
