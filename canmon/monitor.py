@@ -386,6 +386,7 @@ class Monitor:
         self._recent_slow: list[set[int]] = []  # per recent hop: channels whose level moved
         # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
         self._recent_residual: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._without: dict[tuple[int, bool], np.ndarray] = {}  # this hop's evidence with a channel left out
         self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
         self._no_evidence = np.zeros(N_CH, np.int64)  # hops in a row each channel has gone without evidence
         self.detections: list[Detection] = []
@@ -1167,6 +1168,7 @@ class Monitor:
         channel stops weighing on the others' evidence at once.
         """
         cfg = self.config
+        self._without = {}
         if hop is None:
             return np.full(N_CH, np.nan)
         res, left_out, hist, sigma = hop
@@ -1205,11 +1207,14 @@ class Monitor:
 
     def _evidence_without(self, ch: int, lever: bool = False) -> np.ndarray:
         """Every channel's evidence over the kept hops with ``ch`` left out too (NaN where that leaves
-        too many out for the model; the lever's unless ``lever``)."""
-        gone = np.zeros(N_CH, bool)
-        gone[ch] = True
-        return np.mean([self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual],
-                       axis=0)
+        too many out for the model; the lever's unless ``lever``). Kept for the hop: one vote's checks ask
+        for the same channel left out up to four times."""
+        if (ch, lever) not in self._without:
+            gone = np.zeros(N_CH, bool)
+            gone[ch] = True
+            self._without[ch, lever] = np.mean(
+                [self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual], axis=0)
+        return self._without[ch, lever]
 
     def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
         """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
