@@ -118,6 +118,15 @@ def make_cases(n_faults: int, hours: float, seed: int) -> list[Case]:
     return cases
 
 
+def batches(cases: list[Case], size: int = 48) -> list[list[Case]]:
+    """The cases in batches of equally long flights, simulated together; batch i is seeded seed * 1000 + i."""
+    groups: list[list[Case]] = []
+    for dur in sorted({c.duration_s for c in cases}):
+        same = [c for c in cases if c.duration_s == dur]
+        groups += [same[i : i + size] for i in range(0, len(same), size)]
+    return groups
+
+
 def summarise(records: list[dict]) -> dict:
     faults = [r for r in records if "fault" in r]
     clean = [r for r in records if "fault" not in r]
@@ -247,10 +256,7 @@ def main(argv: list[str] | None = None) -> int:
         write_section(ROOT / "docs" / "results.md", "campaign", markdown(saved["summary"], saved["meta"]))
         return 0
     cases = make_cases(a.faults, a.hours, a.seed)
-    groups: list[list[Case]] = []
-    for dur in sorted({c.duration_s for c in cases}):
-        same = [c for c in cases if c.duration_s == dur]
-        groups += [same[i : i + a.batch] for i in range(0, len(same), a.batch)]
+    groups = batches(cases, a.batch)
     extra: dict = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     if a.residual:
         extra["residual_model"] = a.residual

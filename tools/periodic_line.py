@@ -99,11 +99,7 @@ def _flights(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
 
 def from_campaign(seed: int, threshold: float, workers: int) -> None:
     cases = campaign.make_cases(1008, 10.0, seed)
-    groups: list[list[campaign.Case]] = []
-    for dur in sorted({c.duration_s for c in cases}):
-        same = [c for c in cases if c.duration_s == dur]
-        groups += [same[i : i + 48] for i in range(0, len(same), 48)]
-    jobs = [(g, seed * 1000 + i, g[0].fault is not None) for i, g in enumerate(groups)]  # as the campaign
+    jobs = [(g, seed * 1000 + i, g[0].fault is not None) for i, g in enumerate(campaign.batches(cases))]
     flights = []
     with ProcessPoolExecutor(workers) as pool:
         for res in pool.map(_flights, jobs):
