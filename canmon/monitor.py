@@ -120,6 +120,9 @@ CROWDED_OFF = 20
 # A periodic disturbance is a line in the spectrum: the periodogram of a window's last LINE_SPANS
 # samples (0.5 s, 1 s), less a quadratic trend, peaks far above its median (see line_ratio)
 LINE_SPANS = (50, 100)
+# The echo check also weighs each evidence's change since BASELINE_LAG hops before (1.5 s: before the
+# onset of a bias found within that time), which a model's own offset without a channel does not move
+BASELINE_LAG = 6
 SILENCE_S = 2.0  # ticks this long after the latest frame of any kind are skipped
 DENSE_TICKS = 1 << 16  # an advance over more ticks than this never builds the skipped ones (~55 min)
 MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
@@ -143,6 +146,7 @@ class MonitorConfig:
     sure_spike_p: float = 0.99  # a spike vote without isolated pulses confirms only with the CNN this sure
     pulse_vote: bool = True  # isolated pulses and a jump are a spike vote where the CNN sees nothing abrupt
     pulse_vote_sigmas: float = 9.0  # ... pulses this many (robust) noise sigmas off their running median
+    pulse_vote_unlined: bool = True  # ... and where the CNN sees a periodic disturbance the spectrum does not show
     pulse_shoulder_sigmas: float = 3.0  # a pulse's neighbours are no further than this (or PULSE_SHOULDER of it) off
     hold_jumps: bool = True  # a jump the CNN's vote does not explain starts a streak
     confirm_quick: int = 1  # ... a short/open circuit the range check sees, a spike that is a pulse
@@ -184,6 +188,7 @@ class MonitorConfig:
     lever_evidence: bool = True  # PLA's evidence is its own model's (canmon.lever), as for the other channels
     lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
     echo_check: bool = True  # a channel whose evidence is another's fault seen through its prediction is not its own
+    echo_by_change: bool = True  # ... judged by each evidence's change since BASELINE_LAG hops before too
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
 
@@ -387,6 +392,11 @@ class Monitor:
         # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
         self._recent_residual: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._without: dict[tuple[int, bool], np.ndarray] = {}  # this hop's evidence with a channel left out
+        # the channels left out and the histories of the last residual_hops + BASELINE_LAG hops, the
+        # channels left out now, and the evidence BASELINE_LAG hops ago (with a channel left out too)
+        self._older: list[tuple[np.ndarray, np.ndarray]] = []
+        self._want = np.zeros(N_CH, bool)
+        self._base: dict[int | None, np.ndarray] = {}
         self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
         self._no_evidence = np.zeros(N_CH, np.int64)  # hops in a row each channel has gone without evidence
         self.detections: list[Detection] = []
@@ -1080,13 +1090,16 @@ class Monitor:
             no_jump = cls == FaultClass.spike and (ch not in abrupt or ch in crowded)
             # an engine transient seen through a pressure's dynamics can pass for a slow oscillation
             unsure = cls == FaultClass.periodic_disturbance and transient and prob[cls] < cfg.transient_periodic_p
-            if (cfg.pulse_vote and cls in (FaultClass.normal, *SLOW) and ch in strong and ch in abrupt
-                    and ch not in crowded and ch not in at_rail):
+            if (cfg.pulse_vote and ch in strong and ch in abrupt and ch not in crowded and ch not in at_rail
+                    and (cls in (FaultClass.normal, *SLOW) or (cfg.pulse_vote_unlined and ch not in hop.lined
+                                                                and cls == FaultClass.periodic_disturbance))):
                 # isolated pulses, quiet after, far beyond any noise, and a jump no engine makes: a spike
                 # vote whatever the CNN says (it is slow to see a lone small pulse, or the lever's); never
-                # a quick one. (At 6 robust sigmas a 4.6-sigma noise sample passed: 1 false spike in 10 h)
+                # a quick one. (At 6 robust sigmas a 4.6-sigma noise sample passed: 1 false spike in 10 h.)
+                # A periodic call without a spectral line too: the CNN called 5 of the seed-2026 campaign's
+                # lever pulses periodic (0.56-0.89) the hop after the first, which reset their streak
                 cls, prob = int(FaultClass.spike), 0.5 * np.eye(len(FaultClass))[FaultClass.spike]
-                by_pulses = True
+                by_pulses, unsure = True, False
             if (cfg.hold_jumps and ch in abrupt and ch not in crowded and ch not in at_rail and (
                     cls == FaultClass.normal or (doubtful and cls in SLOW) or cls == FaultClass.drift
                     or (cls == FaultClass.spike and ch not in sparse))):
@@ -1147,10 +1160,12 @@ class Monitor:
             if (found == cls == FaultClass.bias and (ch != PLA or lever) and ch in abrupt
                     and np.isfinite(evidence[ch]) and not doubtful):
                 needed = min(needed, cfg.confirm_bias_step)  # three kinds of evidence: CNN, jump, residual
-            if (found == FaultClass.spike and self._held[ch] and self._streak[ch] - 1 < needed and not by_pulses
-                    and not (found == cls and prob[cls] >= (cfg.quick_spike_p if ch in pulses else cfg.sure_spike_p))):
+            sure = found == cls and prob[cls] >= (cfg.quick_spike_p if ch in pulses else cfg.sure_spike_p)
+            if (found == FaultClass.spike and self._held[ch] and self._streak[ch] - 1 < needed
+                    and not (by_pulses or ch in strong or sure)):
                 # a spike on the held jump and one CNN vote needs that vote as sure as a quick one (a
-                # periodic disturbance's first crests: the CNN 0.63-0.83 sure of a spike, then periodic)
+                # periodic disturbance's first crests: the CNN 0.63-0.83 sure of a spike, then periodic),
+                # or the pulse check's strong pulses beside it (a lone pulse: the CNN 0.57 sure, a hop later)
                 continue
             if self._streak[ch] >= needed:
                 self.latched[ch] = found
@@ -1168,11 +1183,14 @@ class Monitor:
         channel stops weighing on the others' evidence at once.
         """
         cfg = self.config
-        self._without = {}
+        self._without, self._base = {}, {}
         if hop is None:
+            self._older = []
             return np.full(N_CH, np.nan)
         res, left_out, hist, sigma = hop
         want = left_out | self._latched_mask()
+        self._want = want
+        self._older = [*self._older[-(cfg.residual_hops + BASELINE_LAG - 1):], (left_out, hist)]
         self._recent_residual = [*self._recent_residual[-(cfg.residual_hops - 1):], (res, left_out, hist)]
         self._hop_means = [*self._hop_means[-7:], res]
         kept = []
@@ -1216,6 +1234,21 @@ class Monitor:
                 [self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual], axis=0)
         return self._without[ch, lever]
 
+    def _baseline(self, gone: int | None = None) -> np.ndarray:
+        """Every channel's evidence ``BASELINE_LAG`` hops before this one, with the channels left out
+        now (and ``gone`` too; NaN where unknown, the lever's always). Kept for the hop."""
+        if gone not in self._base:
+            n = self.config.residual_hops
+            base = np.full(N_CH, np.nan)
+            if len(self._older) == n + BASELINE_LAG:
+                extra = np.zeros(N_CH, bool)
+                if gone is not None:
+                    extra[gone] = True
+                base = np.mean([self._residual_means(h[None], used | self._want | extra, lever=False)[0]
+                                for used, h in self._older[:n]], axis=0)
+            self._base[gone] = base
+        return self._base[gone]
+
     def _leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
         """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
         collapse (under ``need`` and under half of what it was) once the lever, or the channel with
@@ -1230,7 +1263,11 @@ class Monitor:
         own = abs(float(evidence[ch]))
         for k in sorted({PLA, int(np.argmax(mag))} - {ch}):
             e = self._evidence_without(k, lever=ch == PLA)[ch]
-            if np.isfinite(e) and abs(e) < min(need, 0.5 * own):
+            if (np.isfinite(e) and abs(e) < min(need, 0.5 * own)
+                    # ... where the model without k is not merely offset: k's evidence is ch's echo
+                    # by the changes since the baseline (a P3 bias: P3's 7.9 was 2.6 without P5,
+                    # -5.4 before the fault; P5's -18.3 was -18.6 without P3, -16.4 before)
+                    and not (self.config.echo_check and self._echoes_by_change(k, ch, evidence, transient))):
                 return True
         # (a P3 bias moves the NL and the P5 predictions: P5's strongest other is NL's echo, not P3)
         return self.config.echo_check and any(self._echoes(ch, k, evidence, transient) for k in range(N_CH)
@@ -1253,9 +1290,30 @@ class Monitor:
         three campaigns' 21 misses: seeds 2026, 7, 11). Never the lever's (its evidence is its own model's)."""
         if PLA in (k, ch) or k == ch or not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])):
             return False
-        k_without = self._evidence_without(ch)[k]
-        ch_without = self._evidence_without(k)[ch]
-        if not (np.isfinite(k_without) and np.isfinite(ch_without)):
+        if self._echoes_by_change(k, ch, evidence, transient):
+            return True
+        # ... by the levels, unless the changes say the reverse (the model without k offset: k's fault
+        # seen through ch's prediction, ch's evidence collapsing without k by that offset alone)
+        return (self._echo(k, ch, evidence, self._evidence_without(ch)[k], self._evidence_without(k)[ch], transient)
+                and not self._echoes_by_change(ch, k, evidence, transient))
+
+    def _echoes_by_change(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
+        """:meth:`_echoes` on each evidence's change since ``BASELINE_LAG`` hops before: where the
+        model without the other channel is offset (P5's without P3: -16 sigmas in steady flight), its
+        level says nothing of the fault, its change does (seed-7 campaign: 2 P3 biases taken for P5's
+        fault, P3's own evidence also collapsing without P5, which offset it by -5)."""
+        if PLA in (k, ch) or k == ch or not self.config.echo_by_change:
+            return False
+        base = self._baseline()
+        return self._echo(k, ch, evidence - base, self._evidence_without(ch)[k] - self._baseline(ch)[k],
+                          self._evidence_without(k)[ch] - self._baseline(k)[ch], transient)
+
+    def _echo(self, k: int, ch: int, evidence: np.ndarray, k_without: float, ch_without: float,
+              transient: bool) -> bool:
+        """k's evidence halves in its own direction without ch, while ch's keeps its need and half of
+        itself without k (``evidence``: each channel's, or its change)."""
+        if not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])
+                and np.isfinite(k_without) and np.isfinite(ch_without)):
             return False
         # signed: what is left of each in its own direction (P5's -6.7 became +4.6 without P3: no part of it)
         k_left = k_without * np.sign(evidence[k])

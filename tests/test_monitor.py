@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import can
 import numpy as np
 import pytest
@@ -41,6 +43,29 @@ def health_frames(out: list[can.Message], codec: Codec) -> list[tuple[float, lis
 
 def as_tuples(out: list[can.Message]) -> list[tuple[float, int, bytes]]:
     return [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in out]
+
+
+def random_flight_detections(classifier: Classifier, seed: int, seconds: float, faults: list[Fault], *,
+                             batch_seed: int, config: MonitorConfig | None = None,
+                             prepare: Callable[[Monitor], None] | None = None) -> list[tuple[str, str, float]]:
+    """One random flight (``canmon.simulation``: lever steps and ramps) through the codec and a monitor:
+    its detections as (channel, class, seconds after START). ``prepare`` alters the monitor first."""
+    codec = Codec()
+    readings, _ = random_flights([seed], seconds, batch_seed=batch_seed, faults=faults)
+    ids, data = codec.encode_sensor_batch(readings[0])
+    ts = START + np.repeat(np.arange(readings.shape[1]), 3) * DT
+    flags = np.zeros(len(ids), bool)
+    m = Monitor(classifier, codec, config or MonitorConfig())
+    if prepare is not None:
+        prepare(m)
+    m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
+    return [(d.channel, d.health.name, d.time - START) for d in m.detections]
+
+
+def noise_size(seed: int, channel: str, sigmas: float) -> float:
+    """``sigmas`` of the channel's noise in random flight ``seed`` (its own batch), as a fraction of R."""
+    _, sigma = random_flights([seed], 1.0, batch_seed=seed)
+    return sigmas * sigma[0, INDEX[channel]] / RANGE[INDEX[channel]]
 
 
 def test_same_flags_whatever_the_batching(classifier: Classifier) -> None:
@@ -227,8 +252,10 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
 
     now = delays(MonitorConfig())
     before = delays(MonitorConfig(pulse_vote=False, hold_jumps=False))
-    assert max(now) <= 0.6  # a hop within 0.06 s of the onset sees no pulse yet: three hops at most
-    assert sum(d > 0.5 for d in now) <= 2, now  # (1 with the CNN before the lever's own residual)
+    # a hop within 0.08 s of the onset sees no quiet pulse yet, only the jump it holds; the next one's
+    # strong pulse confirms it beside a CNN spike vote of any sureness (0.57 on a campaign flight: a
+    # third hop; this test allowed 2 of these 25 over 0.5 s before that)
+    assert max(now) <= 0.5, now
     assert sum(d > 0.5 for d in before) >= 3, before  # the case this guards
 
 
@@ -267,17 +294,17 @@ class _Hallucinating:
     """The real classifier, but sure of a periodic disturbance on one channel for a few hops, as the
     shipped CNN was on P3 in noise for 3 hops in a fault-free flight of the seed-11 campaign."""
 
-    def __init__(self, clf: Classifier, channel: str, calls: range) -> None:
+    def __init__(self, clf: Classifier, channel: str, calls: range, p: float = 0.99) -> None:
         self.clf, self.window, self.needs_residual = clf, clf.window, clf.needs_residual
-        self.ch, self.calls, self.n, self.forced = INDEX[channel], calls, 0, 0
+        self.ch, self.calls, self.p, self.n, self.forced = INDEX[channel], calls, p, 0, 0
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
         cls, prob = self.clf.classify(windows, channel, residual=residual)
         if self.n in self.calls:
             mine = channel == self.ch
             cls[mine] = int(FaultClass.periodic_disturbance)
-            prob[mine] = 0.01 / 6
-            prob[mine, FaultClass.periodic_disturbance] = 0.99
+            prob[mine] = (1.0 - self.p) / 6
+            prob[mine, FaultClass.periodic_disturbance] = self.p
             self.forced += int(mine.sum())
         self.n += 1
         return cls, prob
@@ -297,6 +324,28 @@ def test_a_periodic_call_the_spectrum_does_not_show_must_last(classifier: Classi
     assert found(MonitorConfig(), range(20, 23)) == []
     assert found(MonitorConfig(confirm_periodic_unlined=2), range(20, 23)) == [("P3", "periodic_disturbance")]
     assert found(MonitorConfig(), range(20, 26)) == [("P3", "periodic_disturbance")]  # 6 hops: it lasted
+
+
+def test_a_pulse_the_cnn_calls_periodic_is_still_a_spike_without_a_spectral_line(classifier: Classifier) -> None:
+    # the CNN called 5 of the seed-2026 campaign's lever pulses periodic (0.56-0.89) the hop after the
+    # first pulse; in an engine transient a periodic call that unsure resets the streak, and they were
+    # confirmed at 0.55-0.93 s. The pulse check's strong pulses, where the spectrum shows no line, are
+    # a spike vote then too. (Lever steps: at 6.25 s the engine is in a transient)
+    frames = flight(9.0, [{"channel": "T25", "class": "spike", "start_s": 6.05, "pulses": [[0.0, 1, 0.1]]}],
+                    seed=104, manoeuvre={"kind": "steps", "levels": ["cruise", "max"], "hold_s": [3, 5],
+                                         "start": "cruise"})
+
+    def found(config: MonitorConfig) -> list[tuple[str, str, float]]:
+        clf = _Hallucinating(classifier, "T25", range(14, 15), p=0.7)  # the hop at 6.25 s, the first to see it
+        m = Monitor(clf, config=config)
+        for a in range(0, len(frames), 75):  # a hop's frames at a time: one hop per classifier call
+            m.feed(frames[a : a + 75])
+        assert clf.forced == 1
+        return [(d.channel, d.health.name, round(d.time - START - 6.05, 2)) for d in m.detections]
+
+    assert found(MonitorConfig()) == [("T25", "spike", 0.45)]
+    before = found(MonitorConfig(pulse_vote_unlined=False))
+    assert before != [("T25", "spike", 0.45)], before  # the case this guards
 
 
 def test_the_smallest_periodic_disturbance_is_not_held_back_by_the_line_check(classifier: Classifier) -> None:
@@ -434,20 +483,13 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
     # the slowest drift of the fault table (2.4 deg/s) in flights of aggressive lever steps and ramps:
     # the lever's own model (canmon.lever) sees the engine not answer it; without it (the learned
     # model's residual, and the engine-transient gate) it is found 1-5 s later, or not at all
-    codec = Codec()
     for seed in range(40, 45):
         fault = Fault("PLA", FaultClass.drift, start_s=8.0, rate=0.02)
-        readings, _ = random_flights([seed], 20.0, batch_seed=3, faults=[fault])
-        ids, data = codec.encode_sensor_batch(readings[0])
-        ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
-        flags = np.zeros(len(ids), bool)
-        found = {}
-        for use in (True, False):
-            m = Monitor(classifier, codec, MonitorConfig(lever_evidence=use))
-            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
-            found[use] = [(d.channel, d.health.name, d.time - 1008.0) for d in m.detections]
+        found = {use: random_flight_detections(classifier, seed, 20.0, [fault], batch_seed=3,
+                                               config=MonitorConfig(lever_evidence=use))
+                 for use in (True, False)}
         assert [f[:2] for f in found[True]] == [("PLA", "drift")], (seed, found)
-        assert found[True][0][2] <= 5.0, (seed, found)
+        assert found[True][0][2] <= 8.0 + 5.0, (seed, found)
         assert not found[False] or found[False][0][2] > found[True][0][2], (seed, found)
 
 
@@ -459,7 +501,7 @@ def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: C
     codec = Codec()
     readings, _ = random_flights([40], 16.0, batch_seed=3, faults=[Fault("PLA", FaultClass.drift, 8.0, rate=0.04)])
     ids, data = codec.encode_sensor_batch(readings[0])
-    ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+    ts = START + np.repeat(np.arange(readings.shape[1]), 3) * DT
     flags = np.zeros(len(ids), bool)
     real, rows = monitor_module.lever_residuals, []
 
@@ -486,22 +528,14 @@ def test_a_small_bias_in_an_engine_transient_counts_at_the_models_own_error(clas
     # NL biased by 4.5 noise sigmas while the lever steps and ramps: the residual model's own error is
     # under 1 sigma there, so the bias shows (4.5-5 sigmas) where the older fixed floor of 6 sigmas in
     # a transient held it back, or held it 2 s longer
-    codec = Codec()
     found = {}
     for floor in (MonitorConfig().residual_sigmas_transient, 6.0):
         for seed in (46, 53, 54):
-            _, sigma = random_flights([seed], 1.0, batch_seed=seed)
-            size = 4.5 * sigma[0, INDEX["NL"]] / RANGE[INDEX["NL"]]
-            readings, _ = random_flights([seed], 16.0, batch_seed=seed,
-                                         faults=[Fault("NL", FaultClass.bias, 8.0, magnitude=-size)])
-            ids, data = codec.encode_sensor_batch(readings[0])
-            ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
-            flags = np.zeros(len(ids), bool)
-            m = Monitor(classifier, codec, MonitorConfig(residual_sigmas_transient=floor))
-            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
-            found[floor, seed] = [(d.channel, d.health.name, d.time - 1008.0) for d in m.detections]
+            fault = Fault("NL", FaultClass.bias, 8.0, magnitude=-noise_size(seed, "NL", 4.5))
+            found[floor, seed] = random_flight_detections(classifier, seed, 16.0, [fault], batch_seed=seed,
+                                                          config=MonitorConfig(residual_sigmas_transient=floor))
     new = MonitorConfig().residual_sigmas_transient
-    assert all([f[:2] for f in found[new, s]] == [("NL", "bias")] and found[new, s][0][2] <= 2.0
+    assert all([f[:2] for f in found[new, s]] == [("NL", "bias")] and found[new, s][0][2] <= 8.0 + 2.0
                for s in (46, 53, 54)), found
     assert all(not found[6.0, s] or found[6.0, s][0][2] > found[new, s][0][2] for s in (46, 53, 54)), found
 
@@ -509,44 +543,38 @@ def test_a_small_bias_in_an_engine_transient_counts_at_the_models_own_error(clas
 def test_a_p3_bias_is_not_taken_for_p5s_whose_prediction_leans_on_p3(classifier: Classifier) -> None:
     # a P3 bias of 6 noise sigmas drags the P5 (and NL) predictions: P5's evidence outgrows P3's own and,
     # P5's model being poor without P3, stays above the need without P3. It halves, though, while P3's
-    # keeps without P5: P5's is P3's echo (6 of the three campaigns' 21 misses were such P3 biases)
-    codec = Codec()
-    found = {}
-    for echo in (True, False):
-        for seed, sign in ((0, 1), (0, -1), (13, 1), (24, 1), (24, -1)):
-            _, sigma = random_flights([seed], 1.0, batch_seed=seed)
-            size = sign * 6.0 * sigma[0, INDEX["P3"]] / RANGE[INDEX["P3"]]
-            readings, _ = random_flights([seed], 16.0, batch_seed=seed,
-                                         faults=[Fault("P3", FaultClass.bias, 8.0, magnitude=size)])
-            ids, data = codec.encode_sensor_batch(readings[0])
-            ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
-            flags = np.zeros(len(ids), bool)
-            m = Monitor(classifier, codec, MonitorConfig(echo_check=echo))
-            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
-            found[echo, seed, sign] = [(d.channel, d.health.name) for d in m.detections]
-    now = [v for (echo, *_), v in found.items() if echo]
-    before = [v for (echo, *_), v in found.items() if not echo]
-    assert now == [[("P3", "bias")]] * 5, found
-    assert sum(v == [("P3", "bias")] for v in before) <= 1, found  # the case this guards (measured: 0 of 5)
+    # keeps without P5: P5's is P3's echo (6 of the three campaigns' 21 misses were such P3 biases).
+    # Where P5's model without P3 is offset (-16 sigmas in steady flight), P5's level keeps without P3 and
+    # P3's collapses without P5: the changes since before the onset tell (the last five flights)
+    by_levels = ((0, 1), (0, -1), (13, 1), (24, 1), (24, -1))
+    by_changes = ((1, 1), (7, 1), (8, 1), (19, 1), (28, 1))
+    configs = {"changes": MonitorConfig(), "levels": MonitorConfig(echo_by_change=False),
+               "none": MonitorConfig(echo_check=False)}
+    right: dict[str, list[bool]] = {name: [] for name in configs}
+    for seed, sign in (*by_levels, *by_changes):
+        fault = Fault("P3", FaultClass.bias, 8.0, magnitude=sign * noise_size(seed, "P3", 6.0))
+        for name, config in configs.items():
+            if name == "none" and (seed, sign) in by_changes:
+                continue
+            found = random_flight_detections(classifier, seed, 16.0, [fault], batch_seed=seed, config=config)
+            right[name].append([d[:2] for d in found] == [("P3", "bias")])
+    assert all(right["changes"]), right
+    assert all(right["levels"][:5]) and sum(right["levels"][5:]) <= 1, right  # the case the changes guard (0 of 5)
+    assert sum(right["none"]) <= 1, right  # the case the levels guard (measured: 0 of 5)
 
 
 def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifier: Classifier) -> None:
     # NL reading low makes the lever's residual high (2 deg per %): the lever's evidence is NL's
     # where NL's own residual, predicted without the lever, explains it
-    codec = Codec()
+    def unchecked(m: Monitor) -> None:
+        m._lever_leans_on_its_inputs = lambda evidence, transient: False  # type: ignore[method-assign]
+
     found = {}
     for check in (True, False):
         for seed in (44, 45, 46):
             fault = Fault("NL", FaultClass.drift, start_s=8.0, rate=-0.12)
-            readings, _ = random_flights([seed], 16.0, batch_seed=3, faults=[fault])
-            ids, data = codec.encode_sensor_batch(readings[0])
-            ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
-            flags = np.zeros(len(ids), bool)
-            m = Monitor(classifier, codec)
-            if not check:
-                m._lever_leans_on_its_inputs = lambda evidence, transient: False  # type: ignore[method-assign]
-            m.feed_arrays(ts, ids, data, np.full(len(ids), 8), flags, flags)
-            found[check, seed] = [(d.channel, d.health.name) for d in m.detections]
+            found[check, seed] = [d[:2] for d in random_flight_detections(
+                classifier, seed, 16.0, [fault], batch_seed=3, prepare=None if check else unchecked)]
     assert all(found[True, seed] == [("NL", "drift")] for seed in (44, 45, 46)), found
     assert any(("PLA", "drift") in found[False, seed] for seed in (44, 45, 46)), found  # the case this guards
 

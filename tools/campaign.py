@@ -233,6 +233,19 @@ def cpu_model() -> str:
     return platform.processor() or platform.machine()
 
 
+def _figures_args(argv: list[str]) -> list[str]:
+    """The arguments that make the figures: without ``--records PATH`` (a side output)."""
+    out, skip = [], False
+    for arg in argv:
+        if skip or arg.startswith("--records="):
+            skip = False
+            continue
+        skip = arg == "--records"
+        if not skip:
+            out.append(arg)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--faults", type=int, default=1008)
@@ -273,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.records:
         a.records.write_text("".join(json.dumps(r) + "\n" for r in records))
     meta = {"machine": f"{cpu_model()}, {os.cpu_count()} cores", "workers": a.workers, "wall_s": wall,
-            "command": "python tools/campaign.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+            "command": " ".join(["python tools/campaign.py", *_figures_args(sys.argv[1:] if argv is None else argv)]),
             "config": f"hop {a.hop} s, confirm {a.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())}
     text = markdown(s, meta)
     print(text)

@@ -1,11 +1,11 @@
-"""Which channel the monitor blames for a bias of a given size on one channel, with and without the echo check.
+"""Which channel the monitor blames for a bias on one channel: echo check (by changes and levels), by levels, none.
 
     python tools/culprit_study.py                          # P3 biases of 6 noise sigmas, seeds 0-29, both signs
     python tools/culprit_study.py --channel T45 --sigmas 4 --seeds 10
 
 Each flight is a random flight (``canmon.simulation.random_flights``: flight condition, noise, aggressive
-lever steps and ramps) of 16 s with the bias from 8 s. For each it prints what the monitor confirmed with
-``echo_check`` on and off, and at the end how often each found the right channel and class, another
+lever steps and ramps) of 16 s with the bias from 8 s. For each it prints what the monitor confirmed in each
+configuration (columns in that order), and at the end how often each found the right channel and class, another
 channel, or nothing.
 """
 
@@ -46,7 +46,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=30)
     a = p.parse_args(argv)
     codec = Codec()
-    tally: dict[bool, Counter[str]] = {True: Counter(), False: Counter()}
+    configs = {"echo check": MonitorConfig(), "by levels only": MonitorConfig(echo_by_change=False),
+               "no echo check": MonitorConfig(echo_check=False)}
+    tally: dict[str, Counter[str]] = {name: Counter() for name in configs}
     with Classifier.load() as clf:
         for seed in range(a.seeds):
             _, sigma = random_flights([seed], 1.0, batch_seed=seed)
@@ -58,16 +60,16 @@ def main(argv: list[str] | None = None) -> int:
                 ts = 1000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
                 z = np.zeros(len(ids), bool)
                 row = []
-                for echo in (True, False):
-                    m = Monitor(clf, codec, MonitorConfig(echo_check=echo))
+                for name, config in configs.items():
+                    m = Monitor(clf, codec, config)
                     m.feed_arrays(ts, ids, data, np.full(len(ids), 8), z, z)
                     found = [(d.channel, d.health.name) for d in m.detections]
-                    tally[echo][outcome(found, a.channel)] += 1
+                    tally[name][outcome(found, a.channel)] += 1
                     row.append(", ".join(f"{c} {h} {d.time - 1008.0:.2f} s" for (c, h), d in zip(found, m.detections))
                                or "-")
-                print(f"seed {seed:3d} {'+' if sign > 0 else '-'}: with {row[0]:40s} without {row[1]}", flush=True)
-    for echo in (True, False):
-        print(f"echo check {'on ' if echo else 'off'}: " + ", ".join(f"{k} {v}" for k, v in tally[echo].most_common()))
+                print(f"seed {seed:3d} {'+' if sign > 0 else '-'}: " + " | ".join(f"{r:32s}" for r in row), flush=True)
+    for name in configs:
+        print(f"{name:15s}: " + ", ".join(f"{k} {v}" for k, v in tally[name].most_common()))
     return 0
 
 
