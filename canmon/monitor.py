@@ -1038,10 +1038,7 @@ class Monitor:
                 need = self._need(ch, transient)
                 e = abs(evidence[ch])
                 doubtful = e < need or (cls in SLOW and e < strongest_other(ch)
-                                        and self._others_without(ch) >= max(need, 0.5 * e)
-                                        # ... unless the one that keeps it is this channel's echo
-                                        and not (cfg.echo_check and self._echoes(
-                                            self._keeps_without(ch), ch, evidence, transient)))
+                                        and self._kept_without(ch, need, evidence, transient))
                 # ... and it must be this channel's own: not another's fault seen through the predictions
                 doubtful = doubtful or (cls in SLOW and self._leans_on_another(ch, evidence, need, transient))
                 # the lever's model runs on NL and T1: their own fault moves it
@@ -1075,7 +1072,7 @@ class Monitor:
                             cfg.residual_alone_tail * own)
                 if (e >= alone and not self._leans_on_another(ch, evidence, alone, transient)
                         and not (ch == PLA and self._lever_leans_on_its_inputs(evidence, transient))):
-                    others = self._others_without(ch)
+                    _, others = self._strongest_without(ch)
                     if math.isinf(others):
                         # one channel is left out already and the model takes no second: the others
                         # as they are (a latched bias elsewhere once kept a fast drift unseen for 12 s)
@@ -1273,11 +1270,24 @@ class Monitor:
         return self.config.echo_check and any(self._echoes(ch, k, evidence, transient) for k in range(N_CH)
                                               if k != ch and mag[k] >= self._need(k, transient))
 
-    def _keeps_without(self, ch: int) -> int:
-        """The channel (not the lever) whose evidence is largest once ``ch`` is left out too."""
-        wo = np.abs(np.nan_to_num(self._evidence_without(ch)))
-        wo[[ch, PLA]] = 0.0
-        return int(np.argmax(wo))
+    def _strongest_without(self, ch: int) -> tuple[int | None, float]:
+        """The channel (not the lever) with the largest evidence once ``ch`` is left out too, and its
+        size (None and infinite where that leaves too many out for the model: not consistent)."""
+        wo = self._evidence_without(ch)
+        if not np.isfinite(np.delete(wo, [ch, PLA])).any():
+            return None, math.inf
+        mag = np.abs(np.where(np.isfinite(wo), wo, 0.0))
+        mag[[ch, PLA]] = 0.0
+        k = int(np.argmax(mag))
+        return k, float(mag[k])
+
+    def _kept_without(self, ch: int, need: float, evidence: np.ndarray, transient: bool) -> bool:
+        """With ``ch`` left out too, do the others still disagree: does one keep ``need`` and half of
+        ``ch``'s evidence (a fault elsewhere stays; one of ``ch``'s leaves with it), unless that one's
+        is ``ch``'s echo?"""
+        k, others = self._strongest_without(ch)
+        return others >= max(need, 0.5 * abs(float(evidence[ch]))) and not (
+            self.config.echo_check and k is not None and self._echoes(k, ch, evidence, transient))
 
     def _echoes(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
         """Is ``k``'s evidence ``ch``'s fault seen through ``k``'s prediction, and not the other way
@@ -1287,7 +1297,9 @@ class Monitor:
         evidence does not collapse to nothing: a P3 bias drags the P5 prediction, which leans on it, and
         P5's evidence (10 sigmas) outgrew P3's own (6.5) while staying at 3.7 without P3, P5's model's
         own offset there before the fault (4.1): P5's drift was confirmed, P3's bias missed (6 of the
-        three campaigns' 21 misses: seeds 2026, 7, 11). Never the lever's (its evidence is its own model's)."""
+        three campaigns' 21 misses: seeds 2026, 7, 11). Judged on each evidence's change since before
+        the onset (:meth:`_echoes_by_change`), or else on the levels, unless the changes say the reverse.
+        Never the lever's (its evidence is its own model's)."""
         if PLA in (k, ch) or k == ch or not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])):
             return False
         if self._echoes_by_change(k, ch, evidence, transient):
@@ -1347,14 +1359,6 @@ class Monitor:
         cfg = self.config
         tail = cfg.lever_tail if ch == PLA else cfg.residual_tail
         return max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas, tail * self._model_error[ch])
-
-    def _others_without(self, ch: int) -> float:
-        """The largest evidence on another channel (but the lever) once ``ch`` is left out too
-        (infinite where that leaves too many out for the model)."""
-        others = np.delete(self._evidence_without(ch), [ch, PLA])
-        if not np.isfinite(others).any():
-            return math.inf  # too many left out to tell: not consistent
-        return float(np.max(np.abs(np.where(np.isfinite(others), others, 0.0))))
 
     def _reset(self, ch: int) -> None:
         targets = range(N_CH) if ch == ALL_CHANNELS else ([ch] if 0 <= ch < N_CH else [])
