@@ -46,12 +46,14 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
 - a spike vote needs a one-sample jump no engine makes through G(s) (``jump_sigmas``) and a
   window no more crowded with samples off their running median than a spike makes (``CROWDED_OFF``);
   a periodic vote in an engine transient needs the CNN ``transient_periodic_p`` sure; isolated
-  sharp pulses ``pulse_vote_sigmas`` off (``pulse_vote``) are a spike vote where the CNN sees none;
+  sharp pulses ``pulse_vote_sigmas`` off (``pulse_vote``) are a spike vote where the CNN sees none
+  (or a periodic disturbance the spectrum shows no line for: ``pulse_vote_unlined``);
 - a hop with a jump the CNN's vote does not explain (normal, a doubtful bias/drift, a spike without
   a spike's few pulses) is held (``hold_jumps``): it starts a streak without a class, for the fault
   begins at its window's very end, where the CNN has never seen one begin;
 - a channel whose evidence is another's fault seen through its prediction (it halves once that
-  other is left out, while the other's keeps: ``echo_check``) has no bias/drift vote of its own;
+  other is left out, while the other's keeps: ``echo_check``; judged on each evidence's change since
+  ``BASELINE_LAG`` hops before, else on its level: ``echo_by_change``) has no bias/drift vote of its own;
 - a periodic disturbance confirms in ``confirm`` hops only where the window's spectrum shows a line
   (``line_ratio`` at least ``periodic_line_ratio``), else in ``confirm_periodic_unlined``;
 - ``confirm`` consecutive faulty hops confirm an abrupt fault, ``confirm_slow`` a bias or drift,
