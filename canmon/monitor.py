@@ -1229,9 +1229,15 @@ class Monitor:
         if (ch, lever) not in self._without:
             gone = np.zeros(N_CH, bool)
             gone[ch] = True
-            self._without[ch, lever] = np.mean(
-                [self._residual_means(h[None], used | gone, lever)[0] for _, used, h in self._recent_residual], axis=0)
+            self._without[ch, lever] = self._mean_evidence([(used, h) for _, used, h in self._recent_residual],
+                                                           gone, lever)
         return self._without[ch, lever]
+
+    def _mean_evidence(self, hops: list[tuple[np.ndarray, np.ndarray]], also_out: np.ndarray,
+                       lever: bool) -> np.ndarray:
+        """The mean over ``hops`` (the channels each left out, its history) of their residual means
+        with ``also_out`` left out too: evidence recomputed for another set of channels left out."""
+        return np.mean([self._residual_means(h[None], used | also_out, lever)[0] for used, h in hops], axis=0)
 
     def _baseline(self, gone: int | None = None) -> np.ndarray:
         """Every channel's evidence ``BASELINE_LAG`` hops before this one, with the channels left out
@@ -1243,8 +1249,7 @@ class Monitor:
                 extra = np.zeros(N_CH, bool)
                 if gone is not None:
                     extra[gone] = True
-                base = np.mean([self._residual_means(h[None], used | self._want | extra, lever=False)[0]
-                                for used, h in self._older[:n]], axis=0)
+                base = self._mean_evidence(self._older[:n], self._want | extra, lever=False)
             self._base[gone] = base
         return self._base[gone]
 
