@@ -347,6 +347,18 @@ def _pool_cells(a: np.ndarray, edges: np.ndarray, axis: int, how: str) -> np.nda
     return out
 
 
+def _cell_means(q: np.ndarray) -> np.ndarray:
+    """q (..., cells, k) -> (..., cells) means, summed in order along k: the values of
+    ``np.add.reduceat`` over the cells / k (and of the level's pooling matrix, whose weights 1/k are
+    exact for k a power of two), in about half the time (measured on (9, 64, 4): the residual plane's
+    known and pooled cells 52 -> 23 us, the level plane 16 -> 9 us)."""
+    s = q[..., 0].copy()
+    for j in range(1, q.shape[-1]):
+        s += q[..., j]
+    s /= np.float32(q.shape[-1])
+    return s
+
+
 def _edges(n_in: int, n_out: int) -> np.ndarray:
     """Start of each of n_out near-equal cells over n_in."""
     return np.round(np.linspace(0, n_in, n_out + 1)[:-1]).astype(np.intp)
@@ -511,8 +523,8 @@ class FeatureSpec:
         a start or a gap; ``residual=None``: nowhere), which the ``residual_known`` plane tells the
         model. InputError names the first bad row.
         """
-        if self.needs_context or self.needs_residual:
-            return self._transform_with_extras(windows, lo, hi, out, context, residual)
+        if self.needs_context and context is None:
+            raise InputError(f"feature spec {self.name!r} has a 'cwt_ctx' plane: it needs the engine context")
         x = _check_windows(windows, self.window)
         lo_, hi_ = _check_limits(lo, hi, x.shape[0])
         shape = (x.shape[0], *self.shape)
@@ -520,20 +532,25 @@ class FeatureSpec:
             out = np.empty(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
+        if self.needs_context or self.needs_residual:
+            self._with_extras(x, lo_, hi_, out, context, residual)
+        else:
+            self._run(x, lo_, hi_, out)
+        return out
+
+    def _run(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, out: np.ndarray) -> None:
+        """The window's own planes of checked inputs into out (n, P, H, W), which may be a view."""
         engine = self.__dict__.get("_engine")
         if engine is None:  # built on first use, kept on the instance (not a field: not compared)
             engine = self.__dict__["_engine"] = _Engine(self)
         for i in range(0, x.shape[0], _CHUNK):
             j = i + _CHUNK
-            engine.run(x[i:j], lo_[i:j], hi_[i:j], out[i:j])
-        return out
+            engine.run(x[i:j], lo[i:j], hi[i:j], out[i:j])
 
-
-    def _transform_with_extras(self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, out: np.ndarray | None,
-                               context: ArrayLike | None, residual: ArrayLike | None) -> np.ndarray:
-        """The window's own planes through the fast path, then the planes that need more than it."""
-        if self.needs_context and context is None:
-            raise InputError(f"feature spec {self.name!r} has a 'cwt_ctx' plane: it needs the engine context")
+    def _with_extras(self, x: np.ndarray, lo: np.ndarray, hi: np.ndarray, out: np.ndarray,
+                     context: ArrayLike | None, residual: ArrayLike | None) -> None:
+        """The window's own planes through the fast path (straight into out when they come first),
+        then the planes that need more than it."""
         parts = self.__dict__.get("_parts")
         if parts is None:
             own = tuple(p for p in self.planes if p not in _EXTRA_PLANES)
@@ -542,22 +559,18 @@ class FeatureSpec:
                 replace(self, name=self.name + "-ctx", planes=("cwt_z",)),
             )
         own_spec, ctx_spec = parts
-        x = _check_windows(windows, self.window)
-        lo_, hi_ = _check_limits(lo, hi, x.shape[0])
-        a = own_spec.transform(x, lo_, hi_)
-        shape = (a.shape[0], *self.shape)
-        if out is None:
-            out = np.empty(shape, dtype=np.float32)
-        elif out.shape != shape or out.dtype != np.float32:
-            raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
+        n, first = x.shape[0], own_spec.n_planes
+        in_front = self.planes[: len(own_spec.planes)] == own_spec.planes
+        a = out[:, :first] if in_front else np.empty((n, *own_spec.shape), dtype=np.float32)
+        own_spec._run(x, lo, hi, a)
         c = r = known = None
         if self.needs_context:
             ctx = np.asarray(context, dtype=np.float64)
-            if ctx.shape != (a.shape[0], self.window):
-                raise InputError(f"context has shape {ctx.shape}: expected ({a.shape[0]}, {self.window})")
+            if ctx.shape != (n, self.window):
+                raise InputError(f"context has shape {ctx.shape}: expected ({n}, {self.window})")
             c = ctx_spec.transform(ctx, 0.0, 1.0)[:, 0]
         if self.needs_residual:
-            r, known = self._residual_plane(x, hi_ - lo_, residual)
+            r, known = self._residual_plane(x, hi - lo, residual)
         i = 0
         for k, p in enumerate(self.planes):
             if p == "cwt_ctx":
@@ -567,9 +580,9 @@ class FeatureSpec:
             elif p == "residual_known":
                 out[:, k] = known[:, None, :]  # type: ignore[index]
             else:
-                out[:, k] = a[:, i]
+                if not in_front:
+                    out[:, k] = a[:, i]
                 i += 1
-        return out
 
     def _residual_plane(self, x: np.ndarray, span: np.ndarray,
                         residual: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
@@ -582,9 +595,17 @@ class FeatureSpec:
         if res.shape != (n, self.window):
             raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
         finite = np.isfinite(res)
-        edges = _edges(self.window, self.out_time)
-        known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0  # every sample there
-        pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")
+        k = self.window // self.out_time if self.window % self.out_time == 0 else 0
+        known: np.ndarray
+        if k:  # uniform cells
+            cells = (n, self.out_time, k)
+            known = np.all(finite.reshape(cells), axis=2)  # every sample there
+            q = (res if known.all() else np.where(finite, res, 0.0)).reshape(cells)
+            pooled = _cell_means(q)
+        else:
+            edges = _edges(self.window, self.out_time)
+            known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0
+            pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")
         sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
         scale = np.sqrt(sigma**2 + self.residual_floor**2)
         v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)
@@ -708,13 +729,17 @@ class _Engine:
         i = 0
         for p in spec.planes:
             if p == "level":
-                out[:, i] = (((x @ self.level_matrix) - lo[:, None]) / span[:, None])[:, None, :]
+                out[:, i] = ((self._level(x) - lo[:, None]) / span[:, None])[:, None, :]
             elif p == "jet_z":
                 _jet_into(_symmetric_unit(pooled["z"]), out[:, i : i + 3].swapaxes(0, 1))
                 i += 2
             elif self.direct_at is None:
                 out[:, i] = pooled[_MAP_OF_PLANE[p]]
             i += 1
+
+    def _level(self, x: np.ndarray) -> np.ndarray:
+        """x (m, window) -> (m, out_time) cell means (uniform cells: :func:`_cell_means`)."""
+        return _cell_means(x.reshape(x.shape[0], -1, self.k)) if self.k else x @ self.level_matrix
 
     def _pool_maps(
         self,

@@ -65,7 +65,20 @@ def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.n
 def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Robust white-noise sigma from first differences (median absolute difference); steps barely move it."""
     d = np.abs(np.diff(x, axis=axis))
-    return np.median(d, axis=axis) / 0.6745 / np.sqrt(2.0)
+    return _median(d, axis) / 0.6745 / np.sqrt(2.0)
+
+
+def _median(d: np.ndarray, axis: int) -> np.ndarray:
+    """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
+    own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us)."""
+    n = d.shape[axis]
+    if n == 0 or np.isnan(d).any():  # np.median's NaN and empty cases
+        return np.median(d, axis=axis)
+    h = n // 2
+    if n % 2:
+        return np.take(np.partition(d, h, axis=axis), h, axis=axis)
+    p = np.partition(d, (h - 1, h), axis=axis)
+    return (np.take(p, h - 1, axis=axis) + np.take(p, h, axis=axis)) / 2.0
 
 
 def normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:

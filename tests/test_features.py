@@ -333,6 +333,29 @@ def test_residual_planes_carry_the_offset_and_where_it_is_known() -> None:
     assert FeatureSpec.from_dict(old) == feature_spec("compact")
 
 
+def test_residual_planes_match_their_definition_in_any_plane_order() -> None:
+    """The residual plane is arcsinh(cell mean / noise scale / 2) where every sample of the cell is
+    known; the planes land where the spec puts them, the window's own planes first or not."""
+    spec = feature_spec("residual")
+    x, lo, hi = sensor_windows(4, 256, seed=9)
+    rng = np.random.default_rng(9)
+    r = 0.02 * rng.standard_normal((4, 256))
+    r[1, :37] = np.nan  # cells 0..9 not wholly known
+    r[2] = np.nan
+    out = spec.transform(x, lo, hi, residual=r)
+    cells = r.reshape(4, 64, 4)
+    known = np.isfinite(cells).all(axis=2)
+    sigma = np.median(np.abs(np.diff(x, axis=1)), axis=1) / 0.6745 / np.sqrt(2.0) / (hi - lo)
+    scale = np.sqrt(sigma**2 + spec.residual_floor**2)
+    want = np.where(known, np.arcsinh(cells.mean(axis=2) / scale[:, None] / 2.0), 0.0)  # NaN cells: 0
+    np.testing.assert_allclose(out[:, 3], np.repeat(want[:, None], 32, axis=1), rtol=1e-6, atol=1e-7)
+    assert np.array_equal(out[:, 4, 0], known.astype(np.float32)) and not out[2, 3:].any()
+    order = ("residual", "cwt_z", "residual_known", "cwt_range", "level")
+    mixed = dataclasses.replace(spec, name="mixed", planes=order).transform(x, lo, hi, residual=r)
+    for i, p in enumerate(order):
+        assert np.array_equal(mixed[:, i], out[:, spec.planes.index(p)]), p
+
+
 def test_spec_pickles_and_copies_after_use() -> None:
     spec = feature_spec("compact")
     x, lo, hi = sensor_windows(2, 256, seed=9)

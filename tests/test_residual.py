@@ -271,3 +271,16 @@ def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
     assert ds.subset(np.arange(3)).residual.shape == (3, 256)
     # and the datasets without a model (the paper's inputs need none) have none
     assert simulate_windows(2, seed=31).residual is None
+
+
+@pytest.mark.parametrize("shape, axis", [((9, 255), 1), ((9, 256), 1), ((3, 101, 9), -2), ((4, 100, 9), 1), ((7,), 0)])
+def test_noise_sigma_median_is_numpys(shape: tuple[int, ...], axis: int) -> None:
+    """noise_sigma's median by partition gives np.median's values, NaN rows included."""
+    from canmon.residual import _median
+
+    rng = np.random.default_rng(5)
+    for dtype in (np.float64, np.float32):
+        d = np.abs(rng.standard_normal(shape)).astype(dtype)
+        assert np.array_equal(_median(d, axis), np.median(d, axis=axis))
+        d.flat[3] = np.nan
+        assert np.array_equal(_median(d, axis), np.median(d, axis=axis), equal_nan=True)
