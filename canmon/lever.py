@@ -28,6 +28,7 @@ given; then it runs free, so the window's residual is the lever's alone.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from functools import cache
 
 import numpy as np
@@ -35,7 +36,7 @@ from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, INDEX, RANGE
 from canmon.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
-from canmon.residual import HISTORY
+from canmon.residual import HISTORY, median
 from canmon.sensor import WN, XI, discrete_filter
 
 __all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "lever_residuals"]
@@ -55,6 +56,7 @@ GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the
 # itself can be off by, as a residual card's tails say
 TAIL_R = 0.0166
 _SETTLE = 10  # samples of NL's reading averaged for the model's starting speed
+_SCALAR_ROWS = 2  # histories up to this many run the recurrence on Python floats, more as arrays
 _DEMAND_GAIN = 40.0 / (MAX_PLA - IDLE_PLA)  # % of NL demand per degree of lever (inside the schedule)
 PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: -2
 
@@ -85,6 +87,52 @@ def _settled(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
     return lfilter(b, a, x, axis=1, zi=lfilter_zi(b, a)[None, :] * x[:, :1])[0]
 
 
+@cache
+def _spool_gain_lists() -> tuple[list[float], list[float]]:
+    grid, gain = _spool_gain()
+    return grid.tolist(), gain.tolist()
+
+
+def _interp(x: float, xp: list[float], fp: list[float]) -> float:
+    """np.interp(x, xp, fp) for one x, the same operations (numpy's arr_interp)."""
+    if x < xp[0]:
+        return fp[0]
+    j = bisect_right(xp, x) - 1  # xp[j] <= x < xp[j + 1]
+    if j >= len(xp) - 1:
+        return fp[-1]
+    if xp[j] == x:
+        return fp[j]
+    slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+    return slope * (x - xp[j]) + fp[j]
+
+
+def _run_row(demand: np.ndarray, measured: np.ndarray, x: float, z1: float, z2: float, up: float,
+             down: float) -> tuple[np.ndarray, float, float]:
+    """lever_residuals' recurrence for one history on Python floats: the same IEEE operations in the
+    same order as the array loop (so the same values), without ~8 numpy calls on 1-element arrays a
+    sample (measured: 12.0 -> 2.2 ms a 511-sample history; the array loop was half the live monitor's CPU).
+    -> (speed (T,), and G's state z1, z2 after it)."""
+    (b, den) = _filters()[2]
+    b0, b1, b2, d1, d2 = (float(v) for v in (b[0], b[1], b[2], den[1], den[2]))
+    grid, gain = _spool_gain_lists()
+    dem, meas = demand.tolist(), measured.tolist()
+    ref = x
+    out = [0.0] * len(dem)
+    for i, d in enumerate(dem):
+        step = min(max(d - ref, -down), up)
+        ref += step
+        x += (ref - x) * _interp(x, grid, gain)
+        out[i] = x
+        if i < WARM:
+            y = b0 * x + z1
+            z1 = b1 * x - d1 * y + z2
+            z2 = b2 * x - d2 * y
+            e = meas[i] - y
+            x += GAIN_SPEED * e
+            ref += GAIN_DEMAND * e
+    return np.array(out), z1, z2
+
+
 def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
     """history (g, T, 9) physical units, aligned in time -> (g, T) lever residual in units of PLA's range.
 
@@ -102,7 +150,7 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> n
         return out
     deconv, roll, sensor = _filters()
     pla, nl = h[ok, :, PLA], h[ok, :, NL]
-    theta = np.sqrt(np.median(h[ok, :, T1], axis=1) / 288.15)[:, None]  # T1 holds still in a flight
+    theta = np.sqrt(median(h[ok, :, T1], 1) / 288.15)[:, None]  # T1 holds still in a flight
     a = 1.0 - np.exp(-DT / DEMAND_SMOOTHING_S)
     demand = _settled((np.array([a]), np.array([1.0, a - 1.0])), nl_demand(_settled(deconv, pla)))
     measured = _settled(roll, nl) / theta  # NL's reading, corrected, through the same roll-off
@@ -113,21 +161,26 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> n
     speed = np.empty_like(pla)
     up, down = ACCEL_LIMIT * DT, DECEL_LIMIT * DT
     grid, gain = _spool_gain()
-    for i in range(T):  # the schedule's rate limit and the spool: engine.Engine.run's recurrence
-        step = demand[:, i] - ref
-        np.clip(step, -down, up, out=step)
-        ref += step
-        x += (ref - x) * np.interp(x, grid, gain)
-        speed[:, i] = x
-        if i < WARM:
-            # the warm-up: an observer, pulled to NL's reading through G (a history starts anywhere
-            # in a flight, mid-transient, where no guess of the speed demand is right)
-            y = b[0] * x + z1
-            z1 = b[1] * x - den[1] * y + z2
-            z2 = b[2] * x - den[2] * y
-            e = measured[:, i] - y
-            x += GAIN_SPEED * e
-            ref += GAIN_DEMAND * e
+    if len(ok) <= _SCALAR_ROWS:  # the live monitor's one hop: the loop on Python floats
+        for row in range(len(ok)):
+            speed[row], z1[row], z2[row] = _run_row(demand[row], measured[row], float(x[row]), float(z1[row]),
+                                                    float(z2[row]), up, down)
+    else:
+        for i in range(T):  # the schedule's rate limit and the spool: engine.Engine.run's recurrence
+            step = demand[:, i] - ref
+            np.clip(step, -down, up, out=step)
+            ref += step
+            x += (ref - x) * np.interp(x, grid, gain)
+            speed[:, i] = x
+            if i < WARM:
+                # the warm-up: an observer, pulled to NL's reading through G (a history starts anywhere
+                # in a flight, mid-transient, where no guess of the speed demand is right)
+                y = b[0] * x + z1
+                z1 = b[1] * x - den[1] * y + z2
+                z2 = b[2] * x - den[2] * y
+                e = measured[:, i] - y
+                x += GAIN_SPEED * e
+                ref += GAIN_DEMAND * e
     r = np.full_like(speed, np.nan)
     r[:, WARM:] = lfilter(b, den, speed[:, WARM:], axis=1, zi=np.stack([z1, z2], axis=1))[0] - measured[:, WARM:]
     r /= _DEMAND_GAIN * RANGE[PLA]

@@ -31,7 +31,7 @@ from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
 
 __all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "LEVER_RESIDUAL", "STEP", "ResidualModel", "bin_features",
-           "lever_window", "noise_sigma", "normalised", "window_points"]
+           "lever_window", "median", "noise_sigma", "normalised", "window_points"]
 
 DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
 EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
@@ -65,10 +65,10 @@ def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.n
 def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Robust white-noise sigma from first differences (median absolute difference); steps barely move it."""
     d = np.abs(np.diff(x, axis=axis))
-    return _median(d, axis) / 0.6745 / np.sqrt(2.0)
+    return median(d, axis) / 0.6745 / np.sqrt(2.0)
 
 
-def _median(d: np.ndarray, axis: int) -> np.ndarray:
+def median(d: np.ndarray, axis: int) -> np.ndarray:
     """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
     own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us)."""
     n = d.shape[axis]

@@ -98,3 +98,17 @@ def test_windows_anywhere_in_a_flight_are_explained_thanks_to_the_warm_up_observ
     monkeypatch.setattr(canmon.lever, "GAIN_SPEED", 0.0)
     monkeypatch.setattr(canmon.lever, "GAIN_DEMAND", 0.0)
     assert worst() > 6.0  # started settled, with no observer: off by the transient it started in
+
+
+def test_one_history_on_python_floats_gives_the_array_loops_values(clean) -> None:
+    """The live monitor's single history runs the recurrence on Python floats: the same values, bit for
+    bit, as the same history run in a batch through the array loop."""
+    reading, _ = clean
+    T = HISTORY - 1 + 256
+    hist = np.stack([reading[f, e - T : e] for f in range(0, len(reading), 3) for e in range(T, reading.shape[1], 700)])
+    hist[0, 10:, T1] += 5.0  # another theta, and a T1 history that does not hold still
+    batch = lever_residuals(hist)  # many rows: the array loop
+    assert np.isfinite(batch[:, WARM:]).all()
+    for i in range(len(hist)):
+        np.testing.assert_array_equal(lever_residuals(hist[i : i + 1])[0], batch[i])
+    np.testing.assert_array_equal(lever_residuals(hist[:2]), batch[:2])

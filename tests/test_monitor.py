@@ -600,3 +600,19 @@ def test_a_residual_model_other_than_the_one_the_cnn_was_trained_on_is_refused(c
     with pytest.raises(ModelError, match=r"canmon-production-int8.onnx was trained on the residuals of residual "
                                          r"model sha256 .*the monitor loaded .*canmon-residual.npz"):
         Monitor(classifier, residual=other)
+
+
+def test_running_median_of_nine_is_numpys() -> None:
+    """The pulse check's running median (a min/max network) gives np.median's values, ties and NaN."""
+    from canmon.monitor import running_median9
+
+    rng = np.random.default_rng(8)
+    for dtype in (np.float32, np.float64):
+        x = rng.standard_normal((40, 80)).astype(dtype)
+        x[:, ::3] = np.round(x[:, ::3], 1)  # ties
+        x[5, 20] = np.nan
+        want = np.median(np.lib.stride_tricks.sliding_window_view(x, 9, axis=1), axis=2)
+        got = running_median9(x)
+        assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
+    perms = np.array([rng.permutation(9) for _ in range(5000)], np.float64)  # every order of 0..8
+    assert (running_median9(perms)[:, 0] == 4.0).all()

@@ -15,7 +15,7 @@ from canmon.dataset import simulate_windows
 from canmon.errors import ModelError
 from canmon.faults import DRIFT_RATE, Fault
 from canmon.health import FaultClass
-from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, STEP, ResidualModel, bin_features, noise_sigma
+from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, STEP, ResidualModel, bin_features, median, noise_sigma
 from canmon.simulation import random_flights
 
 N_CH = len(NAMES)
@@ -276,11 +276,9 @@ def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
 @pytest.mark.parametrize("shape, axis", [((9, 255), 1), ((9, 256), 1), ((3, 101, 9), -2), ((4, 100, 9), 1), ((7,), 0)])
 def test_noise_sigma_median_is_numpys(shape: tuple[int, ...], axis: int) -> None:
     """noise_sigma's median by partition gives np.median's values, NaN rows included."""
-    from canmon.residual import _median
-
     rng = np.random.default_rng(5)
     for dtype in (np.float64, np.float32):
         d = np.abs(rng.standard_normal(shape)).astype(dtype)
-        assert np.array_equal(_median(d, axis), np.median(d, axis=axis))
+        assert np.array_equal(median(d, axis), np.median(d, axis=axis))
         d.flat[3] = np.nan
-        assert np.array_equal(_median(d, axis), np.median(d, axis=axis), equal_nan=True)
+        assert np.array_equal(median(d, axis), np.median(d, axis=axis), equal_nan=True)
