@@ -24,7 +24,7 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from canmon.channels import DT, NAMES  # noqa: E402
+from canmon.channels import DT, NAMES, RANGE  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.dataset import Dataset  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
@@ -33,6 +33,8 @@ from canmon.report import write_section  # noqa: E402
 from canmon.train.data import TEST_SEED, large_test  # noqa: E402
 
 PLA = NAMES.index("PLA")
+LAST = 64  # samples: the window's last 0.64 s, over which the lever table means the lever residual
+MOVING = 0.02  # a lever "moving": its window's last and first 0.32 s means differ by 2 % of R
 
 
 def on_rail(ds: Dataset) -> np.ndarray:
@@ -87,7 +89,35 @@ def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
         t, f, ch = keys[i]
         L.append(f"- {CLASS_NAMES[t]} -> {CLASS_NAMES[f]}, {NAMES[ch]}: {counts[i]}")
     L.append("")
+    if ds.residual is not None:
+        L += lever_table(ds, pred, sel)
     return "\n".join(L)
+
+
+def lever_table(ds: Dataset, pred: np.ndarray, sel: np.ndarray) -> list[str]:
+    """The lever's normal and drift windows by the lever residual (canmon.lever) they end with."""
+    res = np.abs(ds.residual[:, -LAST:].mean(axis=1))  # type: ignore[index]
+    move = np.abs(ds.x[:, -32:].mean(axis=1) - ds.x[:, :32].mean(axis=1)) / RANGE[PLA]
+    lever = sel & (ds.channel == PLA)
+    normal, drift = lever & (ds.label == FaultClass.normal), lever & (ds.label == FaultClass.drift)
+    rows = [("normal, the lever still (moves < 2 % of R)", normal & (move < MOVING)),
+            ("normal, the lever moving", normal & (move >= MOVING)),
+            ("drift, found", drift & (pred == FaultClass.drift)),
+            ("drift, missed", drift & (pred != FaultClass.drift))]
+    L = ["### The lever's windows and their lever residual", "",
+         f"The size of the mean lever residual over the window's last {LAST / 100:.2f} s (`canmon.lever`, "
+         "units of PLA's range R) of the PLA windows above. A lever drift's first second shows there only "
+         "through the "
+         "engine's reply; the lever model's own error during a lever move is what it has to exceed.", "",
+         "| PLA windows | windows | errors | no residual | p50 | p90 | p99 | max |",
+         "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for name, m in rows:
+        known = m & np.isfinite(res)
+        q = np.percentile(res[known], [50, 90, 99, 100]) if known.any() else [np.nan] * 4
+        L.append(f"| {name} | {m.sum()} | {(m & (pred != ds.label)).sum()} | {(m & ~np.isfinite(res)).sum()} | "
+                 + " | ".join(f"{v:.4f}" for v in q) + " |")
+    L.append("")
+    return L
 
 
 def main(argv: list[str] | None = None) -> int:
