@@ -108,7 +108,9 @@ def lever_table(ds: Dataset, pred: np.ndarray, sel: np.ndarray) -> list[str]:
          f"The size of the mean lever residual over the window's last {LAST / 100:.2f} s (`canmon.lever`, "
          "units of PLA's range R) of the PLA windows above. A lever drift's first second shows there only "
          "through the "
-         "engine's reply; the lever model's own error during a lever move is what it has to exceed.", "",
+         "engine's reply; the lever model's own error during a lever move is what it has to exceed. "
+         "'No residual': windows without one over those samples (their run's fault is on NL or T1, which the "
+         "monitor leaves out, and the lever's model needs both).", "",
          "| PLA windows | windows | errors | no residual | p50 | p90 | p99 | max |",
          "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for name, m in rows:
