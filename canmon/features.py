@@ -594,15 +594,14 @@ class FeatureSpec:
         res = np.asarray(residual, dtype=np.float64)
         if res.shape != (n, self.window):
             raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
-        finite = np.isfinite(res)
         k = self.window // self.out_time if self.window % self.out_time == 0 else 0
         known: np.ndarray
-        if k:  # uniform cells
-            cells = (n, self.out_time, k)
-            known = np.all(finite.reshape(cells), axis=2)  # every sample there
-            q = (res if known.all() else np.where(finite, res, 0.0)).reshape(cells)
-            pooled = _cell_means(q)
+        if k:  # uniform cells: a cell's mean is finite where all its samples are (NaN and inf carry)
+            with np.errstate(invalid="ignore"):  # inf - inf in a cell
+                pooled = _cell_means(res.reshape(n, self.out_time, k))
+            known = np.isfinite(pooled)
         else:
+            finite = np.isfinite(res)
             edges = _edges(self.window, self.out_time)
             known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0
             pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")

@@ -342,14 +342,16 @@ def test_residual_planes_match_their_definition_in_any_plane_order() -> None:
     r = 0.02 * rng.standard_normal((4, 256))
     r[1, :37] = np.nan  # cells 0..9 not wholly known
     r[2] = np.nan
+    r[3, 50], r[3, 51] = np.inf, -np.inf  # cell 12: not known
     out = spec.transform(x, lo, hi, residual=r)
     cells = r.reshape(4, 64, 4)
     known = np.isfinite(cells).all(axis=2)
     sigma = np.median(np.abs(np.diff(x, axis=1)), axis=1) / 0.6745 / np.sqrt(2.0) / (hi - lo)
     scale = np.sqrt(sigma**2 + spec.residual_floor**2)
-    want = np.where(known, np.arcsinh(cells.mean(axis=2) / scale[:, None] / 2.0), 0.0)  # NaN cells: 0
+    with np.errstate(invalid="ignore"):
+        want = np.where(known, np.arcsinh(cells.mean(axis=2) / scale[:, None] / 2.0), 0.0)  # NaN cells: 0
     np.testing.assert_allclose(out[:, 3], np.repeat(want[:, None], 32, axis=1), rtol=1e-6, atol=1e-7)
-    assert np.array_equal(out[:, 4, 0], known.astype(np.float32)) and not out[2, 3:].any()
+    assert np.array_equal(out[:, 4, 0], known.astype(np.float32)) and not out[2, 3:].any() and not known[3, 12]
     order = ("residual", "cwt_z", "residual_known", "cwt_range", "level")
     mixed = dataclasses.replace(spec, name="mixed", planes=order).transform(x, lo, hi, residual=r)
     for i, p in enumerate(order):
