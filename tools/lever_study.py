@@ -47,6 +47,83 @@ def last_second(fn, hist: np.ndarray) -> np.ndarray:
     return fn(hist)[:, -int(round(1.0 / DT)) :].mean(axis=1)
 
 
+class _Still:
+    """A random generator whose normal draws are zeros: the engine's speed-demand disturbance off."""
+
+    def __init__(self, rng: np.random.Generator) -> None:
+        self._rng = rng
+
+    def standard_normal(self, shape: tuple[int, ...]) -> np.ndarray:
+        return np.zeros(shape)
+
+    def __getattr__(self, name: str):  # noqa: ANN204
+        return getattr(self._rng, name)
+
+
+def error_floor(seeds: list[int], seconds: float, seed: int) -> None:
+    """What the lever model's error is made of: the forward model's |mean residual| over each window's
+    last 0.64 s (the CNN's last 16 time cells), windows with the lever still and moving (their last and
+    first 0.32 s differ by 2 % of R), as flown, without the engine's speed-demand disturbance, without
+    sensor noise, and without both (what is left is the model's own mismatch in transients)."""
+    import canmon.simulation as sim
+
+    engine, draw = sim.Engine, sim.draw_sigma
+    span = HISTORY - 1 + 256
+    print("  error floor, forward model, window's last 0.64 s |mean| (units of R) p50 / p90 / p99:")
+    for name, still, quiet in (("as flown", False, False), ("no demand disturbance", True, False),
+                               ("no sensor noise", False, True), ("neither", True, True)):
+        if still:
+            sim.Engine = lambda *a, rng=None, **k: engine(*a, rng=_Still(rng), **k)  # type: ignore[misc]
+        if quiet:
+            sim.draw_sigma = lambda rng, n: draw(rng, n) * 1e-6
+        try:
+            readings, _ = random_flights(seeds, seconds, seed)
+        finally:
+            sim.Engine, sim.draw_sigma = engine, draw
+        hist = windows(readings, np.arange(span + 500, readings.shape[1] + 1, 25))
+        a = np.abs(lever_residuals(hist)[:, -64:].mean(axis=1))
+        pla = hist[:, -256:, 0]
+        moving = np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+        parts = [f"{k} {' / '.join(f'{v:.4f}' for v in np.percentile(a[m], [50, 90, 99]))}"
+                 for k, m in (("still", ~moving), ("moving", moving))]
+        print(f"    {name:22s} " + "; ".join(parts))
+
+
+def roll_off_sweep(seeds: list[int], seconds: float, seed: int,
+                   roll_offs: tuple[float, ...] = (14.0, 25.0, 40.0)) -> None:
+    """The deconvolution's roll-off, as flown and with neither disturbance nor noise: a faster one
+    leaves less of the model's mismatch in transients and lets more sensor noise through."""
+    import canmon.lever as lever
+    import canmon.simulation as sim
+
+    engine, draw, shipped = sim.Engine, sim.draw_sigma, lever.ROLL_OFF
+    span = HISTORY - 1 + 256
+    print("  roll-off sweep, forward model, window's last 0.64 s |mean| (units of R), moving p90 / p99, still p99:")
+    for name, quiet in (("as flown", False), ("neither", True)):
+        if quiet:
+            sim.Engine = lambda *a, rng=None, **k: engine(*a, rng=_Still(rng), **k)  # type: ignore[misc]
+            sim.draw_sigma = lambda rng, n: draw(rng, n) * 1e-6
+        try:
+            readings, _ = random_flights(seeds, seconds, seed)
+        finally:
+            sim.Engine, sim.draw_sigma = engine, draw
+        hist = windows(readings, np.arange(span + 500, readings.shape[1] + 1, 25))
+        pla = hist[:, -256:, 0]
+        moving = np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+        parts = []
+        for w in roll_offs:
+            lever.ROLL_OFF = w
+            lever._filters.cache_clear()
+            try:
+                a = np.abs(lever.lever_residuals(hist)[:, -64:].mean(axis=1))
+            finally:
+                lever.ROLL_OFF = shipped
+                lever._filters.cache_clear()
+            mv, st = np.percentile(a[moving], [90, 99]), np.percentile(a[~moving], 99)
+            parts.append(f"{w:.0f} rad/s {mv[0]:.4f} / {mv[1]:.4f}, {st:.4f}")
+        print(f"    {name:22s} " + "; ".join(parts))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=40)
@@ -85,6 +162,8 @@ def main(argv: list[str] | None = None) -> int:
                 f = m / size(after)
                 seen.append(f"{after:.0f} s: {np.median(f):5.2f} (p5 {np.percentile(f, 5):5.2f})")
             print(f"  {cname:26s} {name:26s} seen " + ", ".join(seen))
+    error_floor(seeds, args.seconds, args.seed)
+    roll_off_sweep(seeds, args.seconds, args.seed)
     return 0
 
 
