@@ -60,30 +60,41 @@ class _Still:
         return getattr(self._rng, name)
 
 
-def error_floor(seeds: list[int], seconds: float, seed: int) -> None:
-    """What the lever model's error is made of: the forward model's |mean residual| over each window's
-    last 0.64 s (the CNN's last 16 time cells), windows with the lever still and moving (their last and
-    first 0.32 s differ by 2 % of R), as flown, without the engine's speed-demand disturbance, without
-    sensor noise, and without both (what is left is the model's own mismatch in transients)."""
+def flown_windows(seeds: list[int], seconds: float, seed: int, still: bool = False,
+                  quiet: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Fault-free histories (windows ending every 0.25 s) and whether each window's lever moves (its
+    last and first 0.32 s differ by 2 % of R); ``still``: without the engine's speed-demand
+    disturbance, ``quiet``: without sensor noise."""
     import canmon.simulation as sim
 
     engine, draw = sim.Engine, sim.draw_sigma
-    span = HISTORY - 1 + 256
+    if still:
+        sim.Engine = lambda *a, rng=None, **k: engine(*a, rng=_Still(rng), **k)  # type: ignore[misc]
+    if quiet:
+        sim.draw_sigma = lambda rng, n: draw(rng, n) * 1e-6
+    try:
+        readings, _ = random_flights(seeds, seconds, seed)
+    finally:
+        sim.Engine, sim.draw_sigma = engine, draw
+    hist = windows(readings, np.arange(HISTORY - 1 + 256 + 500, readings.shape[1] + 1, 25))
+    pla = hist[:, -256:, 0]
+    return hist, np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+
+
+def last_cells(hist: np.ndarray) -> np.ndarray:
+    """|mean lever residual| (units of R) over each window's last 0.64 s, the CNN's last 16 time cells."""
+    return np.abs(lever_residuals(hist)[:, -64:].mean(axis=1))
+
+
+def error_floor(seeds: list[int], seconds: float, seed: int) -> None:
+    """What the forward model's error over a window's last 0.64 s is made of, the lever still and
+    moving: as flown, without the engine's speed-demand disturbance, without sensor noise, and without
+    both (what is left is the model's own mismatch in transients)."""
     print("  error floor, forward model, window's last 0.64 s |mean| (units of R) p50 / p90 / p99:")
     for name, still, quiet in (("as flown", False, False), ("no demand disturbance", True, False),
                                ("no sensor noise", False, True), ("neither", True, True)):
-        if still:
-            sim.Engine = lambda *a, rng=None, **k: engine(*a, rng=_Still(rng), **k)  # type: ignore[misc]
-        if quiet:
-            sim.draw_sigma = lambda rng, n: draw(rng, n) * 1e-6
-        try:
-            readings, _ = random_flights(seeds, seconds, seed)
-        finally:
-            sim.Engine, sim.draw_sigma = engine, draw
-        hist = windows(readings, np.arange(span + 500, readings.shape[1] + 1, 25))
-        a = np.abs(lever_residuals(hist)[:, -64:].mean(axis=1))
-        pla = hist[:, -256:, 0]
-        moving = np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+        hist, moving = flown_windows(seeds, seconds, seed, still, quiet)
+        a = last_cells(hist)
         parts = [f"{k} {' / '.join(f'{v:.4f}' for v in np.percentile(a[m], [50, 90, 99]))}"
                  for k, m in (("still", ~moving), ("moving", moving))]
         print(f"    {name:22s} " + "; ".join(parts))
@@ -94,28 +105,17 @@ def roll_off_sweep(seeds: list[int], seconds: float, seed: int,
     """The deconvolution's roll-off, as flown and with neither disturbance nor noise: a faster one
     leaves less of the model's mismatch in transients and lets more sensor noise through."""
     import canmon.lever as lever
-    import canmon.simulation as sim
 
-    engine, draw, shipped = sim.Engine, sim.draw_sigma, lever.ROLL_OFF
-    span = HISTORY - 1 + 256
+    shipped = lever.ROLL_OFF
     print("  roll-off sweep, forward model, window's last 0.64 s |mean| (units of R), moving p90 / p99, still p99:")
     for name, quiet in (("as flown", False), ("neither", True)):
-        if quiet:
-            sim.Engine = lambda *a, rng=None, **k: engine(*a, rng=_Still(rng), **k)  # type: ignore[misc]
-            sim.draw_sigma = lambda rng, n: draw(rng, n) * 1e-6
-        try:
-            readings, _ = random_flights(seeds, seconds, seed)
-        finally:
-            sim.Engine, sim.draw_sigma = engine, draw
-        hist = windows(readings, np.arange(span + 500, readings.shape[1] + 1, 25))
-        pla = hist[:, -256:, 0]
-        moving = np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+        hist, moving = flown_windows(seeds, seconds, seed, still=quiet, quiet=quiet)
         parts = []
         for w in roll_offs:
             lever.ROLL_OFF = w
             lever._filters.cache_clear()
             try:
-                a = np.abs(lever.lever_residuals(hist)[:, -64:].mean(axis=1))
+                a = last_cells(hist)
             finally:
                 lever.ROLL_OFF = shipped
                 lever._filters.cache_clear()
