@@ -160,12 +160,12 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> n
     z1, z2 = (z * x for z in lfilter_zi(b, den))  # ... and G's state with it
     speed = np.empty_like(pla)
     up, down = ACCEL_LIMIT * DT, DECEL_LIMIT * DT
-    grid, gain = _spool_gain()
     if len(ok) <= _SCALAR_ROWS:  # the live monitor's one hop: the loop on Python floats
         for row in range(len(ok)):
             speed[row], z1[row], z2[row] = _run_row(demand[row], measured[row], float(x[row]), float(z1[row]),
                                                     float(z2[row]), up, down)
     else:
+        grid, gain = _spool_gain()
         for i in range(T):  # the schedule's rate limit and the spool: engine.Engine.run's recurrence
             step = demand[:, i] - ref
             np.clip(step, -down, up, out=step)
