@@ -30,6 +30,13 @@ from canmon.residual import HISTORY, ResidualModel  # noqa: E402
 from canmon.simulation import random_flights  # noqa: E402
 
 PLA_R = float(RANGE[0])
+LAST = 64  # samples: the window's last 0.64 s (the CNN's last 16 time cells), over which the lever residual is meant
+MOVING = 0.02  # a lever "moving": its window's last and first 0.32 s means differ by 2 % of R
+
+
+def lever_moving(pla: np.ndarray) -> np.ndarray:
+    """pla (n, W) windows of the lever's reading -> (n,) whether the lever moves in each."""
+    return np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= MOVING
 
 
 def learned_window(model: ResidualModel, hist: np.ndarray) -> np.ndarray:
@@ -77,13 +84,12 @@ def flown_windows(seeds: list[int], seconds: float, seed: int, still: bool = Fal
     finally:
         sim.Engine, sim.draw_sigma = engine, draw
     hist = windows(readings, np.arange(HISTORY - 1 + 256 + 500, readings.shape[1] + 1, 25))
-    pla = hist[:, -256:, 0]
-    return hist, np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= 0.02
+    return hist, lever_moving(hist[:, -256:, 0])
 
 
 def last_cells(hist: np.ndarray) -> np.ndarray:
     """|mean lever residual| (units of R) over each window's last 0.64 s, the CNN's last 16 time cells."""
-    return np.abs(lever_residuals(hist)[:, -64:].mean(axis=1))
+    return np.abs(lever_residuals(hist)[:, -LAST:].mean(axis=1))
 
 
 def error_floor(seeds: list[int], seconds: float, seed: int) -> None:

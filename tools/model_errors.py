@@ -24,7 +24,9 @@ import numpy as np  # noqa: E402
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from canmon.channels import DT, NAMES, RANGE  # noqa: E402
+from lever_study import LAST, lever_moving  # noqa: E402
+
+from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.dataset import Dataset  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
@@ -33,8 +35,6 @@ from canmon.report import write_section  # noqa: E402
 from canmon.train.data import TEST_SEED, large_test  # noqa: E402
 
 PLA = NAMES.index("PLA")
-LAST = 64  # samples: the window's last 0.64 s, over which the lever table means the lever residual
-MOVING = 0.02  # a lever "moving": its window's last and first 0.32 s means differ by 2 % of R
 
 
 def on_rail(ds: Dataset) -> np.ndarray:
@@ -97,11 +97,11 @@ def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
 def lever_table(ds: Dataset, pred: np.ndarray, sel: np.ndarray) -> list[str]:
     """The lever's normal and drift windows by the lever residual (canmon.lever) they end with."""
     res = np.abs(ds.residual[:, -LAST:].mean(axis=1))  # type: ignore[index]
-    move = np.abs(ds.x[:, -32:].mean(axis=1) - ds.x[:, :32].mean(axis=1)) / RANGE[PLA]
+    moving = lever_moving(ds.x)
     lever = sel & (ds.channel == PLA)
     normal, drift = lever & (ds.label == FaultClass.normal), lever & (ds.label == FaultClass.drift)
-    rows = [("normal, the lever still (moves < 2 % of R)", normal & (move < MOVING)),
-            ("normal, the lever moving", normal & (move >= MOVING)),
+    rows = [("normal, the lever still (moves < 2 % of R)", normal & ~moving),
+            ("normal, the lever moving", normal & moving),
             ("drift, found", drift & (pred == FaultClass.drift)),
             ("drift, missed", drift & (pred != FaultClass.drift))]
     L = ["### The lever's windows and their lever residual", "",
