@@ -101,18 +101,28 @@ def simulate_windows(
     classes: tuple[FaultClass, ...] = tuple(FaultClass),
     batch: int = 2000,
     residual_model: ResidualModel | None = None,
+    channels: tuple[int, ...] | None = None,
 ) -> Dataset:
     """``n_per_class`` windows of each class; every fault window from its own run.
 
     Normal windows are taken from the healthy channels of the fault runs (and from fault-free
     runs when there are not enough), so the classes are balanced and normal data spans all nine
     channels and all manoeuvres. With ``residual_model``, each window's residual is recorded too.
+    ``channels``: the channel indices whose windows are taken (a fault's channel is drawn from
+    them, normal windows too; default all nine). The engine and every sensor are simulated alike.
     """
     rng = np.random.default_rng(seed)
+    chs = tuple(range(len(NAMES))) if channels is None else tuple(int(c) for c in channels)
+    if not chs or any(not 0 <= c < len(NAMES) for c in chs) or len(set(chs)) != len(chs):
+        raise ValueError(f"channels {channels!r}: expected distinct indices 0..{len(NAMES) - 1}")
     faults = [c for c in classes if c is not FaultClass.normal]
     want_normal = n_per_class if FaultClass.normal in classes else 0
     n_fault_runs = n_per_class * len(faults)
-    n_clean_runs = max(0, -(-(want_normal - n_fault_runs * 8) // 9)) if want_normal else 0
+    if channels is None:
+        n_clean_runs = max(0, -(-(want_normal - n_fault_runs * 8) // 9)) if want_normal else 0
+    else:  # a fault run gives one normal window where another channel is taken, a clean run len(chs)
+        per_fault_run = 1 if len(chs) > 1 else 0
+        n_clean_runs = max(0, -(-(want_normal - n_fault_runs * per_fault_run) // len(chs))) if want_normal else 0
     total_runs = n_fault_runs + n_clean_runs
     run_class = np.array([c for c in faults for _ in range(n_per_class)] + [FaultClass.normal] * n_clean_runs,
                          dtype=np.int8)
@@ -137,7 +147,7 @@ def simulate_windows(
         faulty = np.full(nb, -1)
         fault_info: dict[int, tuple[int, float]] = {}
         for r in np.flatnonzero(cls_b != FaultClass.normal).tolist():
-            c = faulty[r] = int(rng.integers(len(NAMES)))
+            c = faulty[r] = chs[int(rng.integers(len(chs)))]
             onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
             f = clear_of_rails(random_fault(FaultClass(int(cls_b[r])), NAMES[c], onset * DT, rng),
                                t, clean[r, WARMUP:, c])
@@ -150,8 +160,8 @@ def simulate_windows(
             if faulty[r] >= 0:
                 onset, size = fault_info[r]
                 picks.append((r, int(faulty[r]), int(cls_b[r]), size / float(sigma[r, faulty[r]]), onset))
-            if normal_budget > 0:
-                healthy = [c for c in range(len(NAMES)) if c != faulty[r]]
+            healthy = [c for c in chs if c != faulty[r]]
+            if normal_budget > 0 and healthy:
                 k = min(normal_budget, len(healthy) if faulty[r] < 0 else 1)
                 picks += [(r, int(c), 0, 0.0, -1) for c in rng.choice(healthy, size=k, replace=False)]
                 normal_budget -= k
