@@ -39,7 +39,8 @@ from canmon.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand
 from canmon.residual import HISTORY, median
 from canmon.sensor import WN, XI, discrete_filter
 
-__all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "lever_residuals"]
+__all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "deconvolve",
+           "lever_residuals"]
 
 PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
 ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
@@ -62,15 +63,27 @@ PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: 
 
 
 @cache
-def _filters() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
-    """(deconvolution, low-pass, sensor) as (b, a): G's second-order part inverted and rolled off, the
-    roll-off alone, G's second-order part (ZOH, as the sensors apply it)."""
-    w = ROLL_OFF
-    den = [1.0, 2.0 * w, w * w]
+def _inverse(w: float) -> tuple[np.ndarray, np.ndarray]:
+    """G's second-order part inverted and rolled off by a critically damped low-pass of w rad/s, (b, a)."""
     inv = np.array([1.0, 2.0 * XI * WN, WN * WN]) / (WN * WN) * w * w
-    db, da, _ = cont2discrete((inv, den), DT, method="bilinear")
-    lb, la, _ = cont2discrete(([w * w], den), DT, method="zoh")
-    return (np.ravel(db), np.ravel(da)), (np.ravel(lb), np.ravel(la)), discrete_filter()
+    db, da, _ = cont2discrete((inv, [1.0, 2.0 * w, w * w]), DT, method="bilinear")
+    return np.ravel(db), np.ravel(da)
+
+
+@cache
+def _filters() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    """(low-pass, sensor) as (b, a): the deconvolution's roll-off alone, G's second-order part (ZOH, as
+    the sensors apply it)."""
+    w = ROLL_OFF
+    lb, la, _ = cont2discrete(([w * w], [1.0, 2.0 * w, w * w]), DT, method="zoh")
+    return (np.ravel(lb), np.ravel(la)), discrete_filter()
+
+
+def deconvolve(pla: np.ndarray, roll_off: float | None = None) -> np.ndarray:
+    """pla (g, T) lever readings -> the lever they imply (G's second-order part inverted, rolled off at
+    ``roll_off`` rad/s, ``ROLL_OFF`` by default), started settled at the first sample. Still delayed by
+    G's dead time, as every reading is."""
+    return _settled(_inverse(float(ROLL_OFF if roll_off is None else roll_off)), np.asarray(pla, np.float64))
 
 
 @cache
@@ -112,7 +125,7 @@ def _run_row(demand: np.ndarray, measured: np.ndarray, x: float, z1: float, z2: 
     same order as the array loop (so the same values), without ~8 numpy calls on 1-element arrays a
     sample (measured: 12.0 -> 2.2 ms a 511-sample history; the array loop was half the live monitor's CPU).
     -> (speed (T,), and G's state z1, z2 after it)."""
-    (b, den) = _filters()[2]
+    (b, den) = _filters()[1]
     b0, b1, b2, d1, d2 = (float(v) for v in (b[0], b[1], b[2], den[1], den[2]))
     grid, gain = _spool_gain_lists()
     dem, meas = demand.tolist(), measured.tolist()
@@ -133,27 +146,42 @@ def _run_row(demand: np.ndarray, measured: np.ndarray, x: float, z1: float, z2: 
     return np.array(out), z1, z2
 
 
-def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None,
+                    lever: np.ndarray | None = None) -> np.ndarray:
     """history (g, T, 9) physical units, aligned in time -> (g, T) lever residual in units of PLA's range.
 
     Residual = the lever's reading minus the lever that NL's reading implies (positive: the lever
     reads high). NaN for the first ``WARM`` samples, and everywhere in a row whose PLA, NL or T1
     history has a NaN, or when NL or T1 is ``missing`` (9,) bool (the residual needs both).
+
+    ``lever`` (g, T), for studies: the lever's position where it is known otherwise (a simulator's,
+    another estimator's), aligned with the readings (the sensor's input, delayed as they are). The
+    model is then driven with it instead of the reading's deconvolution, and compared with NL's
+    reading unfiltered (no roll-off to match).
     """
     h = np.asarray(history, np.float64)
     g, T, _ = h.shape
     out = np.full((g, T), np.nan)
     if missing is not None and (missing[NL] or missing[T1]):
         return out
-    ok = np.flatnonzero(np.isfinite(h[:, :, [PLA, NL, T1]]).all(axis=(1, 2)))
+    finite = np.isfinite(h[:, :, [PLA, NL, T1]]).all(axis=(1, 2))
+    if lever is not None:
+        lever = np.asarray(lever, np.float64)
+        if lever.shape != (g, T):
+            raise ValueError(f"lever_residuals: lever {lever.shape} does not match the history's {(g, T)}")
+        finite &= np.isfinite(lever).all(axis=1)
+    ok = np.flatnonzero(finite)
     if not len(ok) or T <= WARM:
         return out
-    deconv, roll, sensor = _filters()
+    roll, sensor = _filters()
     pla, nl = h[ok, :, PLA], h[ok, :, NL]
     theta = np.sqrt(median(h[ok, :, T1], 1) / 288.15)[:, None]  # T1 holds still in a flight
-    a = 1.0 - np.exp(-DT / DEMAND_SMOOTHING_S)
-    demand = _settled((np.array([a]), np.array([1.0, a - 1.0])), nl_demand(_settled(deconv, pla)))
-    measured = _settled(roll, nl) / theta  # NL's reading, corrected, through the same roll-off
+    if lever is None:
+        a = 1.0 - np.exp(-DT / DEMAND_SMOOTHING_S)
+        demand = _settled((np.array([a]), np.array([1.0, a - 1.0])), nl_demand(deconvolve(pla)))
+        measured = _settled(roll, nl) / theta  # NL's reading, corrected, through the same roll-off
+    else:
+        demand, measured = nl_demand(lever[ok]), nl / theta
     x = nl[:, :_SETTLE].mean(axis=1) / theta[:, 0]  # corrected speed, started settled ...
     ref = x.copy()
     b, den = sensor

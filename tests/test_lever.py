@@ -112,3 +112,30 @@ def test_one_history_on_python_floats_gives_the_array_loops_values(clean) -> Non
     for i in range(len(hist)):
         np.testing.assert_array_equal(lever_residuals(hist[i : i + 1])[0], batch[i])
     np.testing.assert_array_equal(lever_residuals(hist[:2]), batch[:2])
+
+
+def test_a_known_lever_drives_the_model_in_place_of_the_readings_deconvolution() -> None:
+    """``lever=``: the simulator's own lever (delayed as the readings are) explains NL's reading in the
+    transients where the reading's deconvolution leaves the model's mismatch; an offset of it shows as
+    the residual at its size."""
+    from canmon.engine import Engine, FlightCondition, steady_state
+    from canmon.scenario import Manoeuvre
+    from canmon.sensor import SensorArray, delay_samples
+
+    n, T = len(SEEDS), 6000
+    t = np.arange(T) * DT
+    pla = np.stack([Manoeuvre(kind="steps", start=40.0, hold_s=(2.0, 5.0), seed=s).pla(t) for s in SEEDS])
+    true = Engine(1000.0, 0.3, pla0=pla[:, 0], batch=n, rng=np.random.default_rng(3)).run(pla)
+    init = np.stack([steady_state(p, FlightCondition(1000.0, 0.3)) for p in pla[:, 0]])
+    sigma = np.full((n, len(NAMES)), 0.002) * RANGE
+    _, reading = SensorArray(init, sigma, np.random.default_rng(4)).measure(true)
+    d = delay_samples()
+    lever = np.concatenate([np.repeat(true[:, :1, PLA], d, axis=1), true[:, :-d, PLA]], axis=1)
+    known = np.abs(_mean_1s(lever_residuals(reading, lever=lever)[:, WARM:]))
+    read = np.abs(_mean_1s(lever_residuals(reading)[:, WARM:]))
+    assert np.percentile(known, 99) < 0.5 * np.percentile(read, 99), (np.percentile(known, 99), np.percentile(read, 99))
+    shifted = (lever_residuals(reading, lever=lever + 0.05 * R) - lever_residuals(reading, lever=lever))[:, WARM:]
+    # the schedule's slope, 0.5 % of NL per degree; a lever at the top (100 deg) moved past its end (104) drives it less
+    assert 0.04 < np.median(shifted[:, 1000:]) < 0.055
+    with pytest.raises(ValueError, match="lever"):
+        lever_residuals(reading, lever=lever[:, 1:])
