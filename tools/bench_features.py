@@ -20,12 +20,15 @@ import json  # noqa: E402
 import platform  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pywt  # noqa: E402
 import scipy.fft  # noqa: E402
 
-from canmon.features import MorletBank, feature_spec  # noqa: E402
+from canmon.features import FeatureSpec, MorletBank, feature_spec  # noqa: E402
+
+SHIPPED_CARD = Path(__file__).resolve().parents[1] / "models" / "canmon-production-int8.json"
 
 
 def measure(cases: dict[str, Callable[[], object]], min_time: float, rounds: int = 5) -> dict[str, dict[str, float]]:
@@ -119,6 +122,16 @@ def run(min_time: float) -> list[dict[str, object]]:
     add("compact via scales 1..100 pooled to 32", lambda: pool100.transform(x, lo, hi), ref100)
     add("zabs transform, 9 x 256 -> 9 x 1 x 32 x 64", lambda: zabs.transform(x, lo, hi), ref32)
     add("paper transform, 9 x 256 -> 9 x 3 x 224 x 224", lambda: paper.transform(x, lo, hi), ref100)
+
+    # The shipped model's features (its card's spec) for one hop of 9 windows, at its window and longer
+    # ones (same image size, so the ONNX part costs the same): what a longer window costs in features
+    shipped = FeatureSpec.from_dict(json.loads(SHIPPED_CARD.read_text())["feature_spec"])
+    for w in (shipped.window, 384, 512):
+        spec = dataclasses.replace(shipped, window=w)
+        xw, low, high = windows(9, w)
+        res = np.random.default_rng(1).normal(0.0, 0.003, (9, w)).astype(np.float32)
+        add(f"shipped features ({shipped.name}), 9 x {w} -> 9 x {' x '.join(map(str, spec.shape))}",
+            lambda spec=spec, x=xw, lo=low, hi=high, r=res: spec.transform(x, lo, hi, residual=r))
 
     stats = measure(cases, min_time)
     return [{"case": k, **stats[k], "ref": refs.get(k)} for k in cases]

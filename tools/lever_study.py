@@ -130,11 +130,67 @@ def roll_off_sweep(seeds: list[int], seconds: float, seed: int,
         print(f"    {name:22s} " + "; ".join(parts))
 
 
+def engine_evidence(runs: int, seed: int, W: int = 256) -> None:
+    """How much of a lever drift the engine shows at all, whatever the lever estimator: lever drifts
+    drawn as the dataset draws them (``canmon.dataset``: its lever profiles, onsets and SNR), the model
+    driven with what no monitor has, the simulator's own lever plus the drift as the reading implies it
+    (G's second-order part inverted: the offset, plus 2 xi / wn times its slope). Its residual over the
+    window's last 0.64 s, on noise-free readings, is the engine's evidence; it is set against the same
+    model on the same runs without the fault and with NL as read (what a perfect lever estimate leaves:
+    NL's noise and the engine's speed-demand disturbance), and with NL noise-free (the disturbance,
+    which no lever model knows)."""
+    from canmon.channels import HI, LO
+    from canmon.dataset import ONSET_RANGE, WARMUP, _pla_profiles, engine_flights
+    from canmon.engine import Engine, steady_state
+    from canmon.faults import random_fault
+    from canmon.sensor import WN, XI, SensorArray, delay_samples, draw_sigma
+
+    rng = np.random.default_rng(seed)
+    n, t = WARMUP + W, np.arange(W) * DT
+    alt, mach = rng.uniform(0.0, 6000.0, runs), rng.uniform(0.0, 0.6, runs)
+    pla = _pla_profiles(rng, runs, n)
+    engine = Engine(alt, mach, pla0=pla[:, 0], batch=runs, rng=np.random.default_rng(rng.integers(2**63)))
+    true = engine.run(pla)
+    sigma = draw_sigma(rng, runs)
+    init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
+    clean, noisy = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    d = delay_samples()
+    lever = np.concatenate([np.repeat(true[:, :1, 0], d, axis=1), true[:, :-d, 0]], axis=1)  # as read, delayed
+    implied, snr = lever.copy(), np.zeros(runs)
+    for r in range(runs):
+        onset = int(rng.integers(int(ONSET_RANGE[0] * W), int(ONSET_RANGE[1] * W) + 1))
+        f = random_fault(FaultClass.drift, "PLA", onset * DT, rng)
+        off = f.apply(t, np.zeros(W), float(sigma[r, 0]), rng)
+        slope = np.gradient(off, DT)
+        implied[r, WARMUP:] += off + 2.0 * XI / WN * slope + np.gradient(slope, DT) / WN**2
+        snr[r] = f.size(t[-1], float(clean[r, WARMUP + onset, 0])) / sigma[r, 0]
+    span = HISTORY - 1 + W
+
+    def last(readings: np.ndarray, lev: np.ndarray) -> np.ndarray:
+        return np.abs(lever_residuals(readings[:, -span:], lever=lev[:, -span:])[:, -LAST:].mean(axis=1))
+
+    evidence, floor, own = last(clean, implied), last(np.clip(noisy, LO, HI), lever), last(clean, lever)
+    big, moving = snr >= 5, lever_moving(clean[:, -W:, 0])
+    p99, own99 = float(np.percentile(floor, 99)), float(np.percentile(own, 99))
+    print(f"  engine evidence of lever drifts, windows of {W} samples ({runs} runs as canmon.dataset draws them, "
+          f"seed {seed}; {int(big.sum())} with SNR >= 5, the lever moving in {moving[big].mean():.1%} of those),")
+    print(f"  window's last 0.64 s |mean| in units of R; without the fault, the lever known: "
+          f"p50 {np.median(floor):.4f}, "
+          f"p99 {p99:.4f} (NL noise-free: p99 {own99:.4f}, the engine's speed-demand disturbance)")
+    for name, thr in ((f"p99 without the fault ({p99:.4f})", p99), (f"the disturbance's p99 ({own99:.4f})", own99)):
+        weak = big & (evidence < thr)
+        print(f"    SNR >= 5 drifts whose evidence is under {name}: {weak.sum() / big.sum():.1%} "
+              f"({(weak & moving).sum() / big.sum():.1%} with the lever moving); as a share of the drift class "
+              f"(the lever has a ninth of its windows): {weak.sum() / big.sum() / 9:.2%}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--flights", type=int, default=40)
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--seed", type=int, default=5)
+    ap.add_argument("--evidence-runs", type=int, default=3000, help="lever drift runs for engine_evidence")
+    ap.add_argument("--evidence-windows", type=int, nargs="+", default=[256, 512], help="window lengths (samples)")
     args = ap.parse_args(argv)
     model = ResidualModel.load()
     residuals = {"learned (canmon.residual)": lambda h: learned_window(model, h),
@@ -170,6 +226,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {cname:26s} {name:26s} seen " + ", ".join(seen))
     error_floor(seeds, args.seconds, args.seed)
     roll_off_sweep(seeds, args.seconds, args.seed)
+    for w in args.evidence_windows:
+        engine_evidence(args.evidence_runs, args.seed, w)
     return 0
 
 
