@@ -28,6 +28,7 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+from scipy.signal import lfilter  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -54,8 +55,6 @@ def _design(T: int) -> tuple[np.ndarray, np.ndarray]:
     if T not in _designs:
         b, a = discrete_filter()
         n = T + _PAST
-        from scipy.signal import lfilter
-
         imp = lfilter(b, a, np.r_[1.0, np.zeros(n - 1)])
         G = np.zeros((T, n))
         for j in range(n):  # column j: the lever at sample j - _PAST
