@@ -128,7 +128,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--data", type=Path, help="a saved large test set (.npz) instead of simulating it")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
     a = p.parse_args(argv)
-    ds = Dataset.load(a.data) if a.data else large_test()
+    if a.data:
+        ds = Dataset.load(a.data)
+    else:  # at the model's own window length
+        with Classifier.load(a.model) as clf:
+            ds = large_test(window=clf.window)
     if ds.seed != TEST_SEED:
         print(f"note: {a.data} has seed {ds.seed}, not the large test's {TEST_SEED}", file=sys.stderr)
     pred = classify(ds, a.model)
