@@ -76,6 +76,21 @@ class Dataset:
         return LO[self.channel], HI[self.channel]
 
 
+def simulate_runs(rng: np.random.Generator, runs: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``runs`` fault-free runs of ``n`` samples as the dataset draws them (flight condition, lever
+    profile, engine, noise sigmas, sensors, in that order from ``rng``) -> true values, clean and noisy
+    sensor outputs (runs, n, 9), and the noise sigmas (runs, 9)."""
+    alt = rng.uniform(0.0, 6000.0, runs)
+    mach = rng.uniform(0.0, 0.6, runs)
+    pla = _pla_profiles(rng, runs, n)
+    engine = Engine(alt, mach, pla0=pla[:, 0], batch=runs, rng=np.random.default_rng(rng.integers(2**63)))
+    true = engine.run(pla)
+    sigma = draw_sigma(rng, runs)
+    init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
+    clean, noisy = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    return true, clean, noisy, sigma
+
+
 def _pla_profiles(rng: np.random.Generator, runs: int, n: int) -> np.ndarray:
     """Lever profiles (runs, n): a hold, then 0-2 steps or ramps, many of them inside the window."""
     t = np.arange(n)
@@ -134,15 +149,7 @@ def simulate_windows(
     for b0 in range(0, total_runs, batch):
         cls_b = run_class[b0 : b0 + batch]
         nb = len(cls_b)
-        alt = rng.uniform(0.0, 6000.0, nb)
-        mach = rng.uniform(0.0, 0.6, nb)
-        pla = _pla_profiles(rng, nb, n)
-        engine = Engine(alt, mach, pla0=pla[:, 0], batch=nb, rng=np.random.default_rng(rng.integers(2**63)))
-        true = engine.run(pla)
-        sigma = draw_sigma(rng, nb)
-        init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
-        sensors = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63)))
-        clean, noisy = sensors.measure(true)
+        _, clean, noisy, sigma = simulate_runs(rng, nb, n)
         readings = np.clip(noisy, LO, HI)  # (nb, n, 9): what the bus carries, each run's fault put in below
         faulty = np.full(nb, -1)
         fault_info: dict[int, tuple[int, float]] = {}

@@ -140,20 +140,13 @@ def engine_evidence(runs: int, seed: int, W: int = 256) -> None:
     NL's noise and the engine's speed-demand disturbance), and with NL noise-free (the disturbance,
     which no lever model knows)."""
     from canmon.channels import HI, LO
-    from canmon.dataset import ONSET_RANGE, WARMUP, _pla_profiles, engine_flights
-    from canmon.engine import Engine, steady_state
+    from canmon.dataset import ONSET_RANGE, WARMUP, simulate_runs
     from canmon.faults import random_fault
-    from canmon.sensor import WN, XI, SensorArray, delay_samples, draw_sigma
+    from canmon.sensor import WN, XI, delay_samples
 
     rng = np.random.default_rng(seed)
-    n, t = WARMUP + W, np.arange(W) * DT
-    alt, mach = rng.uniform(0.0, 6000.0, runs), rng.uniform(0.0, 0.6, runs)
-    pla = _pla_profiles(rng, runs, n)
-    engine = Engine(alt, mach, pla0=pla[:, 0], batch=runs, rng=np.random.default_rng(rng.integers(2**63)))
-    true = engine.run(pla)
-    sigma = draw_sigma(rng, runs)
-    init = np.stack([steady_state(p, fc) for p, fc in zip(pla[:, 0], engine_flights(alt, mach))])
-    clean, noisy = SensorArray(init, sigma, np.random.default_rng(rng.integers(2**63))).measure(true)
+    t = np.arange(W) * DT
+    true, clean, noisy, sigma = simulate_runs(rng, runs, WARMUP + W)
     d = delay_samples()
     lever = np.concatenate([np.repeat(true[:, :1, 0], d, axis=1), true[:, :-d, 0]], axis=1)  # as read, delayed
     implied, snr = lever.copy(), np.zeros(runs)
