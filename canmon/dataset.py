@@ -175,11 +175,10 @@ def simulate_windows(
         if not picks:
             continue
         ii, cc = (np.array([p[j] for p in picks]) for j in (0, 1))
-        ctx = engine_context(readings[:, WARMUP:].transpose(0, 2, 1))  # (nb, 9, W)
         xs.append(readings[ii, WARMUP:, cc])
-        ctxs.append(ctx[ii, cc])
+        ctxs.append(engine_context(readings[ii, WARMUP:].transpose(0, 2, 1), channels=cc))  # the windows' only
         if residual_model is not None:
-            ress.append(_residuals(residual_model, readings, window, faulty, cls_b)[ii, :, cc])
+            ress.append(_residuals(residual_model, readings, window, faulty, cls_b, ii, cc))
         chans.append(cc)
         labels.append([p[2] for p in picks])
         snrs.append([p[3] for p in picks])
@@ -200,21 +199,21 @@ def simulate_windows(
 
 
 def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: np.ndarray,
-               cls: np.ndarray) -> np.ndarray:
-    """(nb, W, 9) residuals as the monitor sees them: a faulty channel's own with every channel in
-    (its fault is not known yet), the healthy channels' of a run whose fault moves a level with the
-    faulty one left out (the monitor latches it and leaves it out: its rail or offset would otherwise
-    move the others' predictions, up to tens of sigmas for a short circuit)."""
-    res = model.window_residuals(readings, window)
-    for c in range(len(NAMES)):
-        runs = np.flatnonzero((faulty == c) & np.isin(cls, LEVEL_FAULTS))
-        if len(runs):
-            missing = np.arange(len(NAMES)) == c
-            out = model.window_residuals(readings[runs], window, missing)
-            keep = res[runs, :, c]
-            res[runs] = out
-            res[runs, :, c] = keep
-    return res
+               cls: np.ndarray, runs: np.ndarray, chans: np.ndarray) -> np.ndarray:
+    """(picks, W) residuals of the windows taken (run ``runs[i]``, channel ``chans[i]``) as the monitor
+    sees them: a faulty channel's own with every channel in (its fault is not known yet), a healthy
+    channel's in a run whose fault moves a level with the faulty one left out (the monitor latches it
+    and leaves it out: its rail or offset would otherwise move the others' predictions, up to tens of
+    sigmas for a short circuit). Only the channel taken is predicted (``channel_window_residuals``):
+    the other eight were 4/5 of the dataset's time."""
+    bad = faulty[runs]
+    left_out = np.where((bad >= 0) & (bad != chans) & np.isin(cls[runs], LEVEL_FAULTS), bad, -1)
+    out = np.empty((len(runs), window), np.float32)
+    for k in np.unique(left_out).tolist():
+        sel = np.flatnonzero(left_out == k)
+        missing = None if k < 0 else np.arange(len(NAMES)) == k
+        out[sel] = model.channel_window_residuals(readings[runs[sel]], window, chans[sel], missing)
+    return out
 
 
 def engine_flights(alt: np.ndarray, mach: np.ndarray) -> list[FlightCondition]:

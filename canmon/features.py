@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import threading
+import warnings
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import Any
@@ -615,8 +616,9 @@ class FeatureSpec:
 ENGINE_CHANNELS: tuple[int, ...] = (0, 2, 3, 4, 5, 6, 7, 8)
 
 
-def engine_context(windows9: ArrayLike, eps: float = 1e-8) -> np.ndarray:
-    """(g, 9, W) windows of the nine channels -> (g, 9, W) engine context of each channel.
+def engine_context(windows9: ArrayLike, eps: float = 1e-8, channels: ArrayLike | None = None) -> np.ndarray:
+    """(g, 9, W) windows of the nine channels -> (g, 9, W) engine context of each channel (with
+    ``channels`` (g,) int: (g, W), of that one channel of each group, the same values).
 
     A channel's context is, per sample, the median over the OTHER engine channels of their z-scored
     windows: what the rest of the engine did in the same seconds. An engine transient moves all of
@@ -629,22 +631,30 @@ def engine_context(windows9: ArrayLike, eps: float = 1e-8) -> np.ndarray:
     mu = x.mean(axis=2, keepdims=True)
     sd = x.std(axis=2, keepdims=True)
     z = np.where(sd > eps, (x - mu) / np.where(sd > eps, sd, 1.0), 0.0)
+    if channels is not None:  # one channel of each group: its rows alone through the median
+        ch = np.asarray(channels, np.intp)
+        if ch.shape != (x.shape[0],):
+            raise InputError(f"engine context: channels of shape {ch.shape} for {x.shape[0]} groups")
+        one = np.zeros((x.shape[0], x.shape[2]), dtype=np.float32)
+        for c in np.unique(ch).tolist():
+            rows = np.flatnonzero(ch == c)
+            one[rows] = _context_of(z[rows], c)
+        return one
     out = np.zeros(x.shape, dtype=np.float32)
-    eng = np.array(ENGINE_CHANNELS)
     for c in range(9):
-        others = eng[eng != c]
-        sub = z[:, others]
-        if np.isnan(sub).any():
-            with np.errstate(all="ignore"):
-                import warnings
-
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", RuntimeWarning)
-                    med = np.nanmedian(sub, axis=1)
-            out[:, c] = np.nan_to_num(med, nan=0.0)
-        else:
-            out[:, c] = np.median(sub, axis=1)
+        out[:, c] = _context_of(z, c)
     return out
+
+
+def _context_of(z: np.ndarray, c: int) -> np.ndarray:
+    """(g, 9, W) z-scored windows -> (g, W): channel c's context, the median of the other engine channels."""
+    eng = np.array(ENGINE_CHANNELS)
+    sub = z[:, eng[eng != c]]
+    if not np.isnan(sub).any():
+        return np.median(sub, axis=1).astype(np.float32)
+    with np.errstate(all="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nan_to_num(np.nanmedian(sub, axis=1), nan=0.0).astype(np.float32)
 
 
 class _Engine:

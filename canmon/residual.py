@@ -181,6 +181,26 @@ class ResidualModel:
         y = h @ self.w["w3"][:, 0] + self.w["b3"][0]
         return y.reshape(*lead, N_CH)
 
+    def predict_channel(self, feats: np.ndarray, channel: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        """feats (g, k, 9, bins) -> (g, k): the prediction of one channel per row, ``channel`` (g,) int, as
+        :meth:`predict_normalised` makes it, to float32 rounding (its first layer is one product over
+        the other channels' bins, not the sum of per-channel shares less the target's), without the
+        other eight channels' layers: a dataset keeps one channel of each history."""
+        g, k = feats.shape[:2]
+        f = feats.reshape(-1, N_CH, feats.shape[-1]).astype(np.float32)  # (g k, 9, bins)
+        c = np.repeat(np.asarray(channel, np.intp), k)
+        f[np.arange(len(c)), c] = 0.0  # the target's own bins are no input
+        flags = np.zeros(self._w1_missing.shape[1], np.float32)
+        if missing is not None and np.any(missing):
+            gone = np.asarray(missing, bool)
+            f[:, gone] = 0.0
+            flags = self._w1_missing[gone].sum(axis=0)
+        h = _gelu(f.reshape(len(c), -1) @ self._w1_bins.reshape(-1, self._w1_bins.shape[-1])
+                  + (self._w1_target[c] + flags))
+        h = _gelu(h @ self.w["w2"] + self.w["b2"])
+        y = h @ self.w["w3"][:, 0] + self.w["b3"][0]
+        return y.reshape(g, k)
+
     def mean_residuals(self, history: np.ndarray, last: int, missing: np.ndarray | None = None,
                        stride: int = 5) -> np.ndarray:
         """history (g, T, 9) -> (g, 9): mean reading minus mean prediction over the last ``last`` samples.
@@ -231,6 +251,34 @@ class ResidualModel:
             out[a : a + chunk] = u[:, -window:] - p[:, window_points(window, step)]
         if lever:
             out[:, :, PLA] = lever_window(history, window, missing)
+        return out
+
+    def channel_window_residuals(self, history: np.ndarray, window: int, channel: np.ndarray,
+                                 missing: np.ndarray | None = None, step: int = STEP,
+                                 chunk: int = 256) -> np.ndarray:
+        """history (g, T, 9), channel (g,) int -> (g, window) float32: of each history, one channel's
+        column of :meth:`window_residuals` (the lever's by :func:`lever_window`), computed alone."""
+        g, T, _ = history.shape
+        channel = np.asarray(channel, np.intp)
+        if channel.shape != (g,):
+            raise ValueError(f"channel: expected shape ({g},), got {channel.shape}")
+        if T < window:
+            raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
+        at = T - 1 - step * np.arange(-(-window // step))
+        valid = at >= HISTORY - 1
+        points = window_points(window, step)
+        out = np.empty((g, window), np.float32)
+        learned = np.flatnonzero(channel != PLA)
+        for a in range(0, len(learned), chunk):
+            rows = learned[a : a + chunk]
+            u = normalised(history[rows], missing)
+            p = np.full((len(rows), len(at)), np.nan)
+            if valid.any():
+                p[:, valid] = self.predict_channel(bin_features(u, 0, at[valid]), channel[rows], missing)
+            out[rows] = u[:, -window:][np.arange(len(rows)), :, channel[rows]] - p[:, points]
+        lever = np.flatnonzero(channel == PLA)
+        if len(lever):
+            out[lever] = lever_window(history[lever], window, missing)
         return out
 
 

@@ -292,6 +292,12 @@ def test_engine_context_sees_the_engine_not_one_sensor() -> None:
     missing = engine.copy()
     missing[0, 2:5] = np.nan  # lost channels are skipped
     assert np.isfinite(engine_context(missing)).all()
+    # one channel of each group (what the dataset keeps): the same values as all nine's
+    groups = np.concatenate([engine, steady, missing, engine[:, ::-1]])
+    ch = np.array([4, 6, 3, 1])
+    np.testing.assert_array_equal(engine_context(groups, channels=ch), engine_context(groups)[np.arange(4), ch])
+    with pytest.raises(InputError, match="channels of shape"):
+        engine_context(groups, channels=ch[:2])
 
 
 def test_context_plane_needs_the_context() -> None:

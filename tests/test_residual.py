@@ -246,6 +246,25 @@ def test_window_residuals_are_nan_where_the_history_is_short(model: ResidualMode
         model.window_residuals(reading[None, :200], 256)
 
 
+def test_one_channel_residuals_are_that_column_of_all_nine(model: ResidualModel, flights) -> None:
+    # what the dataset computes (one channel of each history) is the monitor's column, to float32
+    # rounding: with every channel in, with one left out, with a short history (NaN where it lacks)
+    reading = flights[0][0][:900]
+    h = np.stack([reading[a : a + HISTORY - 1 + 256] for a in (0, 130, 333, 380, 389)])
+    ch = np.array([0, 3, 8, 3, 6])  # PLA (the lever's own model) among them
+    for missing in (None, np.arange(N_CH) == 5):
+        every = model.window_residuals(h, 256, missing)[np.arange(5), :, ch]
+        one = model.channel_window_residuals(h, 256, ch, missing)
+        assert one.shape == (5, 256) and one.dtype == np.float32 and np.isfinite(one).all()
+        np.testing.assert_allclose(one, every, rtol=0, atol=1e-6)
+        short = model.channel_window_residuals(reading[None, -300:], 256, np.array([1]), missing)[0]
+        want = model.window_residuals(reading[None, -300:], 256, missing)[0, :, 1]
+        assert np.array_equal(np.isnan(short), np.isnan(want)) and np.isnan(short).any()
+        np.testing.assert_allclose(short, want, rtol=0, atol=1e-6)
+    with pytest.raises(ValueError, match="channel: expected shape"):
+        model.channel_window_residuals(h, 256, ch[:2])
+
+
 def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
     ds = simulate_windows(25, seed=31, residual_model=model)
     assert ds.residual is not None and ds.residual.shape == ds.x.shape
