@@ -65,6 +65,23 @@ class Dataset:
                        int(z["seed"]), int(z["window"]), z["context"] if "context" in z else None,
                        z["residual"] if "residual" in z else None)
 
+    @classmethod
+    def concatenate(cls, a: Dataset, b: Dataset) -> Dataset:
+        """a's windows, then b's (of the same window length; b's run ids moved past a's, so that runs
+        stay apart); a's seed is kept. The residual and context are kept where both have them."""
+        if a.window != b.window:
+            raise ValueError(f"datasets of windows of {a.window} and {b.window} samples cannot be joined")
+
+        def both(u: np.ndarray | None, v: np.ndarray | None) -> np.ndarray | None:
+            return None if u is None or v is None else np.concatenate([u, v])
+
+        return cls(np.concatenate([a.x, b.x]), np.concatenate([a.channel, b.channel]),
+                   np.concatenate([a.label, b.label]), np.concatenate([a.snr, b.snr]),
+                   np.concatenate([a.onset, b.onset]),
+                   np.concatenate([a.run, b.run + (int(a.run.max()) + 1 if len(a) else 0)]),
+                   np.concatenate([a.sigma, b.sigma]), a.seed, a.window, both(a.context, b.context),
+                   both(a.residual, b.residual))
+
     def subset(self, idx: np.ndarray) -> Dataset:
         return Dataset(self.x[idx], self.channel[idx], self.label[idx], self.snr[idx], self.onset[idx],
                        self.run[idx], self.sigma[idx], self.seed, self.window,
@@ -117,6 +134,7 @@ def simulate_windows(
     batch: int = 2000,
     residual_model: ResidualModel | None = None,
     channels: tuple[int, ...] | None = None,
+    onset_range: tuple[float, float] = ONSET_RANGE,
 ) -> Dataset:
     """``n_per_class`` windows of each class; every fault window from its own run.
 
@@ -125,7 +143,11 @@ def simulate_windows(
     channels and all manoeuvres. With ``residual_model``, each window's residual is recorded too.
     ``channels``: the channel indices whose windows are taken (a fault's channel is drawn from
     them, normal windows too; default all nine). The engine and every sensor are simulated alike.
+    ``onset_range``: where in the window a fault begins, as fractions of it (default the issue's
+    10-75 %: some healthy signal before, the fault long enough after).
     """
+    if not 0.0 <= onset_range[0] <= onset_range[1] < 1.0:
+        raise ValueError(f"onset_range {onset_range!r}: expected 0 <= start <= end < 1")
     rng = np.random.default_rng(seed)
     chs = tuple(range(len(NAMES))) if channels is None else tuple(int(c) for c in channels)
     if not chs or any(not 0 <= c < len(NAMES) for c in chs) or len(set(chs)) != len(chs):
@@ -155,7 +177,7 @@ def simulate_windows(
         fault_info: dict[int, tuple[int, float]] = {}
         for r in np.flatnonzero(cls_b != FaultClass.normal).tolist():
             c = faulty[r] = chs[int(rng.integers(len(chs)))]
-            onset = int(rng.integers(int(ONSET_RANGE[0] * window), int(ONSET_RANGE[1] * window) + 1))
+            onset = int(rng.integers(int(onset_range[0] * window), int(onset_range[1] * window) + 1))
             f = clear_of_rails(random_fault(FaultClass(int(cls_b[r])), NAMES[c], onset * DT, rng),
                                t, clean[r, WARMUP:, c])
             y = np.clip(f.apply(t, noisy[r, WARMUP:, c], float(sigma[r, c]), rng), LO[c], HI[c])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from canmon.channels import INDEX, NAMES
-from canmon.dataset import simulate_windows
+from canmon.dataset import Dataset, simulate_windows
 from canmon.health import FaultClass
 
 
@@ -33,3 +33,21 @@ def test_all_nine_channels_named_are_the_default_windows() -> None:
 def test_bad_channel_choice_is_refused(bad: tuple[int, ...]) -> None:
     with pytest.raises(ValueError, match="channels"):
         simulate_windows(2, seed=1, channels=bad)
+
+
+def test_fault_onsets_lie_where_asked_and_joined_sets_keep_runs_apart() -> None:
+    default = simulate_windows(20, seed=44)
+    fault = default.label != FaultClass.normal
+    assert default.onset[fault].min() >= 0.10 * 256 and default.onset[fault].max() <= 0.75 * 256
+    assert (default.onset[~fault] == -1).all()
+    late = simulate_windows(20, seed=45, classes=(FaultClass.bias, FaultClass.spike), onset_range=(0.75, 0.95))
+    assert np.bincount(late.label, minlength=7).tolist() == [0, 0, 0, 20, 20, 0, 0]
+    assert late.onset.min() >= 192 and late.onset.max() <= 243 and late.onset.max() > 0.75 * 256 + 10
+    both = Dataset.concatenate(default, late)
+    assert len(both) == len(default) + len(late) and both.window == 256
+    assert np.array_equal(both.x[len(default):], late.x) and np.array_equal(both.label[: len(default)], default.label)
+    assert not set(both.run[: len(default)].tolist()) & set(both.run[len(default):].tolist())
+    with pytest.raises(ValueError, match="onset_range"):
+        simulate_windows(2, seed=1, onset_range=(0.8, 0.5))
+    with pytest.raises(ValueError, match="512 samples cannot be joined"):
+        Dataset.concatenate(default, simulate_windows(1, window=512, seed=1))

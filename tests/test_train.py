@@ -98,9 +98,12 @@ def test_training_is_deterministic() -> None:
     val = simulate_windows(2, seed=8, residual_model=model)
     cfg = TrainConfig.preset("production", epochs=1, batch_size=16, progress=False)
     a = fit(cfg, Splits(train, val, val))
-    b = fit(cfg, Splits(train, val, val))
+    seen: list[tuple[int, dict[str, torch.Tensor]]] = []
+    b = fit(cfg, Splits(train, val, val),
+            on_epoch=lambda e, net: seen.append((e, {k: v.clone() for k, v in net.state_dict().items()})))
     for (ka, va), (_, vb) in zip(a.net.state_dict().items(), b.net.state_dict().items()):
-        assert torch.equal(va, vb), ka
+        assert torch.equal(va, vb), ka  # and a study's look at every epoch changes nothing
+    assert [e for e, _ in seen] == [0] and all(torch.equal(seen[0][1][k], v) for k, v in b.net.state_dict().items())
 
 
 def test_paper_net_is_table_3() -> None:

@@ -7,6 +7,7 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
 
     python tools/build_model.py            # the shipped model
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
+    python tools/build_model.py --window 512 --val-per-class 1000 --out build/w512   # docs/lever.md
 """
 
 from __future__ import annotations
@@ -75,6 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=int, default=256)
     p.add_argument("--seed", type=int, default=0, help="torch/numpy seed of training")
     p.add_argument("--test-per-class", type=int, help="large test set windows per class (default 2000)")
+    p.add_argument("--late-per-class", type=int, default=0,
+                   help="extra training faults per class with onsets at 75-95 %% of the window (default 0)")
+    p.add_argument("--val-per-class", type=int,
+                   help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
     p.add_argument(
         "--checkpoint",
         type=Path,
@@ -94,7 +99,9 @@ def main(argv: list[str] | None = None) -> int:
     test_per_class = args.test_per_class or (30 if quick else 2000)
 
     # -- data (simulation is cheap; every split its own seed)
-    splits = production_splits(args.window, per_class=per_class, val_per_class=20 if quick else 300)
+    val_per_class = args.val_per_class or (20 if quick else 300)
+    splits = production_splits(args.window, per_class=per_class, val_per_class=val_per_class,
+                               late_per_class=args.late_per_class)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
     print(

@@ -13,6 +13,7 @@ import numpy as np
 
 from canmon.dataset import Dataset, simulate_windows, split_by_run
 from canmon.features import FeatureSpec
+from canmon.health import FaultClass
 from canmon.residual import STEP, ResidualModel
 
 # Simulator seeds of the splits: every one different.
@@ -20,6 +21,8 @@ PAPER_SEED = 500  # the paper's 500 per class, split 70/30 by run
 TRAIN_SEED = 1000  # production training set
 VAL_SEED = 2000  # validation (early stopping)
 TEST_SEED = 3000  # the large test set
+LATE_SEED = 4000  # extra training faults that begin late in their windows (production_splits)
+LATE_ONSETS = (0.75, 0.95)  # ... there: the monitor's windows in the second after an onset
 SPLIT_SEED = 0  # the 70/30 run split
 
 
@@ -46,11 +49,19 @@ def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 1
     return Splits(train, val, test)
 
 
-def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300) -> Splits:
+def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300,
+                      late_per_class: int = 0) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
-    :func:`large_test`."""
+    :func:`large_test`. ``late_per_class``: as many more fault windows a class (their own seed) whose
+    onset lies at 75-95 % of the window, as the monitor's windows hold a fault in its first second;
+    validation and test keep the dataset's 10-75 %."""
     model = _residual_model()
     train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
+    if late_per_class:
+        faults = tuple(c for c in FaultClass if c is not FaultClass.normal)
+        late = simulate_windows(late_per_class, window=window, seed=LATE_SEED, residual_model=model,
+                                classes=faults, onset_range=LATE_ONSETS)
+        train = Dataset.concatenate(train, late)
     val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, val.subset(np.arange(0)))
 

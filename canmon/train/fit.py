@@ -10,6 +10,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -124,8 +125,13 @@ def evaluate(net: nn.Module, x: np.ndarray, y: np.ndarray) -> tuple[float, float
 
 
 def fit(
-    cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None, val_x: np.ndarray | None = None
+    cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None, val_x: np.ndarray | None = None,
+    on_epoch: Callable[[int, nn.Module], None] | None = None,
 ) -> FitResult:
+    """Train ``cfg.model`` on ``splits.train``, early-stopping on ``splits.val``'s accuracy.
+
+    ``on_epoch(epoch, net)``: called after each epoch's validation (a study's record of the net at
+    every epoch, ``tools/epoch_curve.py``); it must leave the net as it found it."""
     t0 = time.perf_counter()
     # -- setup and seeds
     torch.manual_seed(cfg.seed)
@@ -196,6 +202,8 @@ def fit(
         history["val_acc"].append(val_acc)
         history["lr"].append(opt.param_groups[0]["lr"])
         bar.set_postfix(loss=f"{run_loss / seen:.3f}", val_acc=f"{val_acc:.4f}")
+        if on_epoch is not None:
+            on_epoch(epoch, net)
         if val_acc > best_acc:
             best_acc, best_epoch = val_acc, epoch
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
