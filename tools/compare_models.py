@@ -7,6 +7,8 @@ how sure it is when it errs, decide its false alarms. Used to choose whether a r
 (``make model``) replaces the shipped one.
 
     python tools/compare_models.py models/canmon-production-int8.onnx build/quick/canmon-production-int8.onnx
+
+Each model is given windows of its own length (its card's ``window``), from the same seeds.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ sys.path.insert(0, str(ROOT))
 
 from model_errors import predict  # noqa: E402  (tools/, beside this script)
 
-from canmon.dataset import simulate_windows  # noqa: E402
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.dataset import Dataset, simulate_windows  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
 from canmon.residual import ResidualModel  # noqa: E402
 
@@ -34,21 +37,28 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--per-class", type=int, default=6000, help="windows of each fault class")
     a = p.parse_args(argv)
     residual = ResidualModel.load()
-    normal = simulate_windows(a.normal, seed=NORMAL_SEED, classes=(FaultClass.normal,), residual_model=residual)
-    faults = simulate_windows(a.per_class, seed=FAULT_SEED, classes=tuple(FaultClass)[1:], residual_model=residual)
-    seen = faults.snr >= 5
-    print(f"{len(normal)} normal windows (seed {NORMAL_SEED}); {len(faults)} fault windows (seed {FAULT_SEED}), "
-          f"accuracy at SNR >= 5")
-    print("| model | normal errors | of them as | periodic >= 0.9 sure | "
+    sets: dict[int, tuple[Dataset, Dataset]] = {}
+    print(f"{a.normal} normal windows (seed {NORMAL_SEED}); {a.per_class} windows of each fault class "
+          f"(seed {FAULT_SEED}), accuracy at SNR >= 5; each model on windows of its own length")
+    print("| model | W | normal errors | of them as | periodic >= 0.9 sure | "
           + " | ".join(CLASS_NAMES[1:]) + " |")
-    print("|---|---:|---|---:|" + "---:|" * 6)
+    print("|---|---:|---:|---|---:|" + "---:|" * 6)
     for m in a.models:
+        with Classifier.load(m) as clf:
+            w = clf.window
+        if w not in sets:
+            sets[w] = (simulate_windows(a.normal, window=w, seed=NORMAL_SEED, classes=(FaultClass.normal,),
+                                        residual_model=residual),
+                       simulate_windows(a.per_class, window=w, seed=FAULT_SEED, classes=tuple(FaultClass)[1:],
+                                        residual_model=residual))
+        normal, faults = sets[w]
+        seen = faults.snr >= 5
         pn = predict(normal, m)[1]
         top = pn.argmax(axis=1)
         wrong = {CLASS_NAMES[c]: int((top == c).sum()) for c in range(1, 7) if (top == c).any()}
         pf = predict(faults, m)[0]
         acc = [100 * float((pf[seen & (faults.label == c)] == c).mean()) for c in range(1, 7)]
-        print(f"| {m} | {100 * float((top != 0).mean()):.2f} % | "
+        print(f"| {m} | {w} | {100 * float((top != 0).mean()):.2f} % | "
               + ", ".join(f"{k} {v}" for k, v in wrong.items())
               + f" | {int((pn[:, FaultClass.periodic_disturbance] >= 0.9).sum())} | "
               + " | ".join(f"{x:.2f}" for x in acc) + " |")
