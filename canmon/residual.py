@@ -237,10 +237,7 @@ class ResidualModel:
         the learned model's, which the lever leads by up to ~4 s: ``tools/lever_study.py``).
         """
         g, T, _ = history.shape
-        if T < window:
-            raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
-        at = T - 1 - step * np.arange(-(-window // step))  # the points, the newest first
-        valid = at >= HISTORY - 1
+        at, valid = _prediction_points(T, window, step)
         out = np.empty((g, window, N_CH), np.float32)
         pred = np.full((min(g, chunk), len(at), N_CH), np.nan)
         for a in range(0, g, chunk):
@@ -262,10 +259,7 @@ class ResidualModel:
         channel = np.asarray(channel, np.intp)
         if channel.shape != (g,):
             raise ValueError(f"channel: expected shape ({g},), got {channel.shape}")
-        if T < window:
-            raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
-        at = T - 1 - step * np.arange(-(-window // step))
-        valid = at >= HISTORY - 1
+        at, valid = _prediction_points(T, window, step)
         points = window_points(window, step)
         out = np.empty((g, window), np.float32)
         learned = np.flatnonzero(channel != PLA)
@@ -280,6 +274,15 @@ class ResidualModel:
         if len(lever):
             out[lever] = lever_window(history[lever], window, missing)
         return out
+
+
+def _prediction_points(T: int, window: int, step: int) -> tuple[np.ndarray, np.ndarray]:
+    """A window's prediction points in a history of T samples (every ``step``-th back from the last,
+    the newest first) and whether each has its history."""
+    if T < window:
+        raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
+    at = T - 1 - step * np.arange(-(-window // step))
+    return at, at >= HISTORY - 1
 
 
 def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None) -> np.ndarray:
