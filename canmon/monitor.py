@@ -787,7 +787,11 @@ class Monitor:
         hop whose left-out set has changed since (a latch or a reset earlier in the same batch).
         """
         short = HISTORY - 1 + self._hop_samples
-        hist = self._aligned_history(hops, before_tick, max(short, self._lever_history))
+        # the lever's longer history where a hop has it, else as much as it has (at least ``short``):
+        # the other channels' evidence needs only ``short``, 2.8 s after a start or a gap, where a
+        # full lever history held it back until HISTORY - 1 + W (7.67 s at W = 512; campaign seed
+        # 2026 at W = 512, biases begun before it: delay p50 0.93 s against 0.45 s after it)
+        hist = self._aligned_history(hops, before_tick, max(short, self._lever_history), at_least=short)
         left_out = lost[hops] | self._latched_mask()[None, :]
         out = np.full((len(hops), N_CH), np.nan)
         for mask in np.unique(left_out, axis=0):
@@ -796,20 +800,28 @@ class Monitor:
         sigma = _noise_in_r(hist[:, -short:])  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
         return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
 
-    def _aligned_history(self, hops: np.ndarray, before_tick: list[np.ndarray], T: int) -> np.ndarray:
+    def _aligned_history(self, hops: np.ndarray, before_tick: list[np.ndarray], T: int,
+                         at_least: int | None = None) -> np.ndarray:
         """(hops, T, 9): the last T samples of every channel before each hop, aligned by sample index
         (the three messages are sent together every 10 ms); NaN where a message's are not all there
-        from one unbroken segment."""
+        from one unbroken segment. With ``at_least``: a message with only n < T such samples, n at
+        least ``at_least``, gives its last n (the first T - n NaN)."""
         hist = np.full((len(hops), T, N_CH), np.nan)
         for m, st in enumerate(self._streams):
             i = before_tick[m][hops]
-            good = np.flatnonzero(_unbroken(st, i, T))
+            if at_least is None:
+                n = np.where(_unbroken(st, i, T), T, 0)
+            else:
+                n = np.minimum(_unbroken_length(st, i), T)
+                n[n < at_least] = 0
+            good = np.flatnonzero(n > 0)
             if not len(good):
                 continue
             rows = i[good][:, None] - T + np.arange(T)
             chans = np.flatnonzero(self._msg_of_channel == m)
-            hist[good[:, None], :, chans[None, :]] = np.moveaxis(st.values[rows][..., self._slot_of_channel[chans]],
-                                                                  2, 1)
+            vals = np.moveaxis(st.values[np.maximum(rows, 0)][..., self._slot_of_channel[chans]], 2, 1)
+            have = np.arange(T)[None, :] >= (T - n[good])[:, None]  # (good, T)
+            hist[good[:, None], :, chans[None, :]] = np.where(have[:, None, :], vals, np.nan)
         return hist
 
     def _window_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
@@ -905,8 +917,14 @@ class Monitor:
             sigma = _noise_in_r(h)  # (g, 9)
             out[full] = np.where(left_out, np.nan, r / sigma)
             if lever and self._lever_history and not left_out[PLA]:
-                # the lever's: its own model's, over the longer history (NaN where it is not all there)
-                own = self._lever_residuals(hist[full], left_out)[:, -self._hop_samples:].mean(axis=1)
+                # the lever's: its own model's, over the longer history, or as much of it as the hop
+                # has after a start or a gap (as the window plane runs it: _window_residuals)
+                hf = hist[full]
+                have = np.isfinite(hf[:, :, _LEVER_INPUTS]).all(axis=2).sum(axis=1)  # NaN lead only
+                own = np.full(len(full), np.nan)
+                for n in np.unique(have[have >= short.shape[1]]).tolist():
+                    sel = np.flatnonzero(have == n)
+                    own[sel] = self._lever_residuals(hf[sel, -n:], left_out)[:, -self._hop_samples:].mean(axis=1)
                 out[full, PLA] = own / sigma[:, PLA]
         return out
 

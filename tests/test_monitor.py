@@ -402,6 +402,17 @@ def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classif
     assert waits.detections[0].time - START > 2.8 + 0.75  # the evidence first, then its votes
 
 
+def test_the_evidence_needs_its_own_history_not_the_levers_longer_one(classifier: Classifier) -> None:
+    # a channel's evidence needs HISTORY - 1 + hop samples (2.8 s); the lever's own model reads a
+    # window's whole history (5.11 s at W = 256, 7.67 s at 512), and once held every channel's
+    # evidence back until then: this bias, begun at 3.3 s, waited out its votes' residual_wait_hops
+    frames = flight(10.0, [{"channel": "T45", "class": "bias", "start_s": 3.3, "magnitude": 0.02}])
+    m = Monitor(classifier)
+    m.feed(frames)
+    assert [(d.channel, d.health.name) for d in m.detections] == [("T45", "bias")]
+    assert m.detections[0].time - START - 3.3 < 1.0  # 0.45 s (1.45 s behind the lever's history)
+
+
 def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Classifier) -> None:
     # the demo's sequence: T45's bias is latched (left out of the predictions), then NL drifts; the
     # residual model takes one channel out, not two, so NL's leave-one-out check cannot be had and
