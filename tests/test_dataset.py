@@ -51,3 +51,13 @@ def test_fault_onsets_lie_where_asked_and_joined_sets_keep_runs_apart() -> None:
         simulate_windows(2, seed=1, onset_range=(0.8, 0.5))
     with pytest.raises(ValueError, match="512 samples cannot be joined"):
         Dataset.concatenate(default, simulate_windows(1, window=512, seed=1))
+
+
+def test_the_late_onsets_are_every_fault_class_but_drift() -> None:
+    from canmon.train.data import LATE_CLASSES, production_splits
+
+    assert FaultClass.drift not in LATE_CLASSES and FaultClass.normal not in LATE_CLASSES and len(LATE_CLASSES) == 5
+    s = production_splits(per_class=2, val_per_class=1, late_per_class=3)
+    late = s.train.subset(np.arange(14, len(s.train)))  # after the 2 a class of the dataset's own onsets
+    assert np.bincount(late.label, minlength=7).tolist() == [0, 3, 3, 3, 3, 0, 3]
+    assert late.onset.min() >= 0.75 * 256 and s.train.onset[:14].max() <= 0.75 * 256

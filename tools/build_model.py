@@ -3,11 +3,12 @@
 simulate -> features -> train the production CNN -> ONNX fp32 (one file) -> static INT8 variants
 (quantized op types chosen by measured latency, INT8/fp32 agreement asserted) -> model card.
 Writes ``models/canmon-production-int8.onnx`` + ``.json`` and the fp32 model + card beside them,
-the checkpoint under ``build/models/`` and the training curves under ``docs/figures/``.
+the checkpoint under ``build/models/`` and the training curves under ``docs/figures/`` (with
+``--out``: both under its ``work/``).
 
     python tools/build_model.py            # the shipped model
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
-    python tools/build_model.py --window 512 --val-per-class 1000 --out build/w512   # docs/lever.md
+    python tools/build_model.py --window 512 --val-per-class 1000 --late-per-class 2000 --out build/w512  # lever.md
 """
 
 from __future__ import annotations
@@ -77,7 +78,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="torch/numpy seed of training")
     p.add_argument("--test-per-class", type=int, help="large test set windows per class (default 2000)")
     p.add_argument("--late-per-class", type=int, default=0,
-                   help="extra training faults per class with onsets at 75-95 %% of the window (default 0)")
+                   help="extra training faults per class (every fault class but drift: LATE_CLASSES) with onsets at "
+                   "75-95 %% of the window (default 0)")
     p.add_argument("--val-per-class", type=int,
                    help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
     p.add_argument(
@@ -90,8 +92,10 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     quick = args.quick
     out = args.out or (ROOT / "build" / "quick" if quick else ROOT / "models")
-    work = ROOT / "build" / ("quick-work" if quick else "models")
-    figures = work if quick else ROOT / "docs" / "figures"
+    # a study's build (--out) keeps its checkpoint and curves beside its model: build/models holds the
+    # shipped model's checkpoint (canmon evaluate reads it) and docs/figures its curves
+    work = out / "work" if args.out else ROOT / "build" / ("quick-work" if quick else "models")
+    figures = work if quick or args.out else ROOT / "docs" / "figures"
     for d in (out, work, figures):
         d.mkdir(parents=True, exist_ok=True)
     per_class = args.per_class or (40 if quick else 15000)
