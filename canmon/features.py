@@ -47,6 +47,8 @@ COMPACT_SCALES: tuple[float, ...] = tuple(float(s) for s in np.geomspace(1.0, 10
 PLANES: dict[str, str] = {
     "cwt_range": "signed CWT of the range-normalised window, times range_gain",
     "cwt_z": "signed CWT of the z-scored window",
+    "cwt_range_pooled": "cwt_range from the pooled cwt_z: range_gain * (std / R * the pooled cwt_z + (mean - lo) / R "
+    "* the pooled CWT of a window of ones), where cwt_range pools their sum (a third of its cost)",
     "abs_cwt_z": "|CWT| of the z-scored window",
     "jet_z": "signed CWT of the z-scored window, symmetric-normalised, jet colour map (3 planes)",
     "level": "range-normalised window, mean-pooled (or resized) to the time grid, repeated over scales",
@@ -664,6 +666,8 @@ class _Engine:
         self.spec = spec
         w, ot = spec.window, spec.out_time
         need = {_MAP_OF_PLANE[p] for p in spec.planes if p in _MAP_OF_PLANE}
+        if "cwt_range_pooled" in spec.planes:
+            need.add("z")
         self.maps = [m for m in ("range", "z", "abs") if m in need]
         self.block = spec.pooling in _BLOCK_POOLINGS
         self.k = w // ot if self.block and w % ot == 0 else 0  # uniform time cells of k samples
@@ -674,6 +678,15 @@ class _Engine:
             c1 = self.bank.ones_response
             # phase-major (k, 1, S, ot) so that it lines up with the pooling buffer
             self.c1 = c1.reshape(c1.shape[0], ot, self.k).transpose(2, 0, 1)[:, None].copy() if self.k else c1
+        if "cwt_range_pooled" in spec.planes:  # the pooled CWT of a window of ones, (out_scales, out_time)
+            ones = _bank(w, spec.scales).ones_response[None, None].astype(np.float32)
+            if not self.block:
+                ones1 = _resize(ones, spec.out_scales, ot, spec.pooling)
+            else:
+                ones1 = _pool_cells(ones, self.t_edges, axis=-1, how=spec.pooling)
+                if len(spec.scales) != spec.out_scales:
+                    ones1 = _pool_cells(ones1, self.s_edges, axis=-2, how=spec.pooling)
+            self.ones_pooled = np.ascontiguousarray(ones1[0, 0], dtype=np.float32)
         if self.block:
             cells = np.r_[self.t_edges, w]
             self.level_matrix = np.zeros((w, ot))
@@ -739,6 +752,9 @@ class _Engine:
         for p in spec.planes:
             if p == "level":
                 out[:, i] = ((self._level(x) - lo[:, None]) / span[:, None])[:, None, :]
+            elif p == "cwt_range_pooled":
+                np.multiply(pooled["z"], a_rn[:, None, None], out=out[:, i])
+                out[:, i] += b_rn[:, None, None] * self.ones_pooled
             elif p == "jet_z":
                 _jet_into(_symmetric_unit(pooled["z"]), out[:, i : i + 3].swapaxes(0, 1))
                 i += 2

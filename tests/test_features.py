@@ -216,6 +216,25 @@ def test_sign_survives() -> None:
     np.testing.assert_allclose(za, zb, atol=1e-4)
 
 
+@pytest.mark.parametrize("window", [256, 512, 1000])
+def test_range_plane_from_the_pooled_z_plane(window: int) -> None:
+    """cwt_range_pooled is range_gain * (std / R * the cwt_z plane + (mean - lo) / R * the pooled CWT
+    of ones), from pywt and naive pooling; the other planes are those of the cwt_range spec."""
+    full = dataclasses.replace(feature_spec("compact", window), planes=("cwt_range", "cwt_z", "level"))
+    spec = dataclasses.replace(full, planes=("cwt_range_pooled", "cwt_z", "level"))
+    x, lo, hi = sensor_windows(3, window, seed=8)
+    got, ref = spec.transform(x, lo, hi), full.transform(x, lo, hi)
+    np.testing.assert_array_equal(got[:, 1:], ref[:, 1:])
+    scales = np.array(spec.scales)
+    ones = naive_pool(naive_pool(pywt_cwt(np.ones((1, window)), scales), spec.out_time, -1, "maxabs"),
+                      spec.out_scales, -2, "maxabs")
+    r = hi - lo
+    want = spec.range_gain * ((x.std(axis=1) / r)[:, None, None] * ref[:, 1]
+                              + ((x.mean(axis=1) - lo) / r)[:, None, None] * ones)
+    np.testing.assert_allclose(got[:, 0], want, rtol=0, atol=2e-5 * np.abs(want).max())
+    assert not np.allclose(got[:, 0], ref[:, 0], atol=2e-5 * np.abs(want).max())  # cwt_range pools the sum
+
+
 def test_level_plane_carries_the_bias() -> None:
     x, lo, hi = sensor_windows(1, 256, seed=3)
     spec = feature_spec("compact")

@@ -28,6 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from canmon.classifier import Classifier  # noqa: E402
+from canmon.features import feature_spec  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
 from canmon.residual import LEVER_RESIDUAL, STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
@@ -82,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
                    "75-95 %% of the window (default 0)")
     p.add_argument("--val-per-class", type=int,
                    help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
+    p.add_argument("--range-plane", choices=("full", "pooled"), default="full",
+                   help="the range-normalised CWT plane: pooled at full resolution (cwt_range, default) or made "
+                   "from the pooled z plane (cwt_range_pooled: 0.1 ms less a hop at 512 samples)")
     p.add_argument(
         "--checkpoint",
         type=Path,
@@ -108,6 +112,10 @@ def main(argv: list[str] | None = None) -> int:
                                late_per_class=args.late_per_class)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
+    if args.range_plane == "pooled":
+        planes = feature_spec(cfg.features).planes
+        cfg.feature_overrides = {**cfg.feature_overrides,
+                                 "planes": tuple("cwt_range_pooled" if q == "cwt_range" else q for q in planes)}
     print(
         f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
         f"({time.perf_counter() - t0:.0f} s)",
