@@ -679,14 +679,8 @@ class _Engine:
             # phase-major (k, 1, S, ot) so that it lines up with the pooling buffer
             self.c1 = c1.reshape(c1.shape[0], ot, self.k).transpose(2, 0, 1)[:, None].copy() if self.k else c1
         if "cwt_range_pooled" in spec.planes:  # the pooled CWT of a window of ones, (out_scales, out_time)
-            ones = _bank(w, spec.scales).ones_response[None, None].astype(np.float32)
-            if not self.block:
-                ones1 = _resize(ones, spec.out_scales, ot, spec.pooling)
-            else:
-                ones1 = _pool_cells(ones, self.t_edges, axis=-1, how=spec.pooling)
-                if len(spec.scales) != spec.out_scales:
-                    ones1 = _pool_cells(ones1, self.s_edges, axis=-2, how=spec.pooling)
-            self.ones_pooled = np.ascontiguousarray(ones1[0, 0], dtype=np.float32)
+            ones = _bank(w, spec.scales).ones_response.astype(np.float32)
+            self.ones_pooled = np.ascontiguousarray(self._pool_image(ones), dtype=np.float32)
         if self.block:
             cells = np.r_[self.t_edges, w]
             self.level_matrix = np.zeros((w, ot))
@@ -804,16 +798,27 @@ class _Engine:
             dst["range"] += tmp
         if "abs" in dst:
             np.abs(src, out=dst["abs"])
-        if not self.block:
-            res = _resize(full, spec.out_scales, ot, spec.pooling)
-        elif k:
+        if k:
             res = ws["res"][:m] if dest is None else dest
             _pool_phase_major(full, spec.pooling, res, ws["mx"][:m], ws["mn"][:m])
+            res = self._pool_scales(res)
         else:
-            res = _pool_cells(full, self.t_edges, axis=-1, how=spec.pooling)
-        if self.block and s != spec.out_scales:
-            res = _pool_cells(res, self.s_edges, axis=-2, how=spec.pooling)
+            res = self._pool_image(full)
         return {name: res[:, j] for j, name in enumerate(self.maps)}
+
+    def _pool_image(self, a: np.ndarray) -> np.ndarray:
+        """(..., n_scales, window) -> (..., out_scales, out_time) by the spec's pooling (or resize),
+        without the phase-major buffers."""
+        spec = self.spec
+        if not self.block:
+            return _resize(a, spec.out_scales, spec.out_time, spec.pooling)
+        return self._pool_scales(_pool_cells(a, self.t_edges, axis=-1, how=spec.pooling))
+
+    def _pool_scales(self, res: np.ndarray) -> np.ndarray:
+        """Block pooling's cells of consecutive scales, where out_scales < n_scales."""
+        if len(self.spec.scales) == self.spec.out_scales:
+            return res
+        return _pool_cells(res, self.s_edges, axis=-2, how=self.spec.pooling)
 
 
 def feature_spec(name: str, window: int = 256) -> FeatureSpec:
