@@ -820,8 +820,10 @@ class Monitor:
             rows = i[good][:, None] - T + np.arange(T)
             chans = np.flatnonzero(self._msg_of_channel == m)
             vals = np.moveaxis(st.values[np.maximum(rows, 0)][..., self._slot_of_channel[chans]], 2, 1)
-            have = np.arange(T)[None, :] >= (T - n[good])[:, None]  # (good, T)
-            hist[good[:, None], :, chans[None, :]] = np.where(have[:, None, :], vals, np.nan)
+            if (n[good] < T).any():  # a shorter history: its first T - n samples are not its own
+                have = np.arange(T)[None, :] >= (T - n[good])[:, None]  # (good, T)
+                vals = np.where(have[:, None, :], vals, np.nan)
+            hist[good[:, None], :, chans[None, :]] = vals
         return hist
 
     def _window_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
