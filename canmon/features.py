@@ -57,8 +57,11 @@ PLANES: dict[str, str] = {
     "mean-pooled to the time grid, over the noise sigma (floored at residual_floor of the range), "
     "arcsinh(v / 2), repeated over scales; 0 where the residual is not known",
     "residual_known": "1 in the time cells where the window's residual is given, 0 where not, repeated over scales",
+    "pulse": "the full-rate local deviation x[t] - (x[t-2] + x[t+2]) / 2 (a pulse of 1-3 samples keeps its height), "
+    "max-abs pooled to the time grid, over the noise sigma as in 'residual', arcsinh(v / 2), repeated over scales: "
+    "what a decimated window's planes average away",
 }
-_EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known")  # planes that need more than the window
+_EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known", "pulse")  # planes not made by the window's fast path
 POOLINGS: dict[str, str] = {
     "maxabs": "keep the largest-magnitude value of each cell (keeps sign, narrow spikes, 25-50 Hz)",
     "mean": "average of each cell",
@@ -355,10 +358,25 @@ def _cell_means(q: np.ndarray) -> np.ndarray:
     ``np.add.reduceat`` over the cells / k (and of the level's pooling matrix, whose weights 1/k are
     exact for k a power of two), in about half the time (measured on (9, 64, 4): the residual plane's
     known and pooled cells 52 -> 23 us, the level plane 16 -> 9 us)."""
-    s = q[..., 0].copy()
-    for j in range(1, q.shape[-1]):
-        s += q[..., j]
-    s /= np.float32(q.shape[-1])
+    k = q.shape[-1]
+    if k >= 8:  # one in-order reduction over a cell-major copy beats k strided adds from here on
+        s = np.add.reduce(np.moveaxis(q, -1, 0).copy(), axis=0)
+    else:
+        s = q[..., 0].copy()
+        for j in range(1, k):
+            s += q[..., j]
+    s /= np.float32(k)
+    return s
+
+
+def _run_means(x: np.ndarray, d: int) -> np.ndarray:
+    """x (m, n) -> (m, n // d) means of runs of d samples: the values of
+    ``x.reshape(m, -1, d).mean(axis=2)`` (a sum in order, then / d) in a tenth of its time (measured
+    at (9, 512), d = 2: 49 -> 4 us; numpy's reduction over a short last axis pays per output)."""
+    s = x[:, 0::d].copy()
+    for j in range(1, d):
+        s += x[:, j::d]
+    s /= d
     return s
 
 
@@ -415,7 +433,10 @@ class FeatureSpec:
     scales when out_scales < len(scales)); pooling: one of POOLINGS; range_gain multiplies
     'cwt_range' (4: a mid-window step of 10 % of the range changes it by up to ~1, the edge response
     of a mid-range level is ~3.7, like the z plane's values); eps: a window whose std is <= eps
-    z-scores to zeros.
+    z-scores to zeros. decimate: the window's own planes (CWT and level) are made from the means of
+    runs of ``decimate`` samples (``cwt_window`` of them; scales are in those samples), while the
+    residual planes keep every sample: a 512-sample window at decimate 2 costs about what 256
+    samples do (docs/lever.md section 7).
     """
 
     name: str
@@ -428,6 +449,7 @@ class FeatureSpec:
     range_gain: float = 4.0
     eps: float = 1e-8
     residual_floor: float = 0.003  # 'residual' plane: noise sigmas floored at this fraction of the range
+    decimate: int = 1  # the CWT planes see the window's means over runs of this many samples
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
@@ -440,11 +462,13 @@ class FeatureSpec:
             raise CanmonError(f"{where}: pooling {self.pooling!r}: must be one of {list(POOLINGS)}")
         if not self.scales or not all(s > 0 and math.isfinite(s) for s in self.scales):
             raise CanmonError(f"{where}: scales must be a non-empty list of positive numbers")
-        if min(self.window, self.out_scales, self.out_time) < 1:
-            raise CanmonError(f"{where}: window, out_scales and out_time must be >= 1")
-        if self.pooling in _BLOCK_POOLINGS and (self.out_time > self.window or self.out_scales > len(self.scales)):
+        if min(self.window, self.out_scales, self.out_time, self.decimate) < 1:
+            raise CanmonError(f"{where}: window, out_scales, out_time and decimate must be >= 1")
+        if self.window % self.decimate:
+            raise CanmonError(f"{where}: decimate {self.decimate} must divide the window ({self.window})")
+        if self.pooling in _BLOCK_POOLINGS and (self.out_time > self.cwt_window or self.out_scales > len(self.scales)):
             raise CanmonError(
-                f"{where}: {self.pooling} pooling needs out_time <= window ({self.window}) "
+                f"{where}: {self.pooling} pooling needs out_time <= window / decimate ({self.cwt_window}) "
                 f"and out_scales <= len(scales) ({len(self.scales)})"
             )
 
@@ -453,6 +477,11 @@ class FeatureSpec:
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
+
+    @property
+    def cwt_window(self) -> int:
+        """Samples of the decimated window the CWT planes (and the level plane) are made from."""
+        return self.window // self.decimate
 
     @property
     def n_planes(self) -> int:
@@ -477,14 +506,15 @@ class FeatureSpec:
             "range_gain": self.range_gain,
             "eps": self.eps,
             "residual_floor": self.residual_floor,
+            **({"decimate": self.decimate} if self.decimate != 1 else {}),  # older cards: no key, 1
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
-        """Inverse of :meth:`to_dict`; every key is required (but residual_floor, newer than the
-        cards of the first models) and no other is allowed."""
-        keys = set(cls(name="_").to_dict())
-        d = {"residual_floor": cls.residual_floor, **d}
+        """Inverse of :meth:`to_dict`; every key is required (but residual_floor and decimate, newer
+        than the cards of the first models) and no other is allowed."""
+        keys = set(cls(name="_").to_dict()) | {"decimate"}
+        d = {"residual_floor": cls.residual_floor, "decimate": cls.decimate, **d}
         missing, extra = sorted(keys - set(d)), sorted(set(d) - keys)
         if missing or extra:
             raise CanmonError(f"feature spec dict: missing keys {missing}, unknown keys {extra}")
@@ -501,6 +531,7 @@ class FeatureSpec:
             range_gain=float(d["range_gain"]),
             eps=float(d["eps"]),
             residual_floor=float(d["residual_floor"]),
+            decimate=int(d["decimate"]),
         )
 
     @property
@@ -535,7 +566,7 @@ class FeatureSpec:
             out = np.empty(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
-        if self.needs_context or self.needs_residual:
+        if any(p in _EXTRA_PLANES for p in self.planes):
             self._with_extras(x, lo_, hi_, out, context, residual)
         else:
             self._run(x, lo_, hi_, out)
@@ -566,14 +597,17 @@ class FeatureSpec:
         in_front = self.planes[: len(own_spec.planes)] == own_spec.planes
         a = out[:, :first] if in_front else np.empty((n, *own_spec.shape), dtype=np.float32)
         own_spec._run(x, lo, hi, a)
-        c = r = known = None
+        c = r = known = pulse = None
+        scale = self._noise_scale(x, hi - lo) if self.needs_residual or "pulse" in self.planes else None
+        if "pulse" in self.planes:
+            pulse = self._pulse_plane(x, hi - lo, scale)  # type: ignore[arg-type]
         if self.needs_context:
             ctx = np.asarray(context, dtype=np.float64)
             if ctx.shape != (n, self.window):
                 raise InputError(f"context has shape {ctx.shape}: expected ({n}, {self.window})")
             c = ctx_spec.transform(ctx, 0.0, 1.0)[:, 0]
         if self.needs_residual:
-            r, known = self._residual_plane(x, hi - lo, residual)
+            r, known = self._residual_plane(x, hi - lo, residual, scale)  # type: ignore[arg-type]
         i = 0
         for k, p in enumerate(self.planes):
             if p == "cwt_ctx":
@@ -582,13 +616,39 @@ class FeatureSpec:
                 out[:, k] = r[:, None, :]  # type: ignore[index]
             elif p == "residual_known":
                 out[:, k] = known[:, None, :]  # type: ignore[index]
+            elif p == "pulse":
+                out[:, k] = pulse[:, None, :]  # type: ignore[index]
             else:
                 if not in_front:
                     out[:, k] = a[:, i]
                 i += 1
 
-    def _residual_plane(self, x: np.ndarray, span: np.ndarray,
-                        residual: ArrayLike | None) -> tuple[np.ndarray, np.ndarray]:
+    def _noise_scale(self, x: np.ndarray, span: np.ndarray) -> np.ndarray:
+        """(n,) each window's noise sigma in units of its range, floored at residual_floor."""
+        sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
+        return np.sqrt(sigma**2 + self.residual_floor**2)
+
+    def _pulse_plane(self, x: np.ndarray, span: np.ndarray, scale: np.ndarray) -> np.ndarray:
+        """-> (n, out_time) pulse plane rows (see PLANES['pulse']); 0 at the two samples of each end."""
+        n = x.shape[0]
+        dev = np.empty_like(x)
+        dev[:, :2] = dev[:, -2:] = 0.0
+        mid = dev[:, 2:-2]
+        np.add(x[:, :-4], x[:, 4:], out=mid)
+        mid *= -0.5
+        mid += x[:, 2:-2]
+        k = self.window // self.out_time if self.window % self.out_time == 0 else 0
+        if k:  # cell-major copy: reductions over its first axis run on whole rows (over the last: ~10x slower)
+            cells = dev.reshape(n, self.out_time, k).transpose(2, 0, 1).copy()
+            mx, mn = cells.max(axis=0), cells.min(axis=0)
+            pooled = np.where(mx >= -mn, mx, mn)
+        else:
+            pooled = _pool_cells(dev, _edges(self.window, self.out_time), axis=1, how="maxabs")
+        pooled /= (2.0 * span * scale)[:, None]
+        return np.arcsinh(pooled).astype(np.float32)
+
+    def _residual_plane(self, x: np.ndarray, span: np.ndarray, residual: ArrayLike | None,
+                        scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """-> (n, out_time) residual plane rows and (n, out_time) known rows (1.0 where every sample
         of the time cell has its residual)."""
         n = x.shape[0]
@@ -608,8 +668,6 @@ class FeatureSpec:
             edges = _edges(self.window, self.out_time)
             known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0
             pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")
-        sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
-        scale = np.sqrt(sigma**2 + self.residual_floor**2)
         v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)
         return v.astype(np.float32), known.astype(np.float32)
 
@@ -664,7 +722,7 @@ class _Engine:
 
     def __init__(self, spec: FeatureSpec) -> None:
         self.spec = spec
-        w, ot = spec.window, spec.out_time
+        w, ot = spec.cwt_window, spec.out_time
         need = {_MAP_OF_PLANE[p] for p in spec.planes if p in _MAP_OF_PLANE}
         if "cwt_range_pooled" in spec.planes:
             need.add("z")
@@ -707,7 +765,7 @@ class _Engine:
             b, spec = self.bank, self.spec
             c, s, f, nm, ot = _CHUNK, b.n_scales, b.filters.shape[1], len(self.maps), spec.out_time
             ws = {
-                "v": np.empty((c, spec.window), np.float32),
+                "v": np.empty((c, spec.cwt_window), np.float32),
                 "spec": np.empty((c, f), np.complex64),
                 "prod": np.empty((c, s, f), np.complex64),
                 "y": np.empty((c, s, b.nfft), np.float32),
@@ -725,6 +783,8 @@ class _Engine:
         spec = self.spec
         pooled: dict[str, np.ndarray] = {}
         span = hi - lo
+        if spec.decimate > 1:  # every plane of the window's own from the means of decimate samples
+            x = _run_means(x, spec.decimate)
         if self.maps:
             ws = self._buffers()
             m = x.shape[0]

@@ -64,7 +64,8 @@ def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.n
 
 def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
     """Robust white-noise sigma from first differences (median absolute difference); steps barely move it."""
-    d = np.abs(np.diff(x, axis=axis))
+    d = np.diff(x, axis=axis)
+    np.abs(d, out=d)
     return median(d, axis) / 0.6745 / np.sqrt(2.0)
 
 

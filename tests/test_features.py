@@ -383,6 +383,58 @@ def test_residual_planes_match_their_definition_in_any_plane_order() -> None:
         assert np.array_equal(mixed[:, i], out[:, spec.planes.index(p)]), p
 
 
+def test_decimated_spec_is_the_short_spec_of_the_pair_means_with_a_full_rate_residual() -> None:
+    """decimate=2 over 512 samples: the window's own planes are those of the 256-sample spec of the
+    pair means, bit for bit; the residual planes still come from every sample (cells of 8 readings,
+    the noise sigma from the full-rate first differences)."""
+    short = feature_spec("residual")
+    spec = dataclasses.replace(short, window=512, decimate=2)
+    assert spec.cwt_window == 256 and spec.shape == short.shape
+    x, lo, hi = sensor_windows(5, 512, seed=12)
+    r = 0.01 * np.random.default_rng(12).standard_normal((5, 512))
+    r[2, :40] = np.nan
+    out = spec.transform(x, lo, hi, residual=r)
+    pairs = x.reshape(5, 256, 2).mean(axis=2)
+    np.testing.assert_array_equal(out[:, :3], short.transform(pairs, lo, hi)[:, :3])
+    full_rate = dataclasses.replace(short, window=512, name="full-rate")
+    np.testing.assert_array_equal(out[:, 3:], full_rate.transform(x, lo, hi, residual=r)[:, 3:])
+    assert not out[2, 4, 0, :5].any() and out[2, 4, 0, 5:].all()  # 40 unknown samples: cells 0..4 of 8
+    d = spec.to_dict()
+    assert d["decimate"] == 2 and "decimate" not in short.to_dict()  # cards of undecimated models unchanged
+    assert FeatureSpec.from_dict(json.loads(json.dumps(d))) == spec
+    with pytest.raises(CanmonError, match="decimate 3 must divide the window"):
+        dataclasses.replace(short, decimate=3)
+    with pytest.raises(CanmonError, match="out_time <= window / decimate"):
+        dataclasses.replace(short, window=64, decimate=2)
+    with pytest.raises(InputError, match="window row 0 has 256 samples: expected 512"):
+        spec.transform(pairs, lo, hi)
+
+
+@pytest.mark.parametrize("window", [512, 500])
+def test_pulse_plane_matches_its_definition_and_keeps_a_pulse_of_any_width(window: int) -> None:
+    """pulse = arcsinh(maxabs over the cell of x[t] - (x[t-2] + x[t+2]) / 2, over twice the noise
+    scale); a pulse of 1, 2 or 3 samples of 10 noise sigmas keeps its height in it."""
+    spec = dataclasses.replace(feature_spec("residual"), window=window, decimate=2 if window == 512 else 1,
+                               out_scales=16, scales=COMPACT_SCALES[::2],
+                               planes=("cwt_range", "cwt_z", "level", "pulse", "residual", "residual_known"))
+    rng = np.random.default_rng(4)
+    sigma = 0.4
+    x = 50.0 + sigma * rng.standard_normal((4, window))
+    for row, width in ((1, 1), (2, 2), (3, 3)):
+        x[row, 301 : 301 + width] += 10 * sigma
+    out = spec.transform(x, 0.0, 100.0)
+    dev = np.zeros_like(x)
+    dev[:, 2:-2] = x[:, 2:-2] - (x[:, :-4] + x[:, 4:]) / 2
+    noise = np.median(np.abs(np.diff(x, axis=1)), axis=1) / 0.6745 / np.sqrt(2.0) / 100.0
+    scale = np.sqrt(noise**2 + spec.residual_floor**2)
+    want = np.arcsinh(naive_pool(dev, 64, -1, "maxabs") / 100.0 / scale[:, None] / 2)
+    np.testing.assert_allclose(out[:, 3], np.repeat(want[:, None], 16, axis=1), rtol=1e-6, atol=1e-6)
+    height = 2 * np.sinh(np.abs(out[:, 3, 0]).max(axis=1)) * scale * 100.0 / sigma  # in noise sigmas
+    assert height[0] < 5 and (np.abs(height[1:] - 10) < 2.5).all()
+    without = dataclasses.replace(spec, planes=tuple(p for p in spec.planes if p != "pulse"))
+    np.testing.assert_array_equal(np.delete(out, 3, axis=1), without.transform(x, 0.0, 100.0))
+
+
 def test_spec_pickles_and_copies_after_use() -> None:
     spec = feature_spec("compact")
     x, lo, hi = sensor_windows(2, 256, seed=9)
