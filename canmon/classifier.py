@@ -26,7 +26,7 @@ from canmon.errors import CanmonError, InputError, ModelError
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
 
-__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for"]
+__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for", "read_card"]
 
 MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "canmon-production-int8.onnx"
@@ -36,6 +36,11 @@ REQUIRED_CARD_KEYS = ("classes", "window", "sample_rate_hz", "feature_spec", "in
 def card_path_for(model_path: str | Path) -> Path:
     """The card next to a model: same stem, ``.json``."""
     return Path(model_path).with_suffix(".json")
+
+
+def read_card(model_path: str | Path) -> dict[str, Any]:
+    """The checked card of a model file (its keys; not the model against it: :meth:`Classifier.load`)."""
+    return Classifier._read_card(card_path_for(model_path))
 
 
 def _sha256(data: bytes) -> str:

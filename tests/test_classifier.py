@@ -17,6 +17,8 @@ from canmon.errors import InputError, ModelError
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
 
+SHIPPED_WINDOW = json.loads(card_path_for(DEFAULT_MODEL).read_text())["window"]
+
 
 @pytest.fixture(scope="module")
 def card() -> dict:
@@ -49,7 +51,7 @@ def test_shipped_model_matches_its_card(card: dict) -> None:
 
 
 def test_shipped_model_classifies_fresh_windows() -> None:
-    ds = simulate_windows(60, seed=4242)  # a seed no split of the build used
+    ds = simulate_windows(60, window=SHIPPED_WINDOW, seed=4242)  # a seed no split of the build used
     keep = np.flatnonzero((ds.label == 0) | (ds.snr >= 5))
     ds = ds.subset(keep)
     with Classifier.load() as clf:
@@ -120,12 +122,13 @@ def test_classes_must_be_canmons(copy: Path) -> None:
 
 
 def test_expected_window_mismatch() -> None:
-    with pytest.raises(ModelError, match="built for windows of 256 samples, the caller uses 512"):
-        Classifier.load(expected_window=512)
+    other = 2 * SHIPPED_WINDOW
+    with pytest.raises(ModelError, match=f"built for windows of {SHIPPED_WINDOW} samples, the caller uses {other}"):
+        Classifier.load(expected_window=other)
 
 
 def test_input_errors_name_the_row() -> None:
-    ds = simulate_windows(1, seed=9)
+    ds = simulate_windows(1, window=SHIPPED_WINDOW, seed=9)
     x, ch = ds.x.astype(np.float64), ds.channel
     with Classifier.load() as clf:
         bad = x.copy()
@@ -153,4 +156,4 @@ def test_context_manager_and_idempotent_close() -> None:
     assert clf.closed
     clf.close()  # again: nothing happens
     with pytest.raises(ModelError, match="closed"):
-        clf.classify(np.zeros((1, 256)), np.zeros(1, int))
+        clf.classify(np.zeros((1, SHIPPED_WINDOW)), np.zeros(1, int))

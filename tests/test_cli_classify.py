@@ -17,11 +17,13 @@ from canmon.dataset import simulate_windows
 from canmon.health import CLASS_NAMES
 from canmon.residual import ResidualModel
 
+SHIPPED_WINDOW = json.loads(card_path_for(DEFAULT_MODEL).read_text())["window"]
+
 
 @pytest.fixture(scope="module")
 def windows() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Two clear windows of each class (high SNR), in physical units with channel names."""
-    ds = simulate_windows(12, seed=777)
+    ds = simulate_windows(12, window=SHIPPED_WINDOW, seed=777)
     idx = np.concatenate(
         [np.flatnonzero((ds.label == c) & ((ds.snr >= 20) | (c == 0)))[:2] for c in range(7)]
     )
@@ -47,7 +49,7 @@ def test_classify_golden_output(tmp_path: Path, capsys, windows) -> None:
 
 
 def test_classify_takes_the_windows_residual(tmp_path: Path, capsys) -> None:
-    ds = simulate_windows(40, seed=778, residual_model=ResidualModel.load())
+    ds = simulate_windows(40, window=SHIPPED_WINDOW, seed=778, residual_model=ResidualModel.load())
     names = np.array([NAMES[c] for c in ds.channel])
     f = tmp_path / "r.npz"
     np.savez(f, x=ds.x, channel=names, residual=ds.residual)
@@ -62,7 +64,7 @@ def test_classify_takes_the_windows_residual(tmp_path: Path, capsys) -> None:
     assert right >= 0.9 and right >= (alone == ds.label).mean()  # the residual helps, never hurts here
     np.savez(f, x=ds.x, channel=names, residual=ds.residual[:, :100])
     assert main(["classify", str(f)]) == 1
-    assert "residual has shape (280, 100): expected (280, 256), like x" in capsys.readouterr().err
+    assert f"residual has shape (280, 100): expected (280, {SHIPPED_WINDOW}), like x" in capsys.readouterr().err
 
 
 def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, windows) -> None:
@@ -82,7 +84,7 @@ def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, w
     "case, message",
     [
         ("nan", "row 2: window contains NaN"),
-        ("length", "row 0: window has 200 samples, the model expects 256"),
+        ("length", f"row 0: window has 200 samples, the model expects {SHIPPED_WINDOW}"),
         ("channel", "row 1: unknown channel 'XYZ'"),
         ("missing", "missing array"),
     ],
@@ -117,7 +119,7 @@ def test_info_prints_the_card_as_json(capsys) -> None:
     assert main(["info"]) == 0
     card = json.loads(capsys.readouterr().out)
     assert card == json.loads(card_path_for(DEFAULT_MODEL).read_text())
-    assert card["classes"] == list(CLASS_NAMES) and card["window"] == 256
+    assert card["classes"] == list(CLASS_NAMES) and card["window"] == SHIPPED_WINDOW
 
 
 def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:

@@ -392,9 +392,10 @@ def _break_model(model: Path, how: str) -> str:
         model.write_bytes(model.read_bytes()[:1000])
         return rf"model file {re.escape(str(model))}: "  # the card's sha256 or onnxruntime: either names it
     c = json.loads(card.read_text())
-    c["window"] = 512  # a model card for another window length than its own feature recipe
+    own = c["window"]
+    c["window"] = 2 * own  # a model card for another window length than its own feature recipe
     card.write_text(json.dumps(c))
-    return rf"model card {re.escape(str(card))}: window 512 differs from its feature spec's 256"
+    return rf"model card {re.escape(str(card))}: window {2 * own} differs from its feature spec's {own}"
 
 
 @pytest.mark.parametrize("how", ["missing", "no card", "corrupt", "window"])

@@ -89,20 +89,20 @@ def test_same_flags_whatever_the_batching(classifier: Classifier) -> None:
 
 def test_health_every_100ms_status_every_second_and_startup(classifier: Classifier) -> None:
     codec = Codec()
-    out = Monitor(classifier).feed(flight(5.0))
+    out = Monitor(classifier).feed(flight(7.0))  # the first full window at 5.12 s
     hs = health_frames(out, codec)
     t = np.array([h[0] for h in hs])
     grid = np.isclose((t * 10) % 1, 0) | np.isclose((t * 10) % 1, 1)
-    assert np.allclose(np.diff(t[grid]), 0.1) and grid.sum() == 49
+    assert np.allclose(np.diff(t[grid]), 0.1) and grid.sum() == 69
     for i in np.flatnonzero(~grid):  # an extra frame is sent at once when a state changes
         assert hs[i][1] != hs[i - 1][1]
     assert hs[0][1] == [Health.not_available] * 9  # no full window yet
     assert hs[-1][1] == [Health.normal] * 9
     status = [m for m in out if m.arbitration_id == codec.frame_ids["MonitorStatus"]]
-    assert len(status) == 4 and all(abs(s.timestamp % 1.0) < 1e-6 or abs(s.timestamp % 1.0 - 1) < 1e-6
+    assert len(status) == 6 and all(abs(s.timestamp % 1.0) < 1e-6 or abs(s.timestamp % 1.0 - 1) < 1e-6
                                     for s in status)
     _, sig = codec.decode(status[-1], choices=True)
-    assert sig["MonitorStatus_State"] == "running" and sig["FramesReceived"] == 3 * 100 * 4  # frames before t=1004
+    assert sig["MonitorStatus_State"] == "running" and sig["FramesReceived"] == 3 * 100 * 6  # frames before t=1006
 
 
 @pytest.mark.parametrize("kind, channel", [("open_circuit", "P5"), ("short_circuit", "NH")])

@@ -8,7 +8,8 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
 
     python tools/build_model.py            # the shipped model
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
-    python tools/build_model.py --window 512 --val-per-class 1000 --late-per-class 2000 --out build/w512  # lever.md
+    python tools/build_model.py --window 512 --decimate 2 --pulse --late-per-class 2000 --lever-per-class 3000 \
+        --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
 """
 
 from __future__ import annotations
@@ -81,11 +82,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--late-per-class", type=int, default=0,
                    help="extra training faults per class (every fault class but drift: LATE_CLASSES) with onsets at "
                    "75-95 %% of the window (default 0)")
+    p.add_argument("--lever-per-class", type=int, default=0,
+                   help="extra training windows per class of the lever (PLA) alone, for normal, bias and drift "
+                   "(LEVER_CLASSES; default 0)")
     p.add_argument("--val-per-class", type=int,
                    help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
     p.add_argument("--range-plane", choices=("full", "pooled"), default="full",
                    help="the range-normalised CWT plane: pooled at full resolution (cwt_range, default) or made "
                    "from the pooled z plane (cwt_range_pooled: 0.1 ms less a hop at 512 samples)")
+    p.add_argument("--decimate", type=int, default=1,
+                   help="the CWT and level planes from the means of this many samples (2: a 512-sample window at "
+                   "about the cost of 256; default 1)")
+    p.add_argument("--pulse", action="store_true",
+                   help="add the full-rate 'pulse' plane after the level plane (what --decimate averages away: "
+                   "the short spikes)")
     p.add_argument(
         "--checkpoint",
         type=Path,
@@ -109,13 +119,19 @@ def main(argv: list[str] | None = None) -> int:
     # -- data (simulation is cheap; every split its own seed)
     val_per_class = args.val_per_class or (20 if quick else 300)
     splits = production_splits(args.window, per_class=per_class, val_per_class=val_per_class,
-                               late_per_class=args.late_per_class)
+                               late_per_class=args.late_per_class, lever_per_class=args.lever_per_class)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
     if args.range_plane == "pooled":
         planes = feature_spec(cfg.features).planes
         cfg.feature_overrides = {**cfg.feature_overrides,
                                  "planes": tuple("cwt_range_pooled" if q == "cwt_range" else q for q in planes)}
+    if args.pulse:
+        planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))
+        planes.insert(planes.index("level") + 1, "pulse")
+        cfg.feature_overrides = {**cfg.feature_overrides, "planes": tuple(planes)}
+    if args.decimate != 1:
+        cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
     print(
         f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
         f"({time.perf_counter() - t0:.0f} s)",

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from canmon.channels import NAMES
 from canmon.dataset import Dataset, simulate_windows, split_by_run
 from canmon.features import FeatureSpec
 from canmon.health import FaultClass
@@ -28,6 +29,10 @@ LATE_ONSETS = (0.75, 0.95)  # ... there: the monitor's windows in the second aft
 # windows of the large test, 6 without them), and the monitor finds drifts as soon without them
 # (campaign seed 2026, 504 faults: drift delay p50 / p95 1.39 / 2.13 s either way)
 LATE_CLASSES = tuple(c for c in FaultClass if c not in (FaultClass.normal, FaultClass.drift))
+LEVER_SEED = 5000  # extra training windows of the lever alone (production_splits)
+# ... of the classes whose lever windows the models confuse: a sensor drift or bias of the lever
+# and a pilot's lever move look alike until the engine fails to follow (docs/lever.md)
+LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
 SPLIT_SEED = 0  # the 70/30 run split
 
 
@@ -55,17 +60,23 @@ def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 1
 
 
 def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300,
-                      late_per_class: int = 0) -> Splits:
+                      late_per_class: int = 0, lever_per_class: int = 0) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
     :func:`large_test`. ``late_per_class``: as many more fault windows a class of LATE_CLASSES
     (their own seed) whose onset lies at 75-95 % of the window, as the monitor's windows hold a
-    fault in its first second; validation and test keep the dataset's 10-75 %."""
+    fault in its first second; validation and test keep the dataset's 10-75 %.
+    ``lever_per_class``: as many more windows a class of LEVER_CLASSES on the lever (PLA) alone,
+    from their own seed."""
     model = _residual_model()
     train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
     if late_per_class:
         late = simulate_windows(late_per_class, window=window, seed=LATE_SEED, residual_model=model,
                                 classes=LATE_CLASSES, onset_range=LATE_ONSETS)
         train = Dataset.concatenate(train, late)
+    if lever_per_class:
+        lever = simulate_windows(lever_per_class, window=window, seed=LEVER_SEED, residual_model=model,
+                                 classes=LEVER_CLASSES, channels=(NAMES.index("PLA"),))
+        train = Dataset.concatenate(train, lever)
     val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, val.subset(np.arange(0)))
 

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 from canmon.channels import HI, LO, NAMES
-from canmon.classifier import DEFAULT_MODEL, MODELS_DIR, Classifier
+from canmon.classifier import DEFAULT_MODEL, MODELS_DIR, Classifier, read_card
 from canmon.dataset import Dataset
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
@@ -46,7 +46,7 @@ class EvalConfig:
     production_fp32: Path = MODELS_DIR / "canmon-production-fp32.onnx"
     results: Path = ROOT / "docs" / "results.md"
     figures: Path = ROOT / "docs" / "figures"
-    window: int = 256
+    window: int | None = None  # None: the production model's own window (its card's)
     test_per_class: int = 2000
     paper_per_class: int = 500  # the paper's 500 windows per class (smaller only for smoke runs)
     minirocket_python: Path | None = ROOT / "build" / "aeon-venv" / "bin" / "python"
@@ -146,7 +146,7 @@ def trained(model: str, cfg: EvalConfig, splits: Splits, tag: str | None = None)
         print(f"{path}: trained on other windows than this split's (simulator or fault table changed): "
               "training it again", flush=True)
     cfg.models_dir.mkdir(parents=True, exist_ok=True)
-    overrides: dict[str, Any] = {"window": cfg.window, "progress": cfg.progress}
+    overrides: dict[str, Any] = {"window": splits.train.window, "progress": cfg.progress}
     if tag in cfg.epochs:
         overrides["epochs"] = cfg.epochs[tag]
     tcfg = TrainConfig.preset(model, **overrides)
@@ -430,6 +430,16 @@ def write_report(
                 f"{r['seconds']:.0f} |"
             )
         L += ["", f"Chosen: W = {ws.get('chosen')}. {ws.get('why', '')}"]
+        fs = card.get("feature_spec", {})
+        if card.get("window") not in (None, ws.get("chosen")):
+            L += ["", (
+                f"The shipped model reads W = {card['window']} samples"
+                + (f", its CWT and level planes from the means of {fs['decimate']} samples (a CWT of "
+                   f"{card['window'] // fs['decimate']} samples: about the cost of that W above)"
+                   if fs.get("decimate", 1) > 1 else "")
+                + ". This study predates it: the lever's windows (docs/lever.md) are what a longer "
+                "window buys, and the tables above measure the model that ships."
+            )]
     L += ["", "## Figures", "", "![scalograms per class (paper Figure 4)](figures/scalograms.png)", ""]
     for tag in ("paper", "production-paperdata", "production"):
         if (cfg.figures / f"training-{tag}.png").exists():
@@ -446,6 +456,8 @@ def _slug(name: str) -> str:
 
 def run(cfg: EvalConfig) -> list[Entry]:
     torch.set_num_threads(2)
+    if cfg.window is None:  # every model on the windows the shipped one reads
+        cfg = replace(cfg, window=int(read_card(cfg.production)["window"]))
     cfg.figures.mkdir(parents=True, exist_ok=True)
     splits = paper_splits(
         cfg.window, per_class=cfg.paper_per_class, val_per_class=100 if cfg.paper_per_class >= 100 else 5
