@@ -290,6 +290,14 @@ def test_a_spectral_line_tells_an_oscillation_from_noise() -> None:
     assert line_ratio(ramp[None].astype(np.float32))[0] < 20
 
 
+def _calls_at(classifier: Classifier, t: float, n: int = 1) -> range:
+    """The numbers of the classifier's calls, one a hop, for the n hops from t s into a flight: its first
+    call is the first hop with a full window (2.75 s at W = 256, 5.25 s at 512)."""
+    hop = MonitorConfig().hop_s
+    first = int(np.ceil(classifier.window * DT / hop - 1e-9))
+    return range(round(t / hop) - first, round(t / hop) - first + n)
+
+
 class _Hallucinating:
     """The real classifier, but sure of a periodic disturbance on one channel for a few hops, as the
     shipped CNN was on P3 in noise for 3 hops in a fault-free flight of the seed-11 campaign."""
@@ -321,9 +329,10 @@ def test_a_periodic_call_the_spectrum_does_not_show_must_last(classifier: Classi
         assert clf.forced == len(hops)
         return [(d.channel, d.health.name) for d in m.detections]
 
-    assert found(MonitorConfig(), range(20, 23)) == []
-    assert found(MonitorConfig(confirm_periodic_unlined=2), range(20, 23)) == [("P3", "periodic_disturbance")]
-    assert found(MonitorConfig(), range(20, 26)) == [("P3", "periodic_disturbance")]  # 6 hops: it lasted
+    three, six = _calls_at(classifier, 7.75, 3), _calls_at(classifier, 7.75, 6)  # calls 20-22, 20-25 at W = 256
+    assert found(MonitorConfig(), three) == []
+    assert found(MonitorConfig(confirm_periodic_unlined=2), three) == [("P3", "periodic_disturbance")]
+    assert found(MonitorConfig(), six) == [("P3", "periodic_disturbance")]  # 6 hops: it lasted
 
 
 def test_a_pulse_the_cnn_calls_periodic_is_still_a_spike_without_a_spectral_line(classifier: Classifier) -> None:
@@ -336,7 +345,7 @@ def test_a_pulse_the_cnn_calls_periodic_is_still_a_spike_without_a_spectral_line
                                          "start": "cruise"})
 
     def found(config: MonitorConfig) -> list[tuple[str, str, float]]:
-        clf = _Hallucinating(classifier, "T25", range(14, 15), p=0.7)  # the hop at 6.25 s, the first to see it
+        clf = _Hallucinating(classifier, "T25", _calls_at(classifier, 6.25), p=0.7)  # the first hop to see it
         m = Monitor(clf, config=config)
         for a in range(0, len(frames), 75):  # a hop's frames at a time: one hop per classifier call
             m.feed(frames[a : a + 75])
@@ -391,6 +400,8 @@ def test_a_pulse_rises_from_its_baseline_a_slow_crest_has_shoulders(classifier: 
 def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classifier) -> None:
     # in the first seconds (2.8 s of history, then 3 hops) the residual has no evidence yet; the
     # transient gate alone once raised false drifts there, so the votes wait for it
+    if classifier.window * DT >= 2.8 + 0.75:
+        pytest.skip(f"the first full window ({classifier.window * DT:.2f} s) comes after the evidence")
     frames = flight(10.0, [{"channel": "T45", "class": "drift", "start_s": 1.5, "rate": 0.02}])
     waits = Monitor(classifier)
     waits.feed(frames)
@@ -405,12 +416,14 @@ def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classif
 def test_the_evidence_needs_its_own_history_not_the_levers_longer_one(classifier: Classifier) -> None:
     # a channel's evidence needs HISTORY - 1 + hop samples (2.8 s); the lever's own model reads a
     # window's whole history (5.11 s at W = 256, 7.67 s at 512), and once held every channel's
-    # evidence back until then: this bias, begun at 3.3 s, waited out its votes' residual_wait_hops
-    frames = flight(10.0, [{"channel": "T45", "class": "bias", "start_s": 3.3, "magnitude": 0.02}])
+    # evidence back until then: this bias, begun 0.74 s after the first window (3.3 s at 256), waited out
+    # its votes' residual_wait_hops
+    start = round(classifier.window * DT + 0.74, 2)  # 3.3 s at W = 256, before the lever's history is in
+    frames = flight(start + 6.7, [{"channel": "T45", "class": "bias", "start_s": start, "magnitude": 0.02}])
     m = Monitor(classifier)
     m.feed(frames)
     assert [(d.channel, d.health.name) for d in m.detections] == [("T45", "bias")]
-    assert m.detections[0].time - START - 3.3 < 1.0  # 0.45 s (1.45 s behind the lever's history)
+    assert m.detections[0].time - START - start < 1.0  # 0.45 s (1.45 s behind the lever's history)
 
 
 def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Classifier) -> None:
