@@ -61,3 +61,15 @@ def test_the_late_onsets_are_every_fault_class_but_drift() -> None:
     late = s.train.subset(np.arange(14, len(s.train)))  # after the 2 a class of the dataset's own onsets
     assert np.bincount(late.label, minlength=7).tolist() == [0, 3, 3, 3, 3, 0, 3]
     assert late.onset.min() >= 0.75 * 256 and s.train.onset[:14].max() <= 0.75 * 256
+
+
+def test_the_lever_windows_and_a_later_end_of_the_late_onsets() -> None:
+    from canmon.train.data import LEVER_CLASSES, production_splits
+
+    s = production_splits(per_class=2, val_per_class=1, late_per_class=3, lever_per_class=4,
+                          late_onsets=(0.9, 0.98))
+    late = s.train.subset(np.arange(14, 14 + 15))
+    assert late.onset.min() >= int(0.9 * 256) and late.onset.max() <= 0.98 * 256 and late.onset.max() > 0.95 * 256
+    lever = s.train.subset(np.arange(14 + 15, len(s.train)))
+    assert len(lever) == 4 * len(LEVER_CLASSES) and (lever.channel == NAMES.index("PLA")).all()
+    assert np.bincount(lever.label, minlength=7).tolist() == [4, 0, 0, 0, 4, 4, 0]

@@ -35,6 +35,7 @@ from canmon.residual import LEVER_RESIDUAL, STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train import plots  # noqa: E402
 from canmon.train.data import (  # noqa: E402
+    LATE_ONSETS,
     TEST_SEED,
     TRAIN_SEED,
     VAL_SEED,
@@ -82,6 +83,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--late-per-class", type=int, default=0,
                    help="extra training faults per class (every fault class but drift: LATE_CLASSES) with onsets at "
                    "75-95 %% of the window (default 0)")
+    p.add_argument("--late-until", type=float, default=LATE_ONSETS[1],
+                   help=f"where the late faults' onsets end, a fraction of the window (default {LATE_ONSETS[1]}: "
+                   "0.13 s before its end at 256 samples)")
     p.add_argument("--lever-per-class", type=int, default=0,
                    help="extra training windows per class of the lever (PLA) alone, for normal, bias and drift "
                    "(LEVER_CLASSES; default 0)")
@@ -119,7 +123,8 @@ def main(argv: list[str] | None = None) -> int:
     # -- data (simulation is cheap; every split its own seed)
     val_per_class = args.val_per_class or (20 if quick else 300)
     splits = production_splits(args.window, per_class=per_class, val_per_class=val_per_class,
-                               late_per_class=args.late_per_class, lever_per_class=args.lever_per_class)
+                               late_per_class=args.late_per_class, lever_per_class=args.lever_per_class,
+                               late_onsets=(LATE_ONSETS[0], args.late_until))
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
     if args.range_plane == "pooled":

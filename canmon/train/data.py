@@ -60,18 +60,20 @@ def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 1
 
 
 def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300,
-                      late_per_class: int = 0, lever_per_class: int = 0) -> Splits:
+                      late_per_class: int = 0, lever_per_class: int = 0,
+                      late_onsets: tuple[float, float] = LATE_ONSETS) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
     :func:`large_test`. ``late_per_class``: as many more fault windows a class of LATE_CLASSES
     (their own seed) whose onset lies at 75-95 % of the window, as the monitor's windows hold a
-    fault in its first second; validation and test keep the dataset's 10-75 %.
+    fault in its first second (``late_onsets``: another range); validation and test keep the
+    dataset's 10-75 %.
     ``lever_per_class``: as many more windows a class of LEVER_CLASSES on the lever (PLA) alone,
     from their own seed."""
     model = _residual_model()
     train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
     if late_per_class:
         late = simulate_windows(late_per_class, window=window, seed=LATE_SEED, residual_model=model,
-                                classes=LATE_CLASSES, onset_range=LATE_ONSETS)
+                                classes=LATE_CLASSES, onset_range=late_onsets)
         train = Dataset.concatenate(train, late)
     if lever_per_class:
         lever = simulate_windows(lever_per_class, window=window, seed=LEVER_SEED, residual_model=model,
