@@ -309,13 +309,14 @@ def paper_image(window: ArrayLike) -> np.ndarray:
 def _maxabs_select(mx: np.ndarray, mn: np.ndarray, out: np.ndarray) -> None:
     """out = mx where |mx| >= |mn| else mn (given mx >= mn), from the sign bit of mx + mn.
 
-    Bit operations on int32 views, ~4x faster than np.where. mn is used as scratch; all three are
-    float32 arrays of one shape (out may be a strided view).
+    Bit operations on integer views of the same width, ~4x faster than np.where. mn is used as
+    scratch; all three are float32 (or all float64) arrays of one shape (out may be a strided view).
     """
-    o = out.view(np.int32)
+    it = np.int32 if out.dtype == np.float32 else np.int64
+    o = out.view(it)
     np.add(mx, mn, out=out)
-    np.right_shift(o, 31, out=o)  # -1 where mn wins (mx + mn < 0), else 0
-    a, b = mx.view(np.int32), mn.view(np.int32)
+    np.right_shift(o, 8 * out.itemsize - 1, out=o)  # -1 where mn wins (mx + mn < 0), else 0
+    a, b = mx.view(it), mn.view(it)
     np.bitwise_xor(b, a, out=b)
     np.bitwise_and(b, o, out=b)
     np.bitwise_xor(b, a, out=o)
@@ -331,11 +332,8 @@ def _pool_phase_major(q: np.ndarray, how: str, out: np.ndarray, mx: np.ndarray, 
         if k > 1:
             out *= np.float32(1.0 / k)
         return
-    np.maximum(q[0], q[1], out=mx)
-    np.minimum(q[0], q[1], out=mn)
-    for i in range(2, k):
-        np.maximum(mx, q[i], out=mx)
-        np.minimum(mn, q[i], out=mn)
+    np.maximum.reduce(q, axis=0, out=mx)  # one call over the phases (a loop of k - 1: up to 2.6x slower)
+    np.minimum.reduce(q, axis=0, out=mn)
     _maxabs_select(mx, mn, out)
 
 
@@ -366,17 +364,6 @@ def _cell_means(q: np.ndarray) -> np.ndarray:
         for j in range(1, k):
             s += q[..., j]
     s /= np.float32(k)
-    return s
-
-
-def _run_means(x: np.ndarray, d: int) -> np.ndarray:
-    """x (m, n) -> (m, n // d) means of runs of d samples: the values of
-    ``x.reshape(m, -1, d).mean(axis=2)`` (a sum in order, then / d) in a tenth of its time (measured
-    at (9, 512), d = 2: 49 -> 4 us; numpy's reduction over a short last axis pays per output)."""
-    s = x[:, 0::d].copy()
-    for j in range(1, d):
-        s += x[:, j::d]
-    s /= d
     return s
 
 
@@ -638,10 +625,9 @@ class FeatureSpec:
         mid *= -0.5
         mid += x[:, 2:-2]
         k = self.window // self.out_time if self.window % self.out_time == 0 else 0
-        if k:  # cell-major copy: reductions over its first axis run on whole rows (over the last: ~10x slower)
-            cells = dev.reshape(n, self.out_time, k).transpose(2, 0, 1).copy()
-            mx, mn = cells.max(axis=0), cells.min(axis=0)
-            pooled = np.where(mx >= -mn, mx, mn)
+        if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k: ~10x slower)
+            pooled, mx, mn = (np.empty((n, self.out_time)) for _ in range(3))
+            _pool_phase_major(dev.reshape(n, self.out_time, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
         else:
             pooled = _pool_cells(dev, _edges(self.window, self.out_time), axis=1, how="maxabs")
         pooled /= (2.0 * span * scale)[:, None]
@@ -784,7 +770,7 @@ class _Engine:
         pooled: dict[str, np.ndarray] = {}
         span = hi - lo
         if spec.decimate > 1:  # every plane of the window's own from the means of decimate samples
-            x = _run_means(x, spec.decimate)
+            x = _cell_means(x.reshape(x.shape[0], spec.cwt_window, spec.decimate))
         if self.maps:
             ws = self._buffers()
             m = x.shape[0]
