@@ -430,16 +430,6 @@ def write_report(
                 f"{r['seconds']:.0f} |"
             )
         L += ["", f"Chosen: W = {ws.get('chosen')}. {ws.get('why', '')}"]
-        fs = card.get("feature_spec", {})
-        if card.get("window") not in (None, ws.get("chosen")):
-            L += ["", (
-                f"The shipped model reads W = {card['window']} samples"
-                + (f", its CWT and level planes from the means of {fs['decimate']} samples (a CWT of "
-                   f"{card['window'] // fs['decimate']} samples: about the cost of that W above)"
-                   if fs.get("decimate", 1) > 1 else "")
-                + ". This study predates it: the lever's windows (docs/lever.md) are what a longer "
-                "window buys, and the tables above measure the model that ships."
-            )]
     L += ["", "## Figures", "", "![scalograms per class (paper Figure 4)](figures/scalograms.png)", ""]
     for tag in ("paper", "production-paperdata", "production"):
         if (cfg.figures / f"training-{tag}.png").exists():
