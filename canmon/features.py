@@ -610,6 +610,12 @@ class FeatureSpec:
                     out[:, k] = a[:, i]
                 i += 1
 
+    @property
+    def _full_rate_cell(self) -> int:
+        """Samples in each time cell of the full-rate planes (pulse, residual): 0 where the cells
+        are not all of one width (then pooled over ``_edges``)."""
+        return self.window // self.out_time if self.window % self.out_time == 0 else 0
+
     def _noise_scale(self, x: np.ndarray, span: np.ndarray) -> np.ndarray:
         """(n,) each window's noise sigma in units of its range, floored at residual_floor."""
         sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
@@ -624,7 +630,7 @@ class FeatureSpec:
         np.add(x[:, :-4], x[:, 4:], out=mid)
         mid *= -0.5
         mid += x[:, 2:-2]
-        k = self.window // self.out_time if self.window % self.out_time == 0 else 0
+        k = self._full_rate_cell
         if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k: ~10x slower)
             pooled, mx, mn = (np.empty((n, self.out_time)) for _ in range(3))
             _pool_phase_major(dev.reshape(n, self.out_time, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
@@ -643,7 +649,7 @@ class FeatureSpec:
         res = np.asarray(residual, dtype=np.float64)
         if res.shape != (n, self.window):
             raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
-        k = self.window // self.out_time if self.window % self.out_time == 0 else 0
+        k = self._full_rate_cell
         known: np.ndarray
         if k:  # uniform cells: a cell's mean is finite where all its samples are (NaN and inf carry)
             with np.errstate(invalid="ignore"):  # inf - inf in a cell

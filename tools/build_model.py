@@ -127,13 +127,12 @@ def main(argv: list[str] | None = None) -> int:
                                late_onsets=(LATE_ONSETS[0], args.late_until))
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
+    planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))
     if args.range_plane == "pooled":
-        planes = feature_spec(cfg.features).planes
-        cfg.feature_overrides = {**cfg.feature_overrides,
-                                 "planes": tuple("cwt_range_pooled" if q == "cwt_range" else q for q in planes)}
+        planes = ["cwt_range_pooled" if q == "cwt_range" else q for q in planes]
     if args.pulse:
-        planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))
         planes.insert(planes.index("level") + 1, "pulse")
+    if args.range_plane == "pooled" or args.pulse:
         cfg.feature_overrides = {**cfg.feature_overrides, "planes": tuple(planes)}
     if args.decimate != 1:
         cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
