@@ -423,7 +423,10 @@ class FeatureSpec:
     z-scores to zeros. decimate: the window's own planes (CWT and level) are made from the means of
     runs of ``decimate`` samples (``cwt_window`` of them; scales are in those samples), while the
     residual planes keep every sample: a 512-sample window at decimate 2 costs about what 256
-    samples do (docs/lever.md section 7).
+    samples do (docs/lever.md section 7). tail: the CWT planes are made from the window's last
+    ``tail`` samples at full rate (``cwt_window`` = tail), while the level plane and the full-rate
+    planes (pulse, residual) span the whole window: a long memory for the slow planes at the cost
+    of a short CWT (docs/lever.md section 8). 0: the CWT reads the whole window.
     """
 
     name: str
@@ -437,6 +440,7 @@ class FeatureSpec:
     eps: float = 1e-8
     residual_floor: float = 0.003  # 'residual' plane: noise sigmas floored at this fraction of the range
     decimate: int = 1  # the CWT planes see the window's means over runs of this many samples
+    tail: int = 0  # the CWT planes see only the window's last this many samples (0: all)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "scales", tuple(float(s) for s in self.scales))
@@ -453,9 +457,11 @@ class FeatureSpec:
             raise CanmonError(f"{where}: window, out_scales, out_time and decimate must be >= 1")
         if self.window % self.decimate:
             raise CanmonError(f"{where}: decimate {self.decimate} must divide the window ({self.window})")
+        if not 0 <= self.tail <= self.window or (self.tail and self.decimate != 1):
+            raise CanmonError(f"{where}: tail {self.tail} must be 0 or 1..window ({self.window}), without decimate")
         if self.pooling in _BLOCK_POOLINGS and (self.out_time > self.cwt_window or self.out_scales > len(self.scales)):
             raise CanmonError(
-                f"{where}: {self.pooling} pooling needs out_time <= window / decimate ({self.cwt_window}) "
+                f"{where}: {self.pooling} pooling needs out_time <= window / decimate or tail ({self.cwt_window}) "
                 f"and out_scales <= len(scales) ({len(self.scales)})"
             )
 
@@ -467,8 +473,9 @@ class FeatureSpec:
 
     @property
     def cwt_window(self) -> int:
-        """Samples of the decimated window the CWT planes (and the level plane) are made from."""
-        return self.window // self.decimate
+        """Samples the CWT planes are made from: the window's last ``tail``, or its ``decimate``
+        means (then the level plane's too)."""
+        return self.tail or self.window // self.decimate
 
     @property
     def n_planes(self) -> int:
@@ -494,14 +501,15 @@ class FeatureSpec:
             "eps": self.eps,
             "residual_floor": self.residual_floor,
             **({"decimate": self.decimate} if self.decimate != 1 else {}),  # older cards: no key, 1
+            **({"tail": self.tail} if self.tail else {}),  # older cards: no key, 0
         }
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FeatureSpec:
-        """Inverse of :meth:`to_dict`; every key is required (but residual_floor and decimate, newer
-        than the cards of the first models) and no other is allowed."""
-        keys = set(cls(name="_").to_dict()) | {"decimate"}
-        d = {"residual_floor": cls.residual_floor, "decimate": cls.decimate, **d}
+        """Inverse of :meth:`to_dict`; every key is required (but residual_floor, decimate and tail,
+        newer than the cards of the first models) and no other is allowed."""
+        keys = set(cls(name="_").to_dict()) | {"decimate", "tail"}
+        d = {"residual_floor": cls.residual_floor, "decimate": cls.decimate, "tail": cls.tail, **d}
         missing, extra = sorted(keys - set(d)), sorted(set(d) - keys)
         if missing or extra:
             raise CanmonError(f"feature spec dict: missing keys {missing}, unknown keys {extra}")
@@ -519,6 +527,7 @@ class FeatureSpec:
             eps=float(d["eps"]),
             residual_floor=float(d["residual_floor"]),
             decimate=int(d["decimate"]),
+            tail=int(d["tail"]),
         )
 
     @property
@@ -731,13 +740,15 @@ class _Engine:
         if "cwt_range_pooled" in spec.planes:  # the pooled CWT of a window of ones, (out_scales, out_time)
             ones = _bank(w, spec.scales).ones_response.astype(np.float32)
             self.ones_pooled = np.ascontiguousarray(self._pool_image(ones), dtype=np.float32)
+        lw = spec.window if spec.tail else w  # the level plane spans the whole window, the CWT its tail
+        self.k_level = lw // ot if self.block and lw % ot == 0 else 0
         if self.block:
-            cells = np.r_[self.t_edges, w]
-            self.level_matrix = np.zeros((w, ot))
+            cells = np.r_[_edges(lw, ot), lw]
+            self.level_matrix = np.zeros((lw, ot))
             for j in range(ot):
                 self.level_matrix[cells[j] : cells[j + 1], j] = 1.0 / (cells[j + 1] - cells[j])
         else:
-            self.level_matrix = _resize_matrix(w, ot, spec.pooling).T.astype(np.float64)
+            self.level_matrix = _resize_matrix(lw, ot, spec.pooling).T.astype(np.float64)
         # pool straight into the output when the maps are consecutive planes in map order
         cwt = [i for i, p in enumerate(spec.planes) if p in _MAP_OF_PLANE]
         direct = (
@@ -777,6 +788,7 @@ class _Engine:
         span = hi - lo
         if spec.decimate > 1:  # every plane of the window's own from the means of decimate samples
             x = _cell_means(x.reshape(x.shape[0], spec.cwt_window, spec.decimate))
+        whole, x = x, x[:, -spec.cwt_window :]  # the CWT's samples: all, or the tail
         if self.maps:
             ws = self._buffers()
             m = x.shape[0]
@@ -797,7 +809,7 @@ class _Engine:
         i = 0
         for p in spec.planes:
             if p == "level":
-                out[:, i] = ((self._level(x) - lo[:, None]) / span[:, None])[:, None, :]
+                out[:, i] = ((self._level(whole) - lo[:, None]) / span[:, None])[:, None, :]
             elif p == "cwt_range_pooled":
                 np.multiply(pooled["z"], a_rn[:, None, None], out=out[:, i])
                 out[:, i] += b_rn[:, None, None] * self.ones_pooled
@@ -810,7 +822,8 @@ class _Engine:
 
     def _level(self, x: np.ndarray) -> np.ndarray:
         """x (m, window) -> (m, out_time) cell means (uniform cells: :func:`_cell_means`)."""
-        return _cell_means(x.reshape(x.shape[0], -1, self.k)) if self.k else x @ self.level_matrix
+        k = self.k_level
+        return _cell_means(x.reshape(x.shape[0], -1, k)) if k else x @ self.level_matrix
 
     def _pool_maps(
         self,

@@ -410,6 +410,31 @@ def test_decimated_spec_is_the_short_spec_of_the_pair_means_with_a_full_rate_res
         spec.transform(pairs, lo, hi)
 
 
+def test_tail_spec_takes_its_cwt_from_the_last_samples_and_the_rest_from_the_whole_window() -> None:
+    """tail=256 over 512 samples: the CWT planes are those of the 256-sample spec of the window's
+    last 256 samples, bit for bit; the level and residual planes are the 512-sample spec's (cells
+    of 8 readings)."""
+    short = feature_spec("residual")
+    spec = dataclasses.replace(short, window=512, tail=256)
+    assert spec.cwt_window == 256 and spec.shape == short.shape
+    x, lo, hi = sensor_windows(5, 512, seed=13)
+    x[1, :200] += 0.2 * (hi[1] - lo[1])  # a step before the tail: only the level and residual planes see it
+    r = 0.01 * np.random.default_rng(13).standard_normal((5, 512))
+    r[2, :40] = np.nan
+    out = spec.transform(x, lo, hi, residual=r)
+    np.testing.assert_array_equal(out[:, :2], short.transform(x[:, -256:], lo, hi)[:, :2])
+    whole = dataclasses.replace(short, window=512, name="whole")
+    np.testing.assert_array_equal(out[:, 2:], whole.transform(x, lo, hi, residual=r)[:, 2:])
+    assert out[1, 2, 0, :24].mean() > out[1, 2, 0, 26:].mean() + 0.15  # the step, in the level plane
+    d = spec.to_dict()
+    assert d["tail"] == 256 and "tail" not in short.to_dict()
+    assert FeatureSpec.from_dict(json.loads(json.dumps(d))) == spec
+    with pytest.raises(CanmonError, match="tail 600 must be 0 or 1..window"):
+        dataclasses.replace(spec, tail=600)
+    with pytest.raises(CanmonError, match="without decimate"):
+        dataclasses.replace(spec, decimate=2)
+
+
 @pytest.mark.parametrize("window", [512, 500])
 def test_pulse_plane_matches_its_definition_and_keeps_a_pulse_of_any_width(window: int) -> None:
     """pulse = arcsinh(maxabs over the cell of x[t] - (x[t-2] + x[t+2]) / 2, over twice the noise
