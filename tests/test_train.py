@@ -217,3 +217,34 @@ def test_a_checkpoint_trained_on_other_windows_is_trained_again(tiny, tmp_path, 
     other = train.subset(np.arange(len(train) - 1))  # one window fewer: not the windows it learnt
     trained("rbf", cfg, Splits(other, val, val))
     assert "trained on other windows" in capsys.readouterr().out and path.stat().st_mtime_ns != first
+
+
+def test_normal_offset_moves_only_the_doubtful_normal_calls_and_goes_into_the_last_bias(tiny, tmp_path) -> None:
+    """choose_normal_offset: the smallest offset with the best worst class on the target's windows
+    (normal: all, faults: SNR >= 5), fewest errors breaking ties; add_to_class_logit shifts the
+    exported model's normal logit by exactly that much."""
+    from canmon.train.calibrate import add_to_class_logit, choose_normal_offset, target_accuracies
+
+    label = np.array([0, 0, 0, 0, 4, 4, 5, 5])
+    snr = np.array([0, 0, 0, 0, 9, 9, 9, 1.0])
+    logits = np.zeros((8, 7))
+    logits[np.arange(8), label] = 5.0
+    logits[2, 5] = 5.6  # a doubtful normal window called drift: 0.6 behind
+    logits[3, 4] = 6.1  # a surer one, 1.1 behind
+    logits[5, 0] = 4.1  # a bias window whose normal logit is 0.9 behind: called normal from offset 1.0 on
+    logits[7, 0] = 6.0  # a faint drift (SNR 1) called normal: outside the target whatever the offset
+    offset, rows = choose_normal_offset(logits, label, snr)
+    assert offset == 0.75  # the only one with 3 of 4 normal windows right and both biases
+    assert [r["errors"] for r in rows] == [2, 2, 2, 1, 2, 1, 1, 1, 1]
+    assert [r["worst"] for r in rows][2:5] == [0.5, 0.75, 0.5]
+    np.testing.assert_allclose(target_accuracies(logits, label, snr, 0.75)[[0, 4, 5]], [0.75, 1.0, 1.0])
+    assert choose_normal_offset(logits[[0, 1, 4, 6]], label[[0, 1, 4, 6]], snr[[0, 1, 4, 6]])[0] == 0.0
+
+    cfg, result, train, val = tiny
+    x = features(val, result.spec)
+    before = predict_logits(result.net, x)
+    add_to_class_logit(result.net, 0, 0.5)
+    try:
+        np.testing.assert_allclose(predict_logits(result.net, x) - before, np.eye(7)[[0] * len(x)] * 0.5, atol=1e-5)
+    finally:
+        add_to_class_logit(result.net, 0, -0.5)

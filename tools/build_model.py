@@ -10,6 +10,8 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
     python tools/build_model.py --window 512 --decimate 2 --pulse --late-per-class 2000 --lever-per-class 3000 \
         --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
+    python tools/build_model.py --window 512 --tail 256 --late-per-class 2000 --late-until 0.975 \
+        --lever-per-class 3000 --val-per-class 1000 --out build/w512t256    # docs/lever.md section 8
 """
 
 from __future__ import annotations
@@ -30,16 +32,19 @@ sys.path.insert(0, str(ROOT))
 
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.features import feature_spec  # noqa: E402
-from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
 from canmon.residual import LEVER_RESIDUAL, STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train import plots  # noqa: E402
+from canmon.train.calibrate import add_to_class_logit, choose_normal_offset  # noqa: E402
 from canmon.train.data import (  # noqa: E402
+    CALIB_SEED,
     LATE_ONSETS,
     TEST_SEED,
     TRAIN_SEED,
     VAL_SEED,
     Splits,
+    calibration_set,
     features,
     large_test,
     production_splits,
@@ -97,9 +102,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--decimate", type=int, default=1,
                    help="the CWT and level planes from the means of this many samples (2: a 512-sample window at "
                    "about the cost of 256; default 1)")
+    p.add_argument("--tail", type=int, default=0,
+                   help="the CWT planes from the window's last this many samples at full rate, the level and "
+                   "residual planes from all of it (256 at --window 512: the lever's 5.12 s at the CWT cost of "
+                   "2.56 s; default 0: all)")
     p.add_argument("--pulse", action="store_true",
                    help="add the full-rate 'pulse' plane after the level plane (what --decimate averages away: "
                    "the short spikes)")
+    p.add_argument("--calibrate-normal", type=int, default=0, metavar="PER_CLASS",
+                   help="choose an offset to the normal class's logit on a calibration set of this many windows "
+                   "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default 0: none)")
     p.add_argument(
         "--checkpoint",
         type=Path,
@@ -136,6 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg.feature_overrides = {**cfg.feature_overrides, "planes": tuple(planes)}
     if args.decimate != 1:
         cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
+    if args.tail:
+        cfg.feature_overrides = {**cfg.feature_overrides, "tail": args.tail}
     print(
         f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
         f"({time.perf_counter() - t0:.0f} s)",
@@ -165,8 +179,20 @@ def main(argv: list[str] | None = None) -> int:
         save_checkpoint(work / "production.pt", result, cfg, data_info)
     plots.training_curves(result.history, "production", figures / "training-production.png")
 
-    # -- export fp32, then INT8 candidates
+    # -- the normal class's threshold, on its own seed
     spec = result.spec
+    calibration: dict[str, object] = {"normal_logit_offset": 0.0}
+    if args.calibrate_normal:
+        cal = calibration_set(args.window, args.calibrate_normal)
+        offset, rows = choose_normal_offset(predict_logits(result.net, features(cal, spec)), cal.label, cal.snr)
+        add_to_class_logit(result.net, int(FaultClass.normal), offset)
+        calibration = {"normal_logit_offset": offset, "set": f"seed {CALIB_SEED}, {args.calibrate_normal} windows "
+                       "per class", "rule": "best worst class at SNR >= 5 (normal: all), then fewest errors, then "
+                       "the smallest offset", "offsets": rows}
+        print(f"normal logit offset {offset} (calibration set: worst class "
+              f"{max(r['worst'] for r in rows):.4f}; without {rows[0]['worst']:.4f})", flush=True)
+
+    # -- export fp32, then INT8 candidates
     fp32 = work / "canmon-production-fp32.onnx"
     ex.export_onnx(result.net, spec, fp32)
     xte = features(test, spec)
@@ -239,6 +265,7 @@ def main(argv: list[str] | None = None) -> int:
         "best_epoch": result.best_epoch + 1,
         "epochs_run": len(result.history["train_loss"]),
         "seconds": round(result.seconds, 1),
+        "calibration": calibration,
     }
     res_model = ResidualModel.load() if spec.needs_residual else None
     for path, name in ((fp32_out, "canmon-production-fp32"), (int8, "canmon-production-int8")):

@@ -33,6 +33,7 @@ LEVER_SEED = 5000  # extra training windows of the lever alone (production_split
 # ... of the classes whose lever windows the models confuse: a sensor drift or bias of the lever
 # and a pilot's lever move look alike until the engine fails to follow (docs/lever.md)
 LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
+CALIB_SEED = 6000  # the normal class's threshold (canmon.train.calibrate), never the test set's
 SPLIT_SEED = 0  # the 70/30 run split
 
 
@@ -85,6 +86,11 @@ def production_splits(window: int = 256, per_class: int = 6000, val_per_class: i
 
 def large_test(window: int = 256, per_class: int = 2000) -> Dataset:
     return simulate_windows(per_class, window=window, seed=TEST_SEED, residual_model=_residual_model())
+
+
+def calibration_set(window: int = 256, per_class: int = 2000) -> Dataset:
+    """Windows as the test set's, from their own seed: where the normal class's threshold is chosen."""
+    return simulate_windows(per_class, window=window, seed=CALIB_SEED, residual_model=_residual_model())
 
 
 def features(ds: Dataset, spec: FeatureSpec, chunk: int = 2048, drop_residual: float = 0.0,
