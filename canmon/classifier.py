@@ -226,6 +226,12 @@ class Classifier:
         return x, ch.astype(np.intp)
 
     @property
+    def cwt_span(self) -> int:
+        """Samples at each window's end that its CWT planes cover: the window, or its last
+        ``FeatureSpec.tail`` (the monitor's per-window checks read the same)."""
+        return self.spec.cwt_window * self.spec.decimate
+
+    @property
     def needs_context(self) -> bool:
         """Whether the model also takes each window's engine context (``features.engine_context``)."""
         return self.spec.needs_context

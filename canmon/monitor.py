@@ -135,7 +135,7 @@ N_CH = len(NAMES)
 class WindowClassifier(Protocol):
     """What the monitor needs of a classifier (``canmon.classifier.Classifier``)."""
 
-    window: int
+    window: int  # samples a window holds (and, where it has no ``cwt_span``, its checks read)
 
     def classify(self, windows: np.ndarray, channel: np.ndarray, context: np.ndarray | None = None,
                  residual: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]: ...
@@ -368,6 +368,10 @@ class Monitor:
         cfg = self.config
         self.residual = residual if residual is not None or not cfg.residual else ResidualModel.load()
         self.window = int(classifier.window)
+        # the per-window checks (jumps, pulses, transients, rails, spectral lines) read the samples the
+        # CNN's CWT spans: a model whose slow planes reach further back (FeatureSpec.tail) keeps them
+        # as they were tuned on 2.56 s windows
+        self._check_window = min(self.window, int(getattr(classifier, "cwt_span", self.window)))
         self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
         self._tail_r = self.residual.tail_r if self.residual is not None else np.zeros((N_CH + 1, N_CH))
         self._has_tail_r = bool(self._tail_r.any())  # a card from before the tails: sigma-based tails
@@ -736,9 +740,10 @@ class Monitor:
         residual = self._window_residuals(hops, before_tick, lost)[hop_of, :, chans] if self._window_residual \
             else None
         step = self.config.batch_windows
-        rail, arrived = self._rail_check(x, chans)
-        moving, abrupt, pulse, crowded, sparse, strong = self._moving(x)
-        lined = line_ratio(x) >= self.config.periodic_line_ratio
+        checked = x[:, -self._check_window :]
+        rail, arrived = self._rail_check(checked, chans)
+        moving, abrupt, pulse, crowded, sparse, strong = self._moving(checked)
+        lined = line_ratio(checked) >= self.config.periodic_line_ratio
         for h, view in enumerate(results):
             mine = hop_of == h
             view.moving, view.abrupt = set(chans[mine & moving].tolist()), set(chans[mine & abrupt].tolist())

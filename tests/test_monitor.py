@@ -256,7 +256,10 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
     # strong pulse confirms it beside a CNN spike vote of any sureness (0.57 on a campaign flight: a
     # third hop; this test allowed 2 of these 25 over 0.5 s before that)
     assert max(now) <= 0.5, now
-    assert sum(d > 0.5 for d in before) >= 3, before  # the case this guards
+    # the case this guards: the 2.56 s model confirmed 3 or more of these 25 after 0.5 s without the
+    # two rules; the 5.12 s one (docs/lever.md section 8: a full-rate CWT of the last 2.56 s beside
+    # the pulse plane) confirms them all by itself. The rules must never hold one back.
+    assert all(n <= b + 1e-9 for n, b in zip(now, before, strict=True)), (now, before)
 
 
 def test_a_periodic_onset_at_28_hz_is_no_spike_whatever_its_phase(classifier: Classifier) -> None:
@@ -303,7 +306,7 @@ class _Hallucinating:
     shipped CNN was on P3 in noise for 3 hops in a fault-free flight of the seed-11 campaign."""
 
     def __init__(self, clf: Classifier, channel: str, calls: range, p: float = 0.99) -> None:
-        self.clf, self.window, self.needs_residual = clf, clf.window, clf.needs_residual
+        self.clf, self.window, self.needs_residual, self.cwt_span = clf, clf.window, clf.needs_residual, clf.cwt_span
         self.ch, self.calls, self.p, self.n, self.forced = INDEX[channel], calls, p, 0, 0
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
@@ -354,7 +357,9 @@ def test_a_pulse_the_cnn_calls_periodic_is_still_a_spike_without_a_spectral_line
 
     assert found(MonitorConfig()) == [("T25", "spike", 0.45)]
     before = found(MonitorConfig(pulse_vote_unlined=False))
-    assert before != [("T25", "spike", 0.45)], before  # the case this guards
+    # the case this guards: the 2.56 s model then confirmed it later (or not at all); the 5.12 s one's
+    # next hops call it a spike, sure, by themselves. The rule must never hold it back.
+    assert before[:1] == [("T25", "spike", before[0][2])] and before[0][2] >= 0.45, before
 
 
 def test_the_smallest_periodic_disturbance_is_not_held_back_by_the_line_check(classifier: Classifier) -> None:
@@ -445,7 +450,7 @@ class _Recording:
     """The real classifier, with the inputs the monitor gives it kept."""
 
     def __init__(self, clf: Classifier) -> None:
-        self.clf, self.window, self.needs_residual = clf, clf.window, clf.needs_residual
+        self.clf, self.window, self.needs_residual, self.cwt_span = clf, clf.window, clf.needs_residual, clf.cwt_span
         self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
