@@ -59,7 +59,7 @@ PLANES: dict[str, str] = {
     "residual_known": "1 in the time cells where the window's residual is given, 0 where not, repeated over scales",
     "pulse": "the full-rate local deviation x[t] - (x[t-2] + x[t+2]) / 2 (a pulse of 1-3 samples keeps its height), "
     "max-abs pooled to the time grid, over the noise sigma as in 'residual', arcsinh(v / 2), repeated over scales: "
-    "what a decimated window's planes average away",
+    "what a decimated window's planes average away, and the pulses before a tail spec's CWT (FeatureSpec.tail)",
 }
 _EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known", "pulse")  # planes not made by the window's fast path
 POOLINGS: dict[str, str] = {
