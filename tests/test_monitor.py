@@ -262,6 +262,39 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
     assert all(n <= b + 1e-9 for n, b in zip(now, before, strict=True)), (now, before)
 
 
+class _LongMemory:
+    """The real classifier on the last 256 samples of 512-sample windows: a model whose slow planes
+    reach 5.12 s back while its CWT covers the last ``cwt_span`` samples (as ``FeatureSpec.tail``)."""
+
+    def __init__(self, clf: Classifier, cwt_span: int) -> None:
+        self.clf, self.window, self.needs_residual, self.cwt_span = clf, 2 * clf.window, clf.needs_residual, cwt_span
+
+    def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
+        w = self.clf.window
+        return self.clf.classify(windows[:, -w:], channel, residual=None if residual is None else residual[:, -w:])
+
+
+def test_the_window_checks_read_the_samples_the_cwt_covers(classifier: Classifier) -> None:
+    # a lone pulse, confirmed as a spike, and a MonitorReset 3 s later: the pulse is still in the
+    # 5.12 s window, but not in the last 2.56 s the CWT covers. Checks over those (as tuned at 2.56 s)
+    # leave the channel normal; checks over the whole window still take the old pulse for a spike's
+    codec = Codec()
+    frames = flight(12.0, [{"channel": "T25", "class": "spike", "start_s": 6.0, "pulses": [[0.0, 1, 0.1]]}])
+    reset = codec.encode_monitor_reset(INDEX["T25"], timestamp=START + 9.0)
+
+    def found(cwt_span: int) -> list[tuple[str, str, float]]:
+        m = Monitor(_LongMemory(classifier, cwt_span), codec)
+        m.feed([f for f in frames if f.timestamp < START + 9.0])
+        m.feed([reset])
+        m.feed([f for f in frames if f.timestamp >= START + 9.0])
+        return [(d.channel, d.health.name, round(d.time - START, 2)) for d in m.detections]
+
+    tail = found(classifier.window)
+    assert [d[:2] for d in tail] == [("T25", "spike")] and tail[0][2] <= 6.5, tail
+    whole = found(2 * classifier.window)
+    assert [d[:2] for d in whole] == [("T25", "spike")] * 2 and 9.0 < whole[1][2] < 11.2, whole
+
+
 def test_a_periodic_onset_at_28_hz_is_no_spike_whatever_its_phase(classifier: Classifier) -> None:
     # 0.3 s into a 28 Hz disturbance the CNN is unsure whether it sees a spike; with the pulse check
     # seeing none (too many crests), that vote waits for the next hop, where the CNN sees the oscillation
