@@ -10,8 +10,8 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
     python tools/build_model.py --window 512 --decimate 2 --pulse --late-per-class 2000 --lever-per-class 3000 \
         --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
-    python tools/build_model.py --window 512 --tail 256 --late-per-class 2000 --late-until 0.975 \
-        --lever-per-class 3000 --val-per-class 1000 --out build/w512t256    # docs/lever.md section 8
+    python tools/build_model.py --window 512 --tail 256 --pulse --late-per-class 2000 --late-until 0.975 \
+        --lever-per-class 3000 --val-per-class 1000 --calibrate-normal 2000 --out build/w512tp  # lever.md 8
 """
 
 from __future__ import annotations

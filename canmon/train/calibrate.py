@@ -8,9 +8,10 @@ It is chosen on its own simulator seed (``CALIB_SEED``), never on the test set: 
 gives the best worst class on the target's windows, then the fewest errors, then the smallest
 offset. It goes into the network's last bias, so the exported model carries it.
 
-At W = 512 (docs/lever.md section 8) the net's normal errors are its least sure calls: an offset
-of 1.0 on the large test set took normal from 99.35 % to 99.80 % at SNR >= 5 with every fault
-class unchanged.
+At W = 512 (docs/lever.md section 8) the net's normal errors are its least sure calls: the offset
+chosen there, 0.75, took normal on the large test set from 99.35 % to 99.70 % with every fault
+class at SNR >= 5 unchanged. At W = 256 normal's errors are surer: 99.20 -> 99.45 % on the
+calibration set, 99.35 % on the large test (the shipped model, without: 99.30 %).
 """
 
 from __future__ import annotations
@@ -27,13 +28,19 @@ OFFSETS: tuple[float, ...] = (0.0, 0.25, 0.5, 0.75, 1.0, 1.25, 1.5, 1.75, 2.0)
 MIN_SNR = 5.0  # the target's fault windows
 
 
-def target_accuracies(logits: np.ndarray, label: np.ndarray, snr: np.ndarray, offset: float = 0.0) -> np.ndarray:
-    """(7,) accuracy per class on the target's windows (normal: all; faults: SNR >= MIN_SNR), with
-    ``offset`` added to the normal logit; NaN for a class without such windows."""
+def _predict(logits: np.ndarray, offset: float) -> np.ndarray:
+    """Classes with ``offset`` added to the normal logit."""
     z = np.array(logits, dtype=np.float64, copy=True)
     z[:, int(FaultClass.normal)] += offset
-    pred = z.argmax(axis=1)
-    sel = (label == FaultClass.normal) | (snr >= MIN_SNR)
+    return z.argmax(axis=1)
+
+
+def _target(label: np.ndarray, snr: np.ndarray) -> np.ndarray:
+    """The target's windows: every normal one, the faults with SNR >= MIN_SNR."""
+    return (label == FaultClass.normal) | (snr >= MIN_SNR)
+
+
+def _per_class(pred: np.ndarray, label: np.ndarray, sel: np.ndarray) -> np.ndarray:
     acc = np.full(len(FaultClass), np.nan)
     for c in FaultClass:
         m = sel & (label == c)
@@ -42,17 +49,21 @@ def target_accuracies(logits: np.ndarray, label: np.ndarray, snr: np.ndarray, of
     return acc
 
 
+def target_accuracies(logits: np.ndarray, label: np.ndarray, snr: np.ndarray, offset: float = 0.0) -> np.ndarray:
+    """(7,) accuracy per class on the target's windows (normal: all; faults: SNR >= MIN_SNR), with
+    ``offset`` added to the normal logit; NaN for a class without such windows."""
+    return _per_class(_predict(logits, offset), label, _target(label, snr))
+
+
 def choose_normal_offset(logits: np.ndarray, label: np.ndarray, snr: np.ndarray,
                          offsets: tuple[float, ...] = OFFSETS) -> tuple[float, list[dict[str, Any]]]:
     """-> (the chosen offset, one row per offset tried: offset, worst class accuracy, errors)."""
-    sel = (label == FaultClass.normal) | (snr >= MIN_SNR)
+    sel = _target(label, snr)
     rows = []
     for o in offsets:
-        acc = target_accuracies(logits, label, snr, o)
-        z = np.array(logits[sel], dtype=np.float64, copy=True)
-        z[:, int(FaultClass.normal)] += o
-        rows.append({"offset": float(o), "worst": float(np.nanmin(acc)),
-                     "errors": int((z.argmax(axis=1) != label[sel]).sum()),
+        pred = _predict(logits, o)
+        acc = _per_class(pred, label, sel)
+        rows.append({"offset": float(o), "worst": float(np.nanmin(acc)), "errors": int((pred[sel] != label[sel]).sum()),
                      "per_class": [round(float(a), 5) for a in acc]})
     best = max(rows, key=lambda r: (r["worst"], -r["errors"], -r["offset"]))
     return best["offset"], rows
