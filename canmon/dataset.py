@@ -135,6 +135,7 @@ def simulate_windows(
     residual_model: ResidualModel | None = None,
     channels: tuple[int, ...] | None = None,
     onset_range: tuple[float, float] = ONSET_RANGE,
+    leave_one_out: bool = False,
 ) -> Dataset:
     """``n_per_class`` windows of each class; every fault window from its own run.
 
@@ -145,10 +146,14 @@ def simulate_windows(
     them, normal windows too; default all nine). The engine and every sensor are simulated alike.
     ``onset_range``: where in the window a fault begins, as fractions of it (default the issue's
     10-75 %: some healthy signal before, the fault long enough after).
+    ``leave_one_out``: the residual of a window whose run leaves no channel out is computed with
+    another channel, drawn at random, left out, as the monitor computes it while that channel is
+    latched faulty (its own generator: the windows are those drawn without it).
     """
     if not 0.0 <= onset_range[0] <= onset_range[1] < 1.0:
         raise ValueError(f"onset_range {onset_range!r}: expected 0 <= start <= end < 1")
     rng = np.random.default_rng(seed)
+    out_rng = np.random.default_rng([seed, 1]) if leave_one_out else None
     chs = tuple(range(len(NAMES))) if channels is None else tuple(int(c) for c in channels)
     if not chs or any(not 0 <= c < len(NAMES) for c in chs) or len(set(chs)) != len(chs):
         raise ValueError(f"channels {channels!r}: expected distinct indices 0..{len(NAMES) - 1}")
@@ -200,7 +205,7 @@ def simulate_windows(
         xs.append(readings[ii, WARMUP:, cc])
         ctxs.append(engine_context(readings[ii, WARMUP:].transpose(0, 2, 1), channels=cc))  # the windows' only
         if residual_model is not None:
-            ress.append(_residuals(residual_model, readings, window, faulty, cls_b, ii, cc))
+            ress.append(_residuals(residual_model, readings, window, faulty, cls_b, ii, cc, out_rng))
         chans.append(cc)
         labels.append([p[2] for p in picks])
         snrs.append([p[3] for p in picks])
@@ -221,7 +226,8 @@ def simulate_windows(
 
 
 def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: np.ndarray,
-               cls: np.ndarray, runs: np.ndarray, chans: np.ndarray) -> np.ndarray:
+               cls: np.ndarray, runs: np.ndarray, chans: np.ndarray,
+               out_rng: np.random.Generator | None = None) -> np.ndarray:
     """(picks, W) residuals of the windows taken (run ``runs[i]``, channel ``chans[i]``) as the monitor
     sees them: a faulty channel's own with every channel in (its fault is not known yet), a healthy
     channel's in a run whose fault moves a level with the faulty one left out (the monitor latches it
@@ -230,6 +236,9 @@ def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: 
     the other eight were 4/5 of the dataset's time."""
     bad = faulty[runs]
     left_out = np.where((bad >= 0) & (bad != chans) & np.isin(cls[runs], LEVEL_FAULTS), bad, -1)
+    if out_rng is not None:  # another channel than the window's own
+        drawn = (chans + out_rng.integers(1, len(NAMES), len(chans))) % len(NAMES)
+        left_out = np.where(left_out < 0, drawn, left_out)
     out = np.empty((len(runs), window), np.float32)
     for k in np.unique(left_out).tolist():
         sel = np.flatnonzero(left_out == k)

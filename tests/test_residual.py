@@ -301,3 +301,24 @@ def test_noise_sigma_median_is_numpys(shape: tuple[int, ...], axis: int) -> None
         assert np.array_equal(median(d, axis), np.median(d, axis=axis))
         d.flat[3] = np.nan
         assert np.array_equal(median(d, axis), np.median(d, axis=axis), equal_nan=True)
+
+
+def test_windows_left_one_out_carry_the_residual_of_a_monitor_with_a_channel_latched(model: ResidualModel) -> None:
+    """leave_one_out: the same windows, each residual computed with another channel left out. The
+    lever's needs NL and T1 (canmon.lever): with one of the eight others left out at random, about a
+    quarter of its windows have none; another channel's stays near the noise."""
+    pla, p3 = NAMES.index("PLA"), NAMES.index("P3")
+    kw = {"seed": 41, "residual_model": model, "classes": (FaultClass.normal,)}
+    lever = simulate_windows(40, channels=(pla,), **kw)
+    lever_out = simulate_windows(40, channels=(pla,), leave_one_out=True, **kw)
+    np.testing.assert_array_equal(lever_out.x, lever.x)
+    assert np.isfinite(lever.residual).all()
+    blind = ~np.isfinite(lever_out.residual).any(axis=1)
+    assert 4 <= blind.sum() <= 18, blind.sum()  # 40 x 2/8 = 10
+    np.testing.assert_array_equal(lever_out.residual[~blind], lever.residual[~blind])  # its own model's
+    other = simulate_windows(40, channels=(p3,), **kw)
+    other_out = simulate_windows(40, channels=(p3,), leave_one_out=True, **kw)
+    assert np.isfinite(other_out.residual).all()
+    assert (np.abs(other_out.residual - other.residual).max(axis=1) > 0).mean() > 0.9
+    level = np.abs(other_out.residual[:, -64:].mean(axis=1)) / (other_out.sigma / RANGE[p3])
+    assert np.median(level) < 2.0, np.percentile(level, [50, 90])

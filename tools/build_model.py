@@ -94,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--lever-per-class", type=int, default=0,
                    help="extra training windows per class of the lever (PLA) alone, for normal, bias and drift "
                    "(LEVER_CLASSES; default 0)")
+    p.add_argument("--left-out-normal", type=int, default=0,
+                   help="extra normal training windows whose residual leaves another channel out, as the monitor's "
+                   "do while a channel is latched faulty (seed LEFT_OUT_SEED; default 0)")
     p.add_argument("--val-per-class", type=int,
                    help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
     p.add_argument("--range-plane", choices=("full", "pooled"), default="full",
@@ -136,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     val_per_class = args.val_per_class or (20 if quick else 300)
     splits = production_splits(args.window, per_class=per_class, val_per_class=val_per_class,
                                late_per_class=args.late_per_class, lever_per_class=args.lever_per_class,
-                               late_onsets=(LATE_ONSETS[0], args.late_until))
+                               late_onsets=(LATE_ONSETS[0], args.late_until), left_out_normal=args.left_out_normal)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
     planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))

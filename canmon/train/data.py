@@ -33,6 +33,7 @@ LEVER_SEED = 5000  # extra training windows of the lever alone (production_split
 # ... of the classes whose lever windows the models confuse: a sensor drift or bias of the lever
 # and a pilot's lever move look alike until the engine fails to follow (docs/lever.md)
 LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
+LEFT_OUT_SEED = 7000  # extra normal windows whose residual leaves another channel out (production_splits)
 CALIB_SEED = 6000  # the normal class's threshold (canmon.train.calibrate), never the test set's
 SPLIT_SEED = 0  # the 70/30 run split
 
@@ -62,14 +63,16 @@ def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 1
 
 def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300,
                       late_per_class: int = 0, lever_per_class: int = 0,
-                      late_onsets: tuple[float, float] = LATE_ONSETS) -> Splits:
+                      late_onsets: tuple[float, float] = LATE_ONSETS, left_out_normal: int = 0) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
     :func:`large_test`. ``late_per_class``: as many more fault windows a class of LATE_CLASSES
     (their own seed) whose onset lies at 75-95 % of the window, as the monitor's windows hold a
     fault in its first second (``late_onsets``: another range); validation and test keep the
     dataset's 10-75 %.
     ``lever_per_class``: as many more windows a class of LEVER_CLASSES on the lever (PLA) alone,
-    from their own seed."""
+    from their own seed. ``left_out_normal``: as many more normal windows whose residual leaves
+    another channel out (``simulate_windows(leave_one_out=True)``), as the monitor's do while a
+    channel is latched faulty."""
     model = _residual_model()
     train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
     if late_per_class:
@@ -80,6 +83,10 @@ def production_splits(window: int = 256, per_class: int = 6000, val_per_class: i
         lever = simulate_windows(lever_per_class, window=window, seed=LEVER_SEED, residual_model=model,
                                  classes=LEVER_CLASSES, channels=(NAMES.index("PLA"),))
         train = Dataset.concatenate(train, lever)
+    if left_out_normal:
+        out = simulate_windows(left_out_normal, window=window, seed=LEFT_OUT_SEED, residual_model=model,
+                               classes=(FaultClass.normal,), leave_one_out=True)
+        train = Dataset.concatenate(train, out)
     val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, val.subset(np.arange(0)))
 
