@@ -262,12 +262,20 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
     assert all(n <= b + 1e-9 for n, b in zip(now, before, strict=True)), (now, before)
 
 
-class _LongMemory:
+class _Wrapped:
+    """A wrapper of the real classifier with what the monitor reads of one (WindowClassifier)."""
+
+    def __init__(self, clf: Classifier) -> None:
+        self.clf, self.window, self.needs_residual, self.cwt_span = clf, clf.window, clf.needs_residual, clf.cwt_span
+
+
+class _LongMemory(_Wrapped):
     """The real classifier on the last 256 samples of 512-sample windows: a model whose slow planes
     reach 5.12 s back while its CWT covers the last ``cwt_span`` samples (as ``FeatureSpec.tail``)."""
 
     def __init__(self, clf: Classifier, cwt_span: int) -> None:
-        self.clf, self.window, self.needs_residual, self.cwt_span = clf, 2 * clf.window, clf.needs_residual, cwt_span
+        super().__init__(clf)
+        self.window, self.cwt_span = 2 * clf.window, cwt_span
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
         w = self.clf.window
@@ -334,12 +342,12 @@ def _calls_at(classifier: Classifier, t: float, n: int = 1) -> range:
     return range(round(t / hop) - first, round(t / hop) - first + n)
 
 
-class _Hallucinating:
+class _Hallucinating(_Wrapped):
     """The real classifier, but sure of a periodic disturbance on one channel for a few hops, as the
     shipped CNN was on P3 in noise for 3 hops in a fault-free flight of the seed-11 campaign."""
 
     def __init__(self, clf: Classifier, channel: str, calls: range, p: float = 0.99) -> None:
-        self.clf, self.window, self.needs_residual, self.cwt_span = clf, clf.window, clf.needs_residual, clf.cwt_span
+        super().__init__(clf)
         self.ch, self.calls, self.p, self.n, self.forced = INDEX[channel], calls, p, 0, 0
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
@@ -479,11 +487,11 @@ def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Cl
     assert m.detections[1].time - START - 22.0 < 6.0
 
 
-class _Recording:
+class _Recording(_Wrapped):
     """The real classifier, with the inputs the monitor gives it kept."""
 
     def __init__(self, clf: Classifier) -> None:
-        self.clf, self.window, self.needs_residual, self.cwt_span = clf, clf.window, clf.needs_residual, clf.cwt_span
+        super().__init__(clf)
         self.calls: list[tuple[np.ndarray, np.ndarray, np.ndarray | None]] = []
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201

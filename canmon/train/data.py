@@ -33,8 +33,8 @@ LEVER_SEED = 5000  # extra training windows of the lever alone (production_split
 # ... of the classes whose lever windows the models confuse: a sensor drift or bias of the lever
 # and a pilot's lever move look alike until the engine fails to follow (docs/lever.md)
 LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
-LEFT_OUT_SEED = 7000  # extra normal windows whose residual leaves another channel out (production_splits)
 CALIB_SEED = 6000  # the normal class's threshold (canmon.train.calibrate), never the test set's
+LEFT_OUT_SEED = 7000  # extra normal windows whose residual leaves another channel out (production_splits)
 SPLIT_SEED = 0  # the 70/30 run split
 
 
