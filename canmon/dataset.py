@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from canmon.channels import DT, HI, LO, NAMES
+from canmon.channels import DT, HI, LO, NAMES, RANGE
 from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
 from canmon.faults import clear_of_rails, random_fault
 from canmon.features import engine_context
@@ -245,6 +245,94 @@ def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: 
         missing = None if k < 0 else np.arange(len(NAMES)) == k
         out[sel] = model.channel_window_residuals(readings[runs[sel]], window, chans[sel], missing)
     return out
+
+
+def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: ResidualModel | None = None,
+                   flight_s: float = 40.0, per_flight: int = 4, batch: int = 250,
+                   min_residual_sigmas: float = 0.0) -> Dataset:
+    """``n`` normal windows cut from fault-free flights as the campaign flies them
+    (:func:`canmon.simulation.random_flights`: a lever move every 1-8 s, one transient on another's
+    heels), where :func:`simulate_windows`' runs make at most two moves. ``per_flight`` windows of
+    each flight, each of a channel and an end drawn at random (the residual's history whole: at
+    least ``WARMUP`` samples before the window).
+
+    ``min_residual_sigmas`` (needs ``residual_model``): only windows whose residual over their last
+    ``RESIDUAL_TAIL_S`` (the monitor's evidence: 3 hops) is off by at least this many noise sigmas,
+    the residual model's own error as large as a small bias (on P5, T1 and the lever, in 4-8 % of
+    flight windows at 2.5 sigmas; on NH, T25 and T5, almost never)."""
+    from canmon.simulation import random_flights
+
+    if min_residual_sigmas > 0 and residual_model is None:
+        raise ValueError("min_residual_sigmas needs a residual_model")
+
+    T = int(round(flight_s / DT))
+    if T < WARMUP + window:
+        raise ValueError(f"flight_s {flight_s}: a flight must hold {WARMUP + window} samples (WARMUP + window)")
+    rng = np.random.default_rng(seed)
+    xs, chans, runs, sigmas, ctxs, ress = [], [], [], [], [], []
+    left, f0 = n, 0
+    while left > 0:  # batches of flights until n windows (with min_residual_sigmas a flight may have none)
+        nb = min(batch, -(-left // per_flight))
+        reading, sigma = random_flights([int(s) for s in rng.integers(2**31, size=nb)], flight_s,
+                                        int(rng.integers(2**31)))
+        if min_residual_sigmas > 0:  # the ends whose evidence is that far off, from the whole flights'
+            fl, ch, end = _large_residual_ends(residual_model, reading, sigma, WARMUP + window,  # type: ignore[arg-type]
+                                               min_residual_sigmas, min(left, nb * per_flight), rng)
+            k = len(fl)
+        else:
+            k = min(left, nb * per_flight)
+            fl = np.repeat(np.arange(nb), per_flight)[:k]
+            ch = rng.integers(len(NAMES), size=k)
+            end = rng.integers(WARMUP + window, T + 1, size=k)
+        f0 += nb
+        if k == 0:
+            continue
+        hist = np.stack([reading[f, e - WARMUP - window : e] for f, e in zip(fl, end)])  # (k, WARMUP+W, 9)
+        if residual_model is not None:
+            res = residual_model.channel_window_residuals(hist, window, ch)
+            if min_residual_sigmas > 0:  # each window's own residual decides (the lever's model starts
+                # afresh on every window's history: off by up to 2 sigmas from the whole flight's)
+                m = int(round(RESIDUAL_TAIL_S / DT))
+                keep = np.abs(res[:, -m:].mean(axis=1)) >= min_residual_sigmas * sigma[fl, ch] / RANGE[ch]
+                hist, res, fl, ch, k = hist[keep], res[keep], fl[keep], ch[keep], int(keep.sum())
+            ress.append(res)
+        xs.append(hist[np.arange(k), WARMUP:, ch])
+        ctxs.append(engine_context(hist[:, WARMUP:].transpose(0, 2, 1), channels=ch))
+        chans.append(ch)
+        runs.append(f0 - nb + fl)
+        sigmas.append(sigma[fl, ch])
+        left -= k
+    order = rng.permutation(n)
+
+    def cat(parts: list[Any], dtype: Any) -> np.ndarray:
+        return np.concatenate([np.asarray(p, dtype) for p in parts])[order]
+
+    return Dataset(
+        cat(xs, np.float32), cat(chans, np.int8), np.zeros(n, np.int8), np.zeros(n, np.float32),
+        np.full(n, -1, np.int16), cat(runs, np.int32), cat(sigmas, np.float32), seed, window,
+        cat(ctxs, np.float32), cat(ress, np.float32) if residual_model is not None else None,
+    )
+
+
+RESIDUAL_TAIL_S = 0.75  # the window's last seconds whose mean residual flight_windows(min_residual_sigmas=) reads
+
+
+def _large_residual_ends(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray, first_end: int,
+                         sigmas: float, k: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """Up to ``k`` (flight, channel, end) drawn among those whose residual's mean over the last
+    RESIDUAL_TAIL_S before ``end`` is ``sigmas`` noise sigmas off (every channel's residual of the
+    whole flights at once: the predictions' points line up with the flights' ends, not each window's,
+    close enough to choose by)."""
+    g, T, _ = reading.shape
+    r = model.window_residuals(reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]  # (g, T', 9)
+    m = int(round(RESIDUAL_TAIL_S / DT))
+    c = np.concatenate([np.zeros((g, 1, len(NAMES))), np.cumsum(np.nan_to_num(r, nan=0.0), axis=1)], axis=1)
+    ends = np.arange(first_end, T + 1)  # window ends (exclusive), in samples of the flight
+    at = ends - (HISTORY - 1)  # ... in samples of r
+    mean = (c[:, at] - c[:, at - m]) / m  # (g, ends, 9)
+    f, e, ch = np.nonzero(np.abs(mean) >= sigmas)
+    pick = rng.choice(len(f), size=min(k, len(f)), replace=False)
+    return f[pick], ch[pick], ends[e[pick]]
 
 
 def engine_flights(alt: np.ndarray, mach: np.ndarray) -> list[FlightCondition]:

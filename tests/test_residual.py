@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from canmon.channels import DT, NAMES, RANGE
-from canmon.dataset import simulate_windows
+from canmon.dataset import RESIDUAL_TAIL_S, Dataset, flight_windows, simulate_windows
 from canmon.errors import ModelError
 from canmon.faults import DRIFT_RATE, Fault
 from canmon.health import FaultClass
@@ -322,3 +322,40 @@ def test_windows_left_one_out_carry_the_residual_of_a_monitor_with_a_channel_lat
     assert (np.abs(other_out.residual - other.residual).max(axis=1) > 0).mean() > 0.9
     level = np.abs(other_out.residual[:, -64:].mean(axis=1)) / (other_out.sigma / RANGE[p3])
     assert np.median(level) < 2.0, np.percentile(level, [50, 90])
+
+
+def test_flight_windows_are_normal_windows_of_busier_flights_with_their_residuals(model: ResidualModel) -> None:
+    """flight_windows: normal windows cut from fault-free flights as the campaign flies them (a lever
+    move every 1-8 s): they move more than simulate_windows' normal windows (at most two moves a
+    run; the median window's span 7.1-8.1 noise sigmas against 6.2 over seeds 5-7), and each
+    carries the residual of its own samples (a window cut from one place with the residual of
+    another would be tens of sigmas off in a transient)."""
+    kw = {"window": 256, "seed": 5, "residual_model": model}
+    flights = flight_windows(240, **kw)
+    runs = simulate_windows(240, classes=(FaultClass.normal,), **kw)
+    assert len(flights) == 240 and (flights.label == FaultClass.normal).all() and (flights.onset == -1).all()
+    assert flights.x.shape == flights.residual.shape == flights.context.shape == (240, 256)
+    np.testing.assert_array_equal(flight_windows(240, **kw).x, flights.x)  # its seed's
+
+    def span(ds: Dataset) -> float:
+        return float(np.median(np.ptp(ds.x, axis=1) / ds.sigma))
+
+    assert span(flights) > 1.05 * span(runs), (span(flights), span(runs))
+    level = np.abs(flights.residual[:, -64:].mean(axis=1)) / (flights.sigma / RANGE[flights.channel])
+    assert np.isfinite(flights.residual).all() and np.median(level) < 1.0, np.percentile(level, [50, 90])
+
+
+def test_flight_windows_can_take_only_windows_where_the_residual_model_is_off(model: ResidualModel) -> None:
+    """min_residual_sigmas: windows whose residual over their last RESIDUAL_TAIL_S is that far off
+    (candidates from whole flights' residuals, then each window's own, as the monitor computes it,
+    decides), the hard normal windows where the evidence alone looks like a bias's."""
+    hard = flight_windows(60, window=256, seed=3, residual_model=model, min_residual_sigmas=2.5)
+    m = int(round(RESIDUAL_TAIL_S / DT))
+    level = np.abs(hard.residual[:, -m:].mean(axis=1)) / (hard.sigma / RANGE[hard.channel])
+    assert len(hard) == 60 and (hard.label == FaultClass.normal).all()
+    assert level.min() >= 2.5 - 1e-6, np.sort(level)[:5]
+    plain = flight_windows(60, window=256, seed=3, residual_model=model)
+    plain_level = np.abs(plain.residual[:, -m:].mean(axis=1)) / (plain.sigma / RANGE[plain.channel])
+    assert np.mean(plain_level >= 2.5) < 0.2  # drawn at random, few are
+    with pytest.raises(ValueError, match="residual_model"):
+        flight_windows(10, min_residual_sigmas=2.5)

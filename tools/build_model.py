@@ -97,6 +97,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--left-out-normal", type=int, default=0,
                    help="extra normal training windows whose residual leaves another channel out, as the monitor's "
                    "do while a channel is latched faulty (seed LEFT_OUT_SEED; default 0)")
+    p.add_argument("--flight-normal", type=int, default=0,
+                   help="extra normal training windows cut from fault-free flights as the campaign flies them, a "
+                   "lever move every 1-8 s (seed FLIGHT_SEED; default 0)")
+    p.add_argument("--flight-normal-hard", type=int, default=0,
+                   help="extra normal training windows of such flights whose residual over their last 0.75 s is off by "
+                   "HARD_RESIDUAL_SIGMAS (2.5) noise sigmas, as much as a small bias (seed HARD_SEED; default 0)")
     p.add_argument("--val-per-class", type=int,
                    help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
     p.add_argument("--range-plane", choices=("full", "pooled"), default="full",
@@ -139,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
     val_per_class = args.val_per_class or (20 if quick else 300)
     splits = production_splits(args.window, per_class=per_class, val_per_class=val_per_class,
                                late_per_class=args.late_per_class, lever_per_class=args.lever_per_class,
-                               late_onsets=(LATE_ONSETS[0], args.late_until), left_out_normal=args.left_out_normal)
+                               late_onsets=(LATE_ONSETS[0], args.late_until), left_out_normal=args.left_out_normal,
+                               flight_normal=args.flight_normal, flight_normal_hard=args.flight_normal_hard)
     test = large_test(args.window, test_per_class)
     cfg = TrainConfig.preset("production", window=args.window, epochs=epochs, seed=args.seed)
     planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))

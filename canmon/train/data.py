@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.dataset import Dataset, simulate_windows, split_by_run
+from canmon.dataset import Dataset, flight_windows, simulate_windows, split_by_run
 from canmon.features import FeatureSpec
 from canmon.health import FaultClass
 from canmon.residual import STEP, ResidualModel
@@ -35,6 +35,9 @@ LEVER_SEED = 5000  # extra training windows of the lever alone (production_split
 LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
 CALIB_SEED = 6000  # the normal class's threshold (canmon.train.calibrate), never the test set's
 LEFT_OUT_SEED = 7000  # extra normal windows whose residual leaves another channel out (production_splits)
+FLIGHT_SEED = 8000  # extra normal windows cut from fault-free flights as the campaign flies them (production_splits)
+HARD_SEED = 9000  # ... of those, windows whose residual is off by HARD_RESIDUAL_SIGMAS (production_splits)
+HARD_RESIDUAL_SIGMAS = 2.5  # the monitor's evidence needs 3 noise sigmas for a bias or drift
 SPLIT_SEED = 0  # the 70/30 run split
 
 
@@ -63,7 +66,8 @@ def paper_splits(window: int = 256, per_class: int = 500, val_per_class: int = 1
 
 def production_splits(window: int = 256, per_class: int = 6000, val_per_class: int = 300,
                       late_per_class: int = 0, lever_per_class: int = 0,
-                      late_onsets: tuple[float, float] = LATE_ONSETS, left_out_normal: int = 0) -> Splits:
+                      late_onsets: tuple[float, float] = LATE_ONSETS, left_out_normal: int = 0,
+                      flight_normal: int = 0, flight_normal_hard: int = 0) -> Splits:
     """Our training data: simulation is cheap, so many more windows; the test split is left to
     :func:`large_test`. ``late_per_class``: as many more fault windows a class of LATE_CLASSES
     (their own seed) whose onset lies at 75-95 % of the window, as the monitor's windows hold a
@@ -72,7 +76,10 @@ def production_splits(window: int = 256, per_class: int = 6000, val_per_class: i
     ``lever_per_class``: as many more windows a class of LEVER_CLASSES on the lever (PLA) alone,
     from their own seed. ``left_out_normal``: as many more normal windows whose residual leaves
     another channel out (``simulate_windows(leave_one_out=True)``), as the monitor's do while a
-    channel is latched faulty."""
+    channel is latched faulty. ``flight_normal``: as many more normal windows cut from fault-free
+    flights (``flight_windows``: a lever move every 1-8 s, where a run makes at most two);
+    ``flight_normal_hard``: as many more whose residual over their last 0.75 s is off by
+    HARD_RESIDUAL_SIGMAS noise sigmas, the residual model's own error as large as a small bias's."""
     model = _residual_model()
     train = simulate_windows(per_class, window=window, seed=TRAIN_SEED, residual_model=model)
     if late_per_class:
@@ -87,6 +94,13 @@ def production_splits(window: int = 256, per_class: int = 6000, val_per_class: i
         out = simulate_windows(left_out_normal, window=window, seed=LEFT_OUT_SEED, residual_model=model,
                                classes=(FaultClass.normal,), leave_one_out=True)
         train = Dataset.concatenate(train, out)
+    if flight_normal:
+        train = Dataset.concatenate(train, flight_windows(flight_normal, window=window, seed=FLIGHT_SEED,
+                                                          residual_model=model))
+    if flight_normal_hard:
+        train = Dataset.concatenate(train, flight_windows(flight_normal_hard, window=window, seed=HARD_SEED,
+                                                          residual_model=model,
+                                                          min_residual_sigmas=HARD_RESIDUAL_SIGMAS))
     val = simulate_windows(val_per_class, window=window, seed=VAL_SEED, residual_model=model)
     return Splits(train, val, val.subset(np.arange(0)))
 
