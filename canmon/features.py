@@ -60,8 +60,11 @@ PLANES: dict[str, str] = {
     "pulse": "the full-rate local deviation x[t] - (x[t-2] + x[t+2]) / 2 (a pulse of 1-3 samples keeps its height), "
     "max-abs pooled to the time grid, over the noise sigma as in 'residual', arcsinh(v / 2), repeated over scales: "
     "what a decimated window's planes average away, and the pulses before a tail spec's CWT (FeatureSpec.tail)",
+    "pulse_before_tail": "the 'pulse' plane of the samples before a tail spec's CWT only, 0 in the tail's time cells "
+    "(the CWT sees those pulses at full rate): half the cost at tail = window / 2",
 }
-_EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known", "pulse")  # planes not made by the window's fast path
+_PULSE_PLANES = ("pulse", "pulse_before_tail")
+_EXTRA_PLANES = ("cwt_ctx", "residual", "residual_known", *_PULSE_PLANES)  # planes not made by the window's fast path
 POOLINGS: dict[str, str] = {
     "maxabs": "keep the largest-magnitude value of each cell (keeps sign, narrow spikes, 25-50 Hz)",
     "mean": "average of each cell",
@@ -459,6 +462,10 @@ class FeatureSpec:
             raise CanmonError(f"{where}: decimate {self.decimate} must divide the window ({self.window})")
         if not 0 <= self.tail <= self.window or (self.tail and self.decimate != 1):
             raise CanmonError(f"{where}: tail {self.tail} must be 0 or 1..window ({self.window}), without decimate")
+        cell = self.window // self.out_time if self.window % self.out_time == 0 else 0
+        if "pulse_before_tail" in self.planes and not (self.tail and cell and (self.window - self.tail) % cell == 0):
+            raise CanmonError(f"{where}: pulse_before_tail needs a tail and whole time cells of window / out_time "
+                              f"samples before it (window {self.window}, tail {self.tail}, out_time {self.out_time})")
         if self.pooling in _BLOCK_POOLINGS and (self.out_time > self.cwt_window or self.out_scales > len(self.scales)):
             raise CanmonError(
                 f"{where}: {self.pooling} pooling needs out_time <= window / decimate or tail ({self.cwt_window}) "
@@ -594,9 +601,11 @@ class FeatureSpec:
         a = out[:, :first] if in_front else np.empty((n, *own_spec.shape), dtype=np.float32)
         own_spec._run(x, lo, hi, a)
         c = r = known = pulse = None
-        scale = self._noise_scale(x, hi - lo) if self.needs_residual or "pulse" in self.planes else None
-        if "pulse" in self.planes:
-            pulse = self._pulse_plane(x, hi - lo, scale)  # type: ignore[arg-type]
+        pulses = [p for p in self.planes if p in _PULSE_PLANES]
+        scale = self._noise_scale(x, hi - lo) if self.needs_residual or pulses else None
+        if pulses:
+            before = self.window - self.tail if pulses[0] == "pulse_before_tail" else None
+            pulse = self._pulse_plane(x, hi - lo, scale, before)  # type: ignore[arg-type]
         if self.needs_context:
             ctx = np.asarray(context, dtype=np.float64)
             if ctx.shape != (n, self.window):
@@ -612,7 +621,7 @@ class FeatureSpec:
                 out[:, k] = r[:, None, :]  # type: ignore[index]
             elif p == "residual_known":
                 out[:, k] = known[:, None, :]  # type: ignore[index]
-            elif p == "pulse":
+            elif p in _PULSE_PLANES:
                 out[:, k] = pulse[:, None, :]  # type: ignore[index]
             else:
                 if not in_front:
@@ -630,23 +639,33 @@ class FeatureSpec:
         sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
         return np.sqrt(sigma**2 + self.residual_floor**2)
 
-    def _pulse_plane(self, x: np.ndarray, span: np.ndarray, scale: np.ndarray) -> np.ndarray:
-        """-> (n, out_time) pulse plane rows (see PLANES['pulse']); 0 at the two samples of each end."""
+    def _pulse_plane(self, x: np.ndarray, span: np.ndarray, scale: np.ndarray, before: int | None = None) -> np.ndarray:
+        """-> (n, out_time) pulse plane rows (see PLANES['pulse']); 0 at the two samples of each end.
+        ``before``: of the first this many samples only, whole cells (each of them as in the whole
+        window's plane), and 0 in the later cells (PLANES['pulse_before_tail'])."""
         n = x.shape[0]
-        dev = np.empty_like(x)
+        m = self.window if before is None else before  # the samples pooled
+        dev = np.empty((n, m + 2) if m < self.window else x.shape)
         dev[:, :2] = dev[:, -2:] = 0.0
         mid = dev[:, 2:-2]
+        x = x[:, : dev.shape[1]]
         np.add(x[:, :-4], x[:, 4:], out=mid)
         mid *= -0.5
         mid += x[:, 2:-2]
+        dev = dev[:, :m]
         k = self._full_rate_cell
+        cells = self.out_time if before is None else m // k
         if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k: ~10x slower)
-            pooled, mx, mn = (np.empty((n, self.out_time)) for _ in range(3))
-            _pool_phase_major(dev.reshape(n, self.out_time, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
+            pooled, mx, mn = (np.empty((n, cells)) for _ in range(3))
+            _pool_phase_major(dev.reshape(n, cells, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
         else:
             pooled = _pool_cells(dev, _edges(self.window, self.out_time), axis=1, how="maxabs")
         pooled /= (2.0 * span * scale)[:, None]
-        return np.arcsinh(pooled).astype(np.float32)
+        if before is None:
+            return np.arcsinh(pooled).astype(np.float32)
+        row = np.zeros((n, self.out_time), np.float32)
+        row[:, :cells] = np.arcsinh(pooled)
+        return row
 
     def _residual_plane(self, x: np.ndarray, span: np.ndarray, residual: ArrayLike | None,
                         scale: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

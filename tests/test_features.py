@@ -435,6 +435,31 @@ def test_tail_spec_takes_its_cwt_from_the_last_samples_and_the_rest_from_the_who
         dataclasses.replace(spec, decimate=2)
 
 
+def test_pulse_before_tail_is_the_pulse_plane_of_the_samples_before_the_cwt() -> None:
+    """pulse_before_tail: the 'pulse' plane's cells before the tail, bit for bit (a pulse on the
+    last sample before the tail, whose deviation reads two samples of the tail, included), 0 in the
+    tail's cells, where the CWT sees the pulses; the other planes as they were."""
+    base = dataclasses.replace(feature_spec("residual"), window=512, tail=256,
+                               planes=("cwt_range", "cwt_z", "level", "pulse", "residual", "residual_known"))
+    spec = dataclasses.replace(base, planes=tuple("pulse_before_tail" if p == "pulse" else p for p in base.planes))
+    rng = np.random.default_rng(21)
+    x, lo, hi = 50.0 + 0.4 * rng.standard_normal((4, 512)), np.zeros(4), np.full(4, 100.0)
+    for row, at in ((1, 100), (2, 255), (3, 400)):
+        x[row, at] += 4.0  # 10 noise sigmas
+    r = 0.01 * rng.standard_normal((4, 512))
+    a, b = base.transform(x, lo, hi, residual=r), spec.transform(x, lo, hi, residual=r)
+    k, cells = base.planes.index("pulse"), (512 - 256) // (512 // base.out_time)
+    np.testing.assert_array_equal(b[:, k, :, :cells], a[:, k, :, :cells])
+    assert not b[:, k, :, cells:].any() and a[3, k, 0, 50] > 1.0  # the tail's pulse: in 'pulse' only
+    assert b[1, k, 0, 12] > 1.0 and b[2, k, 0, cells - 1] > 1.0
+    np.testing.assert_array_equal(np.delete(b, k, axis=1), np.delete(a, k, axis=1))
+    assert FeatureSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+    with pytest.raises(CanmonError, match="pulse_before_tail needs a tail"):
+        dataclasses.replace(spec, tail=0)
+    with pytest.raises(CanmonError, match="pulse_before_tail needs a tail"):
+        dataclasses.replace(spec, tail=250)  # 262 samples before it: no whole cells of 8
+
+
 @pytest.mark.parametrize("window", [512, 500])
 def test_pulse_plane_matches_its_definition_and_keeps_a_pulse_of_any_width(window: int) -> None:
     """pulse = arcsinh(maxabs over the cell of x[t] - (x[t-2] + x[t+2]) / 2, over twice the noise

@@ -118,6 +118,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--pulse", action="store_true",
                    help="add the full-rate 'pulse' plane after the level plane (what --decimate averages away: "
                    "the short spikes)")
+    p.add_argument("--pulse-before-tail", action="store_true",
+                   help="with --tail: the pulse plane of the samples before the tail only (the CWT sees the tail's "
+                   "pulses; half the plane's cost at --tail 256 of 512)")
     p.add_argument("--calibrate-normal", type=int, default=0, metavar="PER_CLASS",
                    help="choose an offset to the normal class's logit on a calibration set of this many windows "
                    "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default 0: none)")
@@ -152,9 +155,9 @@ def main(argv: list[str] | None = None) -> int:
     planes = list(cfg.feature_overrides.get("planes", feature_spec(cfg.features).planes))
     if args.range_plane == "pooled":
         planes = ["cwt_range_pooled" if q == "cwt_range" else q for q in planes]
-    if args.pulse:
-        planes.insert(planes.index("level") + 1, "pulse")
-    if args.range_plane == "pooled" or args.pulse:
+    if args.pulse or args.pulse_before_tail:
+        planes.insert(planes.index("level") + 1, "pulse_before_tail" if args.pulse_before_tail else "pulse")
+    if args.range_plane == "pooled" or args.pulse or args.pulse_before_tail:
         cfg.feature_overrides = {**cfg.feature_overrides, "planes": tuple(planes)}
     if args.decimate != 1:
         cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
