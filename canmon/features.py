@@ -645,10 +645,11 @@ class FeatureSpec:
         window's plane), and 0 in the later cells (PLANES['pulse_before_tail'])."""
         n = x.shape[0]
         m = self.window if before is None else before  # the samples pooled
-        dev = np.empty((n, m + 2) if m < self.window else x.shape)
+        width = m + 2 if m < self.window else self.window  # the deviations of the first m read 2 more
+        dev = np.empty((n, width))
         dev[:, :2] = dev[:, -2:] = 0.0
         mid = dev[:, 2:-2]
-        x = x[:, : dev.shape[1]]
+        x = x[:, :width]
         np.add(x[:, :-4], x[:, 4:], out=mid)
         mid *= -0.5
         mid += x[:, 2:-2]
