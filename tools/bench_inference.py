@@ -11,7 +11,7 @@ the nine channels, batch 1 one channel. The ratio column is fp32 time / INT8 tim
 faster). Both sessions run on one intra-op thread, and the cases take turns (tools/bench_features.py
 ``measure``) so that load from other processes hits them alike. The last line is the agreement of
 the two models' classes over every window of the flight. ``--other`` times another model file (its
-own window, from the same flight) beside the shipped INT8 one, in the same turns.
+own window, from the same flight) beside the shipped INT8 one, in the same turns (repeatable).
 """
 
 from __future__ import annotations
@@ -79,21 +79,22 @@ def weights_line() -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--min-time", type=float, default=1.0, help="seconds per case (default 1)")
-    p.add_argument("--other", type=Path, help="another model file to time beside the shipped INT8 one")
+    p.add_argument("--other", type=Path, action="append", default=[],
+                   help="another model file to time beside the shipped INT8 one (repeatable: each in the same turns)")
     a = p.parse_args(argv)
     clfs = {k: Classifier.load(v) for k, v in MODELS.items()}
-    other = Classifier.load(a.other) if a.other else None
+    others = [Classifier.load(o) for o in a.other]
     try:
         w = clfs["INT8"].window
         groups, residuals = hop_windows(w)
         chans9 = np.arange(9)
         g, gr = groups[len(groups) // 2], residuals[len(groups) // 2]  # one hop, nine channels
         cases: dict[str, Callable[[], object]] = {}
-        if other is not None:  # its own window length, a hop of the same flight
+        for i, other in enumerate(others):  # its own window length, a hop of the same flight
             og, ogr = hop_windows(other.window)
             og, ogr = og[len(og) // 2], ogr[len(og) // 2]
             ores = ogr if other.needs_residual else None
-            cases["other batch 9 incl"] = lambda x=og, r=ores: other.classify(x, chans9, None, r)
+            cases[f"other {i} batch 9 incl"] = lambda o=other, x=og, r=ores: o.classify(x, chans9, None, r)
         for name, clf in clfs.items():
             for batch in (1, 9):
                 x, ch = g[:batch], chans9[:batch]
@@ -111,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
         res_all = residuals.reshape(-1, w) if clfs["INT8"].needs_residual else None
         cls = {k: c.classify(flat, ch_all, ctx_all, res_all)[0] for k, c in clfs.items()}
     finally:
-        for c in (*clfs.values(), *([other] if other is not None else [])):
+        for c in (*clfs.values(), *others):
             c.close()
     sizes = {k: v.stat().st_size / 1024 for k, v in MODELS.items()}
     print(f"models: {MODELS['INT8'].name} ({sizes['INT8']:.0f} KiB), {MODELS['fp32'].name} ({sizes['fp32']:.0f} KiB); "
@@ -124,11 +125,15 @@ def main(argv: list[str] | None = None) -> int:
             i8 = stats[f"INT8 batch {batch} {part}"]["median_ms"]
             f32 = stats[f"fp32 batch {batch} {part}"]["median_ms"]
             print(f"| {batch} | {label} | {i8:.3f} | {f32:.3f} | {i8 / batch:.3f} | {f32 / i8:.2f}x |")
-    if other is not None:
-        mine, theirs = stats["INT8 batch 9 incl"], stats["other batch 9 incl"]
-        print(f"\n| batch 9, features included | window | median ms | minimum ms |\n|---|---:|---:|---:|\n"
-              f"| {MODELS['INT8'].name} (shipped) | {w} | {mine['median_ms']:.3f} | {mine['min_ms']:.3f} |\n"
-              f"| {a.other} | {other.window} | {theirs['median_ms']:.3f} | {theirs['min_ms']:.3f} |")
+    if others:
+        mine = stats["INT8 batch 9 incl"]
+        print(f"\n| batch 9, features included | window | median ms | minimum ms | against shipped |\n"
+              f"|---|---:|---:|---:|---:|\n"
+              f"| {MODELS['INT8'].name} (shipped) | {w} | {mine['median_ms']:.3f} | {mine['min_ms']:.3f} | |")
+        for i, (path, other) in enumerate(zip(a.other, others)):
+            theirs = stats[f"other {i} batch 9 incl"]
+            print(f"| {path} | {other.window} | {theirs['median_ms']:.3f} | {theirs['min_ms']:.3f} | "
+                  f"{theirs['median_ms'] / mine['median_ms']:.2f}x |")
     agree = float(np.mean(cls["INT8"] == cls["fp32"]))
     print(f"\n{weights_line()}")
     print(f"INT8 and fp32 give the same class on {agree:.2%} of {len(flat)} windows "

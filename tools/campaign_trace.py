@@ -1,0 +1,83 @@
+"""Replay one campaign flight and print what the monitor saw of one channel, hop by hop.
+
+    python tools/campaign_trace.py --flight 35 --channel P5 --faults 0 --from 15 --to 19 \\
+        --model models/canmon-production-int8.onnx --model build/w512h/canmon-production-int8.onnx
+
+The flight is the one ``tools/campaign.py`` flies with the same ``--faults``, ``--hours`` and
+``--seed`` (``--faults 0``: the other fault-free hours). For every hop between ``--from`` and
+``--to`` (seconds into the flight): the channel's vote (class and probabilities), its hop residual
+(noise sigmas), the residual model's own error there (the evidence a bias or drift needs is the
+larger of that and ``residual_sigmas``), the channels moving and those latched; then each model's
+detections. A diagnostic: it reads the monitor's internals through a subclass.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import campaign  # noqa: E402  (tools/, beside this script)
+
+from canmon.channels import DT, NAMES  # noqa: E402
+from canmon.classifier import Classifier  # noqa: E402
+from canmon.codec import Codec  # noqa: E402
+from canmon.monitor import HopView, Monitor, MonitorConfig  # noqa: E402
+from canmon.residual import ResidualModel  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--flight", type=int, required=True)
+    p.add_argument("--channel", choices=NAMES, required=True)
+    p.add_argument("--faults", type=int, default=1008)
+    p.add_argument("--hours", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=2026)
+    p.add_argument("--model", type=Path, action="append", help="model file (repeatable; default: the shipped one)")
+    p.add_argument("--from", dest="t0", type=float, default=0.0)
+    p.add_argument("--to", dest="t1", type=float, default=float("inf"))
+    a = p.parse_args(argv)
+    cases = campaign.make_cases(a.faults, a.hours, a.seed)
+    groups = campaign.batches(cases)
+    i = next((k for k, g in enumerate(groups) if any(c.flight == a.flight for c in g)), None)
+    if i is None:
+        p.error(f"flight {a.flight}: the campaign has flights 0..{len(cases) - 1}")
+    batch = groups[i]
+    readings, _ = campaign._flights(batch, a.seed * 1000 + i)
+    case = next(c for c in batch if c.flight == a.flight)
+    reading = readings[[c.flight for c in batch].index(a.flight)]
+    print(f"flight {a.flight}: {case.duration_s:g} s, fault {case.fault}")
+    ch = NAMES.index(a.channel)
+    codec, residual = Codec(), ResidualModel.load()
+    ids, data = codec.encode_sensor_batch(reading)
+    ts = campaign.START + np.repeat(np.arange(reading.shape[0]), 3) * DT
+    zeros = np.zeros(len(ids), bool)
+
+    class Traced(Monitor):
+        def _decide(self, b: float, hop: HopView) -> bool:
+            t = b - campaign.START
+            if a.t0 <= t <= a.t1 and ch in hop.votes:
+                cls, prob = hop.votes[ch]
+                res = None if hop.residual is None else round(float(hop.residual[0][ch]), 1)
+                print(f"  t {t:6.2f}  vote {cls} p {np.round(prob, 2)}  hop residual {res}  "
+                      f"model error {self._model_error[ch]:.2f}  moving {sorted(NAMES[k] for k in hop.moving)}  "
+                      f"latched {[NAMES[k] for k, v in enumerate(self.latched) if v is not None]}")
+            return super()._decide(b, hop)
+
+    for m in a.model or [None]:
+        with Classifier.load(m) as clf:
+            print(f"{m or 'shipped model'} (window {clf.window}):")
+            mon = Traced(clf, codec, MonitorConfig(), residual)
+            mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), zeros, zeros)
+            print("  detections:", [(round(d.time - campaign.START, 2), d.channel, d.health.name)
+                                    for d in mon.detections])
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

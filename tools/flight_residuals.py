@@ -1,0 +1,57 @@
+"""How far off the residual model is on fault-free flights as the campaign flies them, per channel.
+
+    python tools/flight_residuals.py [--flights 100] [--seconds 40] [--seed 123]
+
+For every channel, the share of samples where the mean residual over the last 0.75 s (the monitor's
+evidence: 3 hops) is at least 2, 2.5 or 3 noise sigmas from zero. Those are the windows where the
+residual alone reads like a small bias, and what ``dataset.flight_windows(min_residual_sigmas=)``
+draws from (docs/lever.md, section 9). The residuals are the whole flights', as one call of
+``ResidualModel.window_residuals`` computes them (the lever's from its own model, run over each
+whole flight).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from canmon.channels import DT, NAMES, RANGE  # noqa: E402
+from canmon.dataset import RESIDUAL_TAIL_S  # noqa: E402
+from canmon.residual import HISTORY, ResidualModel  # noqa: E402
+from canmon.simulation import random_flights  # noqa: E402
+
+LEVELS = (2.0, 2.5, 3.0)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--flights", type=int, default=100)
+    p.add_argument("--seconds", type=float, default=40.0)
+    p.add_argument("--seed", type=int, default=123)
+    a = p.parse_args(argv)
+    model = ResidualModel.load()
+    rng = np.random.default_rng(a.seed)
+    reading, sigma = random_flights([int(s) for s in rng.integers(2**31, size=a.flights)], a.seconds,
+                                    int(rng.integers(2**31)))
+    T = reading.shape[1]
+    z = model.window_residuals(reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]
+    m = int(round(RESIDUAL_TAIL_S / DT))
+    c = np.cumsum(np.nan_to_num(z, nan=0.0), axis=1)
+    mean = np.abs(c[:, m:] - c[:, :-m]) / m  # (flights, samples, 9)
+    print(f"{a.flights} fault-free flights of {a.seconds:g} s (seed {a.seed}); share of samples whose "
+          f"{RESIDUAL_TAIL_S} s mean residual is at least this many noise sigmas off")
+    print("| sigmas | " + " | ".join(NAMES) + " |")
+    print("|---:|" + "---:|" * len(NAMES))
+    for level in LEVELS:
+        share = (mean >= level).mean(axis=(0, 1))
+        print(f"| {level:g} | " + " | ".join(f"{100 * v:.2f} %" for v in share) + " |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
