@@ -258,8 +258,9 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
 
     ``min_residual_sigmas`` (needs ``residual_model``): only windows whose residual over their last
     ``RESIDUAL_TAIL_S`` (the monitor's evidence: 3 hops) is off by at least this many noise sigmas,
-    the residual model's own error as large as a small bias (on P5, T1 and the lever, in 4-8 % of
-    flight windows at 2.5 sigmas; on NH, T25 and T5, almost never)."""
+    the residual model's own error as large as a small bias (at 2.5 sigmas: 13 % of T1's flight
+    samples, 4 % of P5's and of the lever's, 1.5 % of P3's; NH's, T25's and T5's almost never:
+    ``tools/flight_residuals.py``)."""
     from canmon.simulation import random_flights
 
     if min_residual_sigmas > 0 and residual_model is None:
