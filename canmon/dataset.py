@@ -318,20 +318,28 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
 RESIDUAL_TAIL_S = 0.75  # the window's last seconds whose mean residual flight_windows(min_residual_sigmas=) reads
 
 
-def _large_residual_ends(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray, first_end: int,
-                         sigmas: float, k: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
-    """Up to ``k`` (flight, channel, end) drawn among those whose residual's mean over the last
-    RESIDUAL_TAIL_S before ``end`` is ``sigmas`` noise sigmas off (every channel's residual of the
-    whole flights at once: the predictions' points line up with the flights' ends, not each window's,
-    close enough to choose by)."""
+def flight_evidence(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray,
+                    first_end: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Whole flights' readings (g, T, 9) and noise sigmas (g, 9) -> window ends (e,) (exclusive, in
+    samples of the flight, from ``first_end``; default the first with RESIDUAL_TAIL_S of residual)
+    and |mean residual| over the RESIDUAL_TAIL_S before each (g, e, 9), in noise sigmas: every
+    channel's residual of the whole flights at once (the predictions' points line up with the
+    flights' ends, not each window's: close enough to choose windows by, or to count them)."""
     g, T, _ = reading.shape
     r = model.window_residuals(reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]  # (g, T', 9)
     m = int(round(RESIDUAL_TAIL_S / DT))
     c = np.concatenate([np.zeros((g, 1, len(NAMES))), np.cumsum(np.nan_to_num(r, nan=0.0), axis=1)], axis=1)
-    ends = np.arange(first_end, T + 1)  # window ends (exclusive), in samples of the flight
+    ends = np.arange(HISTORY - 1 + m if first_end is None else first_end, T + 1)
     at = ends - (HISTORY - 1)  # ... in samples of r
-    mean = (c[:, at] - c[:, at - m]) / m  # (g, ends, 9)
-    f, e, ch = np.nonzero(np.abs(mean) >= sigmas)
+    return ends, np.abs(c[:, at] - c[:, at - m]) / m
+
+
+def _large_residual_ends(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray, first_end: int,
+                         sigmas: float, k: int, rng: np.random.Generator) -> tuple[np.ndarray, ...]:
+    """Up to ``k`` (flight, channel, end) drawn among those whose residual's mean over the last
+    RESIDUAL_TAIL_S before ``end`` is ``sigmas`` noise sigmas off (:func:`flight_evidence`)."""
+    ends, mean = flight_evidence(model, reading, sigma, first_end)
+    f, e, ch = np.nonzero(mean >= sigmas)
     pick = rng.choice(len(f), size=min(k, len(f)), replace=False)
     return f[pick], ch[pick], ends[e[pick]]
 

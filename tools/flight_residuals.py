@@ -5,9 +5,8 @@
 For every channel, the share of samples where the mean residual over the last 0.75 s (the monitor's
 evidence: 3 hops) is at least 2, 2.5 or 3 noise sigmas from zero. Those are the windows where the
 residual alone reads like a small bias, and what ``dataset.flight_windows(min_residual_sigmas=)``
-draws from (docs/lever.md, section 9). The residuals are the whole flights', as one call of
-``ResidualModel.window_residuals`` computes them (the lever's from its own model, run over each
-whole flight).
+draws from (docs/lever.md, section 9). The residuals are the whole flights'
+(``dataset.flight_evidence``; the lever's from its own model, run over each whole flight).
 """
 
 from __future__ import annotations
@@ -20,9 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from canmon.channels import DT, NAMES, RANGE  # noqa: E402
-from canmon.dataset import RESIDUAL_TAIL_S  # noqa: E402
-from canmon.residual import HISTORY, ResidualModel  # noqa: E402
+from canmon.channels import NAMES  # noqa: E402
+from canmon.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
+from canmon.residual import ResidualModel  # noqa: E402
 from canmon.simulation import random_flights  # noqa: E402
 
 LEVELS = (2.0, 2.5, 3.0)
@@ -38,11 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(a.seed)
     reading, sigma = random_flights([int(s) for s in rng.integers(2**31, size=a.flights)], a.seconds,
                                     int(rng.integers(2**31)))
-    T = reading.shape[1]
-    z = model.window_residuals(reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]
-    m = int(round(RESIDUAL_TAIL_S / DT))
-    c = np.cumsum(np.nan_to_num(z, nan=0.0), axis=1)
-    mean = np.abs(c[:, m:] - c[:, :-m]) / m  # (flights, samples, 9)
+    _, mean = flight_evidence(model, reading, sigma)  # (flights, window ends, 9)
     print(f"{a.flights} fault-free flights of {a.seconds:g} s (seed {a.seed}); share of samples whose "
           f"{RESIDUAL_TAIL_S} s mean residual is at least this many noise sigmas off")
     print("| sigmas | " + " | ".join(NAMES) + " |")
