@@ -213,8 +213,8 @@ class Classifier:
             raise InputError(f"channel indices have shape {ch.shape}: expected ({len(x)},), one per window")
         if ch.dtype.kind not in "iu":
             raise InputError(f"channel indices have dtype {ch.dtype}: expected integers 0..{len(NAMES) - 1}")
-        bad = np.flatnonzero((ch < 0) | (ch >= len(NAMES)))
-        if bad.size:
+        if len(ch) and (np.minimum.reduce(ch) < 0 or np.maximum.reduce(ch) >= len(NAMES)):
+            bad = np.flatnonzero((ch < 0) | (ch >= len(NAMES)))
             raise InputError(
                 f"row {bad[0]}: unknown channel index {int(ch[bad[0]])}: expected 0..{len(NAMES) - 1} "
                 f"({', '.join(NAMES)})"
@@ -245,7 +245,7 @@ class Classifier:
     def features(self, windows: Any, channel_idx: Any, context: Any = None, residual: Any = None) -> np.ndarray:
         """Feature tensor (n, P, H, W) float32 of physical windows on the given channels."""
         x, ch = self.check_input(windows, channel_idx)
-        return self.spec.transform(x, LO[ch], HI[ch], context=context, residual=residual)
+        return self.spec.transform(x, LO[ch], HI[ch], context=context, residual=residual, checked=True)
 
     def predict_features(self, feats: np.ndarray) -> np.ndarray:
         """Probabilities (n, 7) of a feature tensor: one batched ONNX call."""

@@ -11,8 +11,8 @@ from __future__ import annotations
 import math
 import threading
 import warnings
-from dataclasses import dataclass, replace
-from functools import lru_cache
+from dataclasses import dataclass, fields, replace
+from functools import cached_property, lru_cache
 from typing import Any
 
 import numpy as np
@@ -355,19 +355,13 @@ def _pool_cells(a: np.ndarray, edges: np.ndarray, axis: int, how: str) -> np.nda
 
 
 def _cell_means(q: np.ndarray) -> np.ndarray:
-    """q (..., cells, k) -> (..., cells) means, summed in order along k: the values of
-    ``np.add.reduceat`` over the cells / k (and of the level's pooling matrix, whose weights 1/k are
-    exact for k a power of two), in about half the time (measured on (9, 64, 4): the residual plane's
-    known and pooled cells 52 -> 23 us, the level plane 16 -> 9 us)."""
+    """q (..., cells, k) -> (..., cells) means: one product with k weights of 1/k (exact for k a
+    power of two), the values of ``np.add.reduceat`` over the cells / k to the last bits of float64
+    (the sum's order is the product's). Measured on the classifier's (9, 64, 8): 17 -> 3.5 us
+    against an in-order reduction over a cell-major copy, and 11 -> 3.4 us against k strided adds
+    at k = 4. NaN and inf carry into their cells' means, as in a sum."""
     k = q.shape[-1]
-    if k >= 8:  # one in-order reduction over a cell-major copy beats k strided adds from here on
-        s = np.add.reduce(np.moveaxis(q, -1, 0).copy(), axis=0)
-    else:
-        s = q[..., 0].copy()
-        for j in range(1, k):
-            s += q[..., j]
-    s /= np.float32(k)
-    return s
+    return q @ np.full(k, 1.0 / k, dtype=q.dtype)
 
 
 def _edges(n_in: int, n_out: int) -> np.ndarray:
@@ -473,7 +467,7 @@ class FeatureSpec:
             )
 
     def __getstate__(self) -> dict[str, Any]:
-        return {k: v for k, v in self.__dict__.items() if k not in ("_engine", "_parts")}  # buffers stay behind
+        return {k: v for k, v in self.__dict__.items() if k in _FIELDS}  # buffers and cached values stay behind
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state)
@@ -484,11 +478,11 @@ class FeatureSpec:
         means (then the level plane's too)."""
         return self.tail or self.window // self.decimate
 
-    @property
+    @cached_property  # of the fields only (a frozen dataclass: they never change)
     def n_planes(self) -> int:
         return sum(3 if p == "jet_z" else 1 for p in self.planes)
 
-    @property
+    @cached_property  # of the fields only (a frozen dataclass: they never change)
     def shape(self) -> tuple[int, int, int]:
         """(P, H, W) of one transformed window."""
         return (self.n_planes, self.out_scales, self.out_time)
@@ -537,19 +531,23 @@ class FeatureSpec:
             tail=int(d["tail"]),
         )
 
-    @property
+    @cached_property  # of the fields only (a frozen dataclass: they never change)
     def needs_context(self) -> bool:
         """Whether :meth:`transform` needs the engine context (see :func:`engine_context`)."""
         return "cwt_ctx" in self.planes
 
-    @property
+    @cached_property  # of the fields only (a frozen dataclass: they never change)
     def needs_residual(self) -> bool:
         """Whether :meth:`transform` takes each window's residual (``ResidualModel.window_residuals``)."""
         return "residual" in self.planes or "residual_known" in self.planes
 
+    @cached_property
+    def _has_extras(self) -> bool:
+        return any(p in _EXTRA_PLANES for p in self.planes)
+
     def transform(
         self, windows: ArrayLike, lo: ArrayLike, hi: ArrayLike, *, out: np.ndarray | None = None,
-        context: ArrayLike | None = None, residual: ArrayLike | None = None,
+        context: ArrayLike | None = None, residual: ArrayLike | None = None, checked: bool = False,
     ) -> np.ndarray:
         """(n, window) windows in physical units, lo/hi per row (n,) or scalars -> float32 (n, P, H, W).
 
@@ -558,18 +556,26 @@ class FeatureSpec:
         required by the ``cwt_ctx`` plane. ``residual`` (n, window): each row's residual in units of
         its range, for the ``residual`` planes; NaN where it is not known (the first seconds after
         a start or a gap; ``residual=None``: nowhere), which the ``residual_known`` plane tells the
-        model. InputError names the first bad row.
+        model. InputError names the first bad row. ``checked``: the caller has made sure of what
+        these checks would (windows a finite float64 (n, window) array, lo/hi finite (n,) arrays with
+        hi > lo), as ``Classifier.features`` does: they are skipped.
         """
         if self.needs_context and context is None:
             raise InputError(f"feature spec {self.name!r} has a 'cwt_ctx' plane: it needs the engine context")
-        x = _check_windows(windows, self.window)
-        lo_, hi_ = _check_limits(lo, hi, x.shape[0])
+        x: np.ndarray
+        lo_: np.ndarray
+        hi_: np.ndarray
+        if checked:
+            x, lo_, hi_ = np.asarray(windows), np.asarray(lo), np.asarray(hi)
+        else:
+            x = _check_windows(windows, self.window)
+            lo_, hi_ = _check_limits(lo, hi, x.shape[0])
         shape = (x.shape[0], *self.shape)
         if out is None:
             out = np.empty(shape, dtype=np.float32)
         elif out.shape != shape or out.dtype != np.float32:
             raise InputError(f"out has shape {out.shape} and dtype {out.dtype}: expected {shape} float32")
-        if any(p in _EXTRA_PLANES for p in self.planes):
+        if self._has_extras:
             self._with_extras(x, lo_, hi_, out, context, residual)
         else:
             self._run(x, lo_, hi_, out)
@@ -589,44 +595,40 @@ class FeatureSpec:
         """The window's own planes through the fast path (straight into out when they come first),
         then the planes that need more than it."""
         parts = self.__dict__.get("_parts")
-        if parts is None:
+        if parts is None:  # the plan, made once per spec (not a field: not compared)
             own = tuple(p for p in self.planes if p not in _EXTRA_PLANES)
+            own_spec = replace(self, name=self.name + "-own", planes=own)
+            pulses = [p for p in self.planes if p in _PULSE_PLANES]
             parts = self.__dict__["_parts"] = (
-                replace(self, name=self.name + "-own", planes=own),
+                own_spec,
                 replace(self, name=self.name + "-ctx", planes=("cwt_z",)),
+                self.planes[: len(own)] == own,  # the own planes come first: made straight into out
+                (self.window - self.tail if pulses[0] == "pulse_before_tail" else None) if pulses else False,
+                [(k, p) for k, p in enumerate(self.planes) if p in _EXTRA_PLANES],
+                [k for k, p in enumerate(self.planes) if p not in _EXTRA_PLANES],
             )
-        own_spec, ctx_spec = parts
-        n, first = x.shape[0], own_spec.n_planes
-        in_front = self.planes[: len(own_spec.planes)] == own_spec.planes
-        a = out[:, :first] if in_front else np.empty((n, *own_spec.shape), dtype=np.float32)
+        own_spec, ctx_spec, in_front, before, extras, own_at = parts
+        n = x.shape[0]
+        a = out[:, : own_spec.n_planes] if in_front else np.empty((n, *own_spec.shape), dtype=np.float32)
         own_spec._run(x, lo, hi, a)
-        c = r = known = pulse = None
-        pulses = [p for p in self.planes if p in _PULSE_PLANES]
-        scale = self._noise_scale(x, hi - lo) if self.needs_residual or pulses else None
-        if pulses:
-            before = self.window - self.tail if pulses[0] == "pulse_before_tail" else None
-            pulse = self._pulse_plane(x, hi - lo, scale, before)  # type: ignore[arg-type]
+        rows: dict[str, np.ndarray] = {}  # each extra plane's (n, out_time) row or (n, H, W) map
+        span = hi - lo
+        scale = self._noise_scale(x, span) if self.needs_residual or before is not False else None
+        if before is not False:
+            rows["pulse"] = rows["pulse_before_tail"] = self._pulse_plane(x, span, scale, before)  # type: ignore[arg-type]
         if self.needs_context:
             ctx = np.asarray(context, dtype=np.float64)
             if ctx.shape != (n, self.window):
                 raise InputError(f"context has shape {ctx.shape}: expected ({n}, {self.window})")
-            c = ctx_spec.transform(ctx, 0.0, 1.0)[:, 0]
+            rows["cwt_ctx"] = ctx_spec.transform(ctx, 0.0, 1.0)[:, 0]
         if self.needs_residual:
-            r, known = self._residual_plane(x, hi - lo, residual, scale)  # type: ignore[arg-type]
-        i = 0
-        for k, p in enumerate(self.planes):
-            if p == "cwt_ctx":
-                out[:, k] = c
-            elif p == "residual":
-                out[:, k] = r[:, None, :]  # type: ignore[index]
-            elif p == "residual_known":
-                out[:, k] = known[:, None, :]  # type: ignore[index]
-            elif p in _PULSE_PLANES:
-                out[:, k] = pulse[:, None, :]  # type: ignore[index]
-            else:
-                if not in_front:
-                    out[:, k] = a[:, i]
-                i += 1
+            rows["residual"], rows["residual_known"] = self._residual_plane(x, span, residual, scale)  # type: ignore[arg-type]
+        for k, p in extras:
+            v = rows[p]
+            out[:, k] = v if v.ndim == 3 else v[:, None, :]
+        if not in_front:
+            for i, k in enumerate(own_at):
+                out[:, k] = a[:, i]
 
     @property
     def _full_rate_cell(self) -> int:
@@ -636,8 +638,8 @@ class FeatureSpec:
 
     def _noise_scale(self, x: np.ndarray, span: np.ndarray) -> np.ndarray:
         """(n,) each window's noise sigma in units of its range, floored at residual_floor."""
-        sigma = noise_sigma(x, axis=1) / span  # from first differences: steps and pulses barely move it
-        return np.sqrt(sigma**2 + self.residual_floor**2)
+        sigma = noise_sigma(x, axis=1, finite=True) / span  # from first differences: steps and pulses barely
+        return np.hypot(sigma, self.residual_floor)  # move it; x is checked finite
 
     def _pulse_plane(self, x: np.ndarray, span: np.ndarray, scale: np.ndarray, before: int | None = None) -> np.ndarray:
         """-> (n, out_time) pulse plane rows (see PLANES['pulse']); 0 at the two samples of each end.
@@ -646,26 +648,27 @@ class FeatureSpec:
         n = x.shape[0]
         m = self.window if before is None else before  # the samples pooled
         width = m + 2 if m < self.window else self.window  # the deviations of the first m read 2 more
-        dev = np.empty((n, width))
+        # 2 (x[t] - (x[t-2] + x[t+2]) / 2) = g[t-2] - g[t] with g[t] = x[t+2] - x[t]: two passes, the
+        # 1/2 folded into the scale; g from the float64 readings, then float32 (noise-sized values)
+        g = np.empty((n, width - 2), np.float32)
+        np.subtract(x[:, 2:width], x[:, : width - 2], out=g)
+        dev = np.empty((n, width), np.float32)
         dev[:, :2] = dev[:, -2:] = 0.0
-        mid = dev[:, 2:-2]
-        x = x[:, :width]
-        np.add(x[:, :-4], x[:, 4:], out=mid)
-        mid *= -0.5
-        mid += x[:, 2:-2]
+        np.subtract(g[:, :-2], g[:, 2:], out=dev[:, 2:-2])
         dev = dev[:, :m]
         k = self._full_rate_cell
         cells = self.out_time if before is None else m // k
         if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k: ~10x slower)
-            pooled, mx, mn = (np.empty((n, cells)) for _ in range(3))
+            pooled, mx, mn = (np.empty((n, cells), np.float32) for _ in range(3))
             _pool_phase_major(dev.reshape(n, cells, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
         else:
             pooled = _pool_cells(dev, _edges(self.window, self.out_time), axis=1, how="maxabs")
-        pooled /= (2.0 * span * scale)[:, None]
+        pooled *= (0.25 / (span * scale)).astype(np.float32)[:, None]
+        np.arcsinh(pooled, out=pooled)  # on the contiguous cells either way: the same loop, the same bits
         if before is None:
-            return np.arcsinh(pooled).astype(np.float32)
+            return pooled
         row = np.zeros((n, self.out_time), np.float32)
-        row[:, :cells] = np.arcsinh(pooled)
+        row[:, :cells] = pooled
         return row
 
     def _residual_plane(self, x: np.ndarray, span: np.ndarray, residual: ArrayLike | None,
@@ -689,8 +692,14 @@ class FeatureSpec:
             edges = _edges(self.window, self.out_time)
             known = _pool_cells(finite.astype(np.float64), edges, axis=1, how="mean") == 1.0
             pooled = _pool_cells(np.where(finite, res, 0.0), edges, axis=1, how="mean")
-        v = np.where(known, np.arcsinh(pooled / scale[:, None] / 2.0), 0.0)
-        return v.astype(np.float32), known.astype(np.float32)
+        v = np.multiply(pooled, (0.5 / scale)[:, None], out=np.empty(pooled.shape, np.float32))
+        np.arcsinh(v, out=v)
+        if not known.all():
+            v[~known] = 0.0
+        return v, known.astype(np.float32)
+
+
+_FIELDS = frozenset(f.name for f in fields(FeatureSpec))  # what a pickled spec keeps
 
 
 # channels that follow the engine (all but the inlet temperature T1, which follows the flight)
@@ -752,6 +761,7 @@ class _Engine:
         self.k = w // ot if self.block and w % ot == 0 else 0  # uniform time cells of k samples
         self.t_edges = _edges(w, ot)
         self.s_edges = _edges(len(spec.scales), spec.out_scales)
+        self.mean_weights = np.full(w, 1.0 / w)
         if self.maps:
             self.bank = _bank(w, spec.scales)
             c1 = self.bank.ones_response
@@ -795,7 +805,6 @@ class _Engine:
             }
             if self.k:
                 ws["full"] = np.empty((self.k, c, nm, s, ot), np.float32)
-                ws["tmp"] = np.empty((self.k, c, s, ot), np.float32)
                 for name in ("res", "mx", "mn"):
                     ws[name] = np.empty((c, nm, s, ot), np.float32)
             self._local.ws = ws
@@ -811,18 +820,21 @@ class _Engine:
         whole, x = x, x[:, -spec.cwt_window :]  # the CWT's samples: all, or the tail
         if self.maps:
             ws = self._buffers()
-            m = x.shape[0]
-            mu = x.mean(axis=1)
+            m, n = x.shape
+            mu = x @ self.mean_weights  # the rows' means (x.mean(axis=1) to the last bits; 3x faster)
             d = x - mu[:, None]
-            sd = np.sqrt(np.einsum("ij,ij->i", d, d) / x.shape[1])
-            inv = np.divide(1.0, sd, out=np.zeros_like(sd), where=sd > spec.eps)
+            sd = np.sqrt(np.vecdot(d, d) * (1.0 / n))
+            ok = sd > spec.eps  # a window with sd <= eps z-scores to zeros (and its CWT is 0)
+            every = ok.all()
+            inv = 1.0 / sd if every else np.where(ok, 1.0 / np.where(ok, sd, 1.0), 0.0)
             v = ws["v"][:m]
             np.multiply(d, inv[:, None], out=v)
             c = self.bank._apply(v, ws["spec"][:m], ws["prod"][:m], ws["y"][:m])  # (m, S, window)
             # rn = (mu - lo) / R + (sd / R) * z, so CWT(rn) = ((mu - lo) / R) CWT(1) + (sd / R) CWT(z):
             # both signed planes come from one transform of the z-scored window.
-            a_rn = (spec.range_gain * np.where(inv > 0, sd, 0.0) / span).astype(np.float32)
-            b_rn = (spec.range_gain * (mu - lo) / span).astype(np.float32)
+            g = spec.range_gain / span
+            a_rn = (sd * g if every else np.where(ok, sd, 0.0) * g).astype(np.float32)
+            b_rn = ((mu - lo) * g).astype(np.float32)
             d0 = self.direct_at
             dest = None if d0 is None else out[:, d0 : d0 + len(self.maps)]
             pooled = self._pool_maps(c, a_rn, b_rn, ws, dest)
@@ -864,23 +876,23 @@ class _Engine:
         if k:  # uniform cells: phase-major (k, m, map, S, ot), so pooling runs on contiguous blocks
             src = c.reshape(m, s, ot, k).transpose(3, 0, 1, 2)
             full = ws["full"][:, :m]
-            tmp = ws["tmp"][:, :m]
-            a4, b4 = a_rn[None, :, None, None], b_rn[None, :, None, None]
             maps = [full[:, :, j] for j in range(len(self.maps))]
         else:
             src = c
             full = np.empty((m, len(self.maps), s, w), dtype=np.float32)
-            tmp = np.empty((m, s, w), dtype=np.float32)
-            a4, b4 = a_rn[:, None, None], b_rn[:, None, None]
             maps = [full[:, j] for j in range(len(self.maps))]
         dst = dict(zip(self.maps, maps, strict=True))
         if "z" in dst:  # one strided read of the bank output; the other maps read the contiguous copy
             np.copyto(dst["z"], src)
             src = dst["z"]
         if "range" in dst:
-            np.multiply(src, a4, out=dst["range"])
-            np.multiply(self.c1, b4, out=tmp)
-            dst["range"] += tmp
+            # a CWT(z) + b CWT(1) = a (CWT(z) + (b / a) CWT(1)), and every pooling commutes with a
+            # factor a > 0: the map is made without a's full-size product, the pooled one takes it
+            # (a = 0, a flat window: CWT(z) = 0, and the map is b CWT(1) itself)
+            post = np.where(a_rn > 0, a_rn, np.float32(1.0))
+            shift = b_rn / post
+            np.multiply(self.c1, shift[None, :, None, None] if k else shift[:, None, None], out=dst["range"])
+            dst["range"] += src
         if "abs" in dst:
             np.abs(src, out=dst["abs"])
         if k:
@@ -889,6 +901,8 @@ class _Engine:
             res = self._pool_scales(res)
         else:
             res = self._pool_image(full)
+        if "range" in dst:
+            res[:, self.maps.index("range")] *= post[:, None, None]
         return {name: res[:, j] for j, name in enumerate(self.maps)}
 
     def _pool_image(self, a: np.ndarray) -> np.ndarray:

@@ -62,18 +62,22 @@ def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.n
     return out
 
 
-def noise_sigma(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Robust white-noise sigma from first differences (median absolute difference); steps barely move it."""
-    d = np.diff(x, axis=axis)
+def noise_sigma(x: np.ndarray, axis: int = -1, *, finite: bool = False) -> np.ndarray:
+    """Robust white-noise sigma from first differences (median absolute difference); steps barely move it.
+    ``finite``: x is known to hold no NaN (the median's NaN check is skipped)."""
+    a = np.asarray(x)
+    lead = (slice(None),) * (axis % a.ndim)
+    d = a[(*lead, slice(1, None))] - a[(*lead, slice(None, -1))]  # np.diff's values, without its wrapper
     np.abs(d, out=d)
-    return median(d, axis) / 0.6745 / np.sqrt(2.0)
+    return median(d, axis, finite=finite) / 0.6745 / np.sqrt(2.0)
 
 
-def median(d: np.ndarray, axis: int) -> np.ndarray:
+def median(d: np.ndarray, axis: int, *, finite: bool = False) -> np.ndarray:
     """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
-    own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us)."""
+    own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us).
+    ``finite``: d is known to hold no NaN."""
     n = d.shape[axis]
-    if n == 0 or np.isnan(d).any():  # np.median's NaN and empty cases
+    if n == 0 or (not finite and np.isnan(d).any()):  # np.median's NaN and empty cases
         return np.median(d, axis=axis)
     h = n // 2
     if n % 2:

@@ -526,6 +526,10 @@ def test_bad_windows_name_the_row() -> None:
     bad[3, 17] = np.inf
     with pytest.raises(InputError, match="row 3"):
         spec.transform(bad, lo, hi)
+    bad[3, 17] = -np.inf
+    bad[4, 3] = np.inf  # +inf and -inf: a NaN sum, still the first bad row
+    with pytest.raises(InputError, match="row 3"):
+        spec.transform(bad, lo, hi)
     ragged = [x[0], x[1], x[2, :100], x[3]]
     with pytest.raises(InputError, match="row 2 has shape \\(100,\\)"):
         spec.transform(ragged, 0.0, 1.0)

@@ -270,12 +270,13 @@ class _Wrapped:
 
 
 class _LongMemory(_Wrapped):
-    """The real classifier on the last 256 samples of 512-sample windows: a model whose slow planes
-    reach 5.12 s back while its CWT covers the last ``cwt_span`` samples (as ``FeatureSpec.tail``)."""
+    """The real classifier on the last ``clf.window`` samples of ``window``-sample windows, telling
+    the monitor that its CWT covers the last ``cwt_span``: a model whose slow planes reach further
+    back than its CWT (as ``FeatureSpec.tail``), or, at cwt_span = window, one whose CWT covers all."""
 
-    def __init__(self, clf: Classifier, cwt_span: int) -> None:
+    def __init__(self, clf: Classifier, window: int, cwt_span: int) -> None:
         super().__init__(clf)
-        self.window, self.cwt_span = 2 * clf.window, cwt_span
+        self.window, self.cwt_span = window, cwt_span
 
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
         w = self.clf.window
@@ -290,16 +291,21 @@ def test_the_window_checks_read_the_samples_the_cwt_covers(classifier: Classifie
     frames = flight(12.0, [{"channel": "T25", "class": "spike", "start_s": 6.0, "pulses": [[0.0, 1, 0.1]]}])
     reset = codec.encode_monitor_reset(INDEX["T25"], timestamp=START + 9.0)
 
+    # a model with a tail (the shipped one: 5.12 s, its CWT the last 2.56 s) as it is; one without,
+    # on 512-sample windows of which it reads the last 256
+    span = classifier.cwt_span
+    window = classifier.window if span < classifier.window else 2 * classifier.window
+
     def found(cwt_span: int) -> list[tuple[str, str, float]]:
-        m = Monitor(_LongMemory(classifier, cwt_span), codec)
+        m = Monitor(_LongMemory(classifier, window, cwt_span), codec)
         m.feed([f for f in frames if f.timestamp < START + 9.0])
         m.feed([reset])
         m.feed([f for f in frames if f.timestamp >= START + 9.0])
         return [(d.channel, d.health.name, round(d.time - START, 2)) for d in m.detections]
 
-    tail = found(classifier.window)
+    tail = found(span)
     assert [d[:2] for d in tail] == [("T25", "spike")] and tail[0][2] <= 6.5, tail
-    whole = found(2 * classifier.window)
+    whole = found(window)
     assert [d[:2] for d in whole] == [("T25", "spike")] * 2 and 9.0 < whole[1][2] < 11.2, whole
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 torch = pytest.importorskip("torch")
-pytest.importorskip("onnx")
+onnx = pytest.importorskip("onnx")
 
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.dataset import simulate_windows  # noqa: E402
@@ -37,6 +37,9 @@ def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
     assert len(result.history["val_acc"]) >= 1
     fp32 = ex.export_onnx(result.net, result.spec, tmp_path / "m-fp32.onnx")
     assert not (tmp_path / "m-fp32.onnx.data").exists()  # one file, no external data
+    # the head's two products read constant halves of its weights: no shape ops run every call
+    ops = {n.op_type for n in onnx.load(str(fp32)).graph.node}
+    assert not ops & {"Shape", "Gather", "Slice", "Unsqueeze"}, ops
     x = features(val, result.spec)
     expected = torch.softmax(torch.from_numpy(predict_logits(result.net, x)), 1).numpy()
     int8 = ex.quantize_int8(

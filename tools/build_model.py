@@ -6,12 +6,12 @@ Writes ``models/canmon-production-int8.onnx`` + ``.json`` and the fp32 model + c
 the checkpoint under ``build/models/`` and the training curves under ``docs/figures/`` (with
 ``--out``: both under its ``work/``).
 
-    python tools/build_model.py            # the shipped model
+    python tools/build_model.py            # the shipped model (--recipe shipped)
     python tools/build_model.py --quick    # smoke run into build/quick (a minute)
-    python tools/build_model.py --window 512 --decimate 2 --pulse --late-per-class 2000 --lever-per-class 3000 \
-        --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
-    python tools/build_model.py --window 512 --tail 256 --pulse --late-per-class 2000 --late-until 0.975 \
-        --lever-per-class 3000 --val-per-class 1000 --calibrate-normal 2000 --out build/w512tp  # lever.md 8
+    python tools/build_model.py --recipe w256    # the W = 256 release (every option at its base value)
+    python tools/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
+        --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
+    python tools/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/lever.md section 10
 """
 
 from __future__ import annotations
@@ -74,37 +74,52 @@ CANDIDATES: tuple[tuple[str, ...], ...] = (
     ("Conv", "Gemm", "MatMul"),
 )
 TIE = 0.05  # latencies within 5 % of the fastest are a tie, broken by agreement with fp32
+# What `make model` builds (docs/lever.md sections 8-10): 5.12 s windows whose CWT reads their last
+# 2.56 s, the pulse plane, the late, lever, left-out and flight training sets, the normal class's
+# logit offset. "w256" is the release before (every option at its base value).
+RECIPES: dict[str, dict[str, object]] = {
+    "shipped": {"window": 512, "tail": 256, "pulse": True, "late_per_class": 2000, "late_until": 0.975,
+                "lever_per_class": 3000, "val_per_class": 1000, "left_out_normal": 6000, "flight_normal": 8000,
+                "flight_normal_hard": 4000, "calibrate_normal": 2000},
+    "w256": {},
+}
+QUICK_CAP = 40  # --quick: every extra training set (and the calibration set) at most this many a class
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--recipe", choices=list(RECIPES), default="shipped",
+                   help="the defaults of every option below: the shipped model's (default) or the W = 256 "
+                   "release's; options given on the command line override them")
     p.add_argument("--quick", action="store_true", help="tiny data and 2 epochs, into build/quick")
     p.add_argument("--out", type=Path, help="output folder (default: models/, or build/quick with --quick)")
     p.add_argument("--per-class", type=int, help="training windows per class (default 15000)")
     p.add_argument("--epochs", type=int, help="epochs (default 30)")
-    p.add_argument("--window", type=int, default=256)
+    p.add_argument("--window", type=int, default=256, help="samples a window (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="torch/numpy seed of training")
     p.add_argument("--test-per-class", type=int, help="large test set windows per class (default 2000)")
     p.add_argument("--late-per-class", type=int, default=0,
                    help="extra training faults per class (every fault class but drift: LATE_CLASSES) with onsets at "
-                   "75-95 %% of the window (default 0)")
+                   "75-95 %% of the window (default %(default)s)")
     p.add_argument("--late-until", type=float, default=LATE_ONSETS[1],
-                   help=f"where the late faults' onsets end, a fraction of the window (default {LATE_ONSETS[1]}: "
-                   "0.13 s before its end at 256 samples)")
+                   help=f"where the late faults' onsets end, a fraction of the window (default %(default)s; "
+                   f"{LATE_ONSETS[1]}: 0.13 s before its end at 256 samples, 0.975: 0.13 s at 512)")
     p.add_argument("--lever-per-class", type=int, default=0,
                    help="extra training windows per class of the lever (PLA) alone, for normal, bias and drift "
-                   "(LEVER_CLASSES; default 0)")
+                   "(LEVER_CLASSES; default %(default)s)")
     p.add_argument("--left-out-normal", type=int, default=0,
                    help="extra normal training windows whose residual leaves another channel out, as the monitor's "
-                   "do while a channel is latched faulty (seed LEFT_OUT_SEED; default 0)")
+                   "do while a channel is latched faulty (seed LEFT_OUT_SEED; default %(default)s)")
     p.add_argument("--flight-normal", type=int, default=0,
                    help="extra normal training windows cut from fault-free flights as the campaign flies them, a "
-                   "lever move every 1-8 s (seed FLIGHT_SEED; default 0)")
+                   "lever move every 1-8 s (seed FLIGHT_SEED; default %(default)s)")
     p.add_argument("--flight-normal-hard", type=int, default=0,
                    help="extra normal training windows of such flights whose residual over their last 0.75 s is off by "
-                   "HARD_RESIDUAL_SIGMAS (2.5) noise sigmas, as much as a small bias (seed HARD_SEED; default 0)")
+                   "HARD_RESIDUAL_SIGMAS (2.5) noise sigmas, as much as a small bias (seed HARD_SEED; "
+                   "default %(default)s)")
     p.add_argument("--val-per-class", type=int,
-                   help="validation windows per class, for early stopping (default 300; 1,000 resolve 0.1 %% overall)")
+                   help="validation windows per class, for early stopping (default %(default)s, or 300; 1,000 "
+                   "resolve 0.1 %% overall)")
     p.add_argument("--range-plane", choices=("full", "pooled"), default="full",
                    help="the range-normalised CWT plane: pooled at full resolution (cwt_range, default) or made "
                    "from the pooled z plane (cwt_range_pooled: 0.1 ms less a hop at 512 samples)")
@@ -114,25 +129,38 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--tail", type=int, default=0,
                    help="the CWT planes from the window's last this many samples at full rate, the level and "
                    "residual planes from all of it (256 at --window 512: the lever's 5.12 s at the CWT cost of "
-                   "2.56 s; default 0: all)")
-    p.add_argument("--pulse", action="store_true",
+                   "2.56 s; default %(default)s; 0: all)")
+    p.add_argument("--pulse", action=argparse.BooleanOptionalAction, default=False,
                    help="add the full-rate 'pulse' plane after the level plane (what --decimate averages away: "
                    "the short spikes)")
     p.add_argument("--pulse-before-tail", action="store_true",
                    help="with --tail: the pulse plane of the samples before the tail only (the CWT sees the tail's "
                    "pulses; half the plane's cost at --tail 256 of 512)")
+    p.add_argument("--widths", type=lambda v: tuple(int(w) for w in v.split(",")), metavar="W1,W2,...",
+                   help="the CNN's conv block widths (default %(default)s; "
+                   "none: 16,32,64,128; 8,16,32,128: about 0.085 ms less ONNX time a hop, the 8-filter stem)")
     p.add_argument("--calibrate-normal", type=int, default=0, metavar="PER_CLASS",
                    help="choose an offset to the normal class's logit on a calibration set of this many windows "
-                   "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default 0: none)")
+                   "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default "
+                   "%(default)s; 0: none)")
     p.add_argument(
         "--checkpoint",
         type=Path,
         help="skip training: export this checkpoint of a previous run "
         "(its training data must be the one given by --per-class)",
     )
+    pre = argparse.ArgumentParser(add_help=False)  # the recipe first: its values are the defaults --help shows
+    pre.add_argument("--recipe", choices=list(RECIPES), default="shipped")
+    recipe = pre.parse_known_args(argv)[0].recipe
+    p.set_defaults(**RECIPES[recipe])
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     quick = args.quick
+    if quick:  # a smoke run: the recipe's extra sets, small
+        for name in ("late_per_class", "lever_per_class", "left_out_normal", "flight_normal", "flight_normal_hard",
+                     "calibrate_normal", "val_per_class"):
+            if getattr(args, name):
+                setattr(args, name, min(getattr(args, name), QUICK_CAP))
     out = args.out or (ROOT / "build" / "quick" if quick else ROOT / "models")
     # a study's build (--out) keeps its checkpoint and curves beside its model: build/models holds the
     # shipped model's checkpoint (canmon evaluate reads it) and docs/figures its curves
@@ -163,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
     if args.tail:
         cfg.feature_overrides = {**cfg.feature_overrides, "tail": args.tail}
+    if args.widths:
+        cfg.net = {**cfg.net, "widths": args.widths}
     print(
         f"data: {len(splits.train)} train, {len(splits.val)} val, {len(test)} test windows "
         f"({time.perf_counter() - t0:.0f} s)",
@@ -320,7 +350,8 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine(),
             "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
             "load_average": [round(v, 2) for v in os.getloadavg()],
-            "command": "make model (tools/build_model.py)" + (" --quick" if quick else ""),
+            "command": " ".join(["tools/build_model.py", *(sys.argv[1:] if argv is None else argv)]),
+            "recipe": recipe,
         }
         ex.write_card(card, card_file)
         print(
