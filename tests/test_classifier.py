@@ -38,15 +38,16 @@ def test_shipped_model_matches_its_card(card: dict) -> None:
     assert DEFAULT_MODEL.name == "canmon-production-int8.onnx"
     assert hashlib.sha256(DEFAULT_MODEL.read_bytes()).hexdigest() == card["onnx"]["sha256"]
     assert card["classes"] == list(CLASS_NAMES)
-    assert card["window"] == 256 and card["sample_rate_hz"] == 100.0
+    assert card["window"] == 512 and card["sample_rate_hz"] == 100.0
     spec = FeatureSpec.from_dict(card["feature_spec"])
     assert spec.to_dict() == card["feature_spec"]
     assert card["input"]["shape"][1:] == list(spec.shape)
     assert DEFAULT_MODEL.stat().st_size <= 500 * 1024
     for key in ("data", "metrics", "tools", "quantization"):
         assert key in card
-    with Classifier.load(expected_window=256) as clf:
-        assert clf.window == 256 and clf.classes == CLASS_NAMES and clf.spec == spec
+    assert spec.tail == 256  # 5.12 s windows, the CWT planes of their last 2.56 s
+    with Classifier.load(expected_window=512) as clf:
+        assert clf.window == 512 and clf.cwt_span == 256 and clf.classes == CLASS_NAMES and clf.spec == spec
         assert clf.card["onnx"]["sha256"] == card["onnx"]["sha256"]
 
 

@@ -429,7 +429,14 @@ def write_report(
                 f"| {r['window']} | {r['overall'] * 100:.2f} | {r['worst']} | {pc} | {r['b9_ms']:.3f} | "
                 f"{r['seconds']:.0f} |"
             )
-        L += ["", f"Chosen: W = {ws.get('chosen')}. {ws.get('why', '')}"]
+        L += ["", f"Chosen by this study, for the first release: W = {ws.get('chosen')}. {ws.get('why', '')}"]
+        shipped = card.get("window")
+        if shipped and shipped != ws.get("chosen"):
+            tail = card.get("feature_spec", {}).get("tail")
+            L += ["", f"The shipped model reads W = {shipped}"
+                  + (f", its CWT planes of the last {tail} samples" if tail else "")
+                  + ": in 2.56 s the engine has not yet answered about one lever drift in nine, and the builds of "
+                  "[lever.md](lever.md) (sections 5-10) fit the longer window into the budget."]
     L += ["", "## Figures", "", "![scalograms per class (paper Figure 4)](figures/scalograms.png)", ""]
     for tag in ("paper", "production-paperdata", "production"):
         if (cfg.figures / f"training-{tag}.png").exists():
