@@ -603,6 +603,7 @@ class FeatureSpec:
                 own_spec,
                 replace(self, name=self.name + "-ctx", planes=("cwt_z",)),
                 self.planes[: len(own)] == own,  # the own planes come first: made straight into out
+                # the pulse plane's extent: False none, None the whole window, n the first n samples
                 (self.window - self.tail if pulses[0] == "pulse_before_tail" else None) if pulses else False,
                 [(k, p) for k, p in enumerate(self.planes) if p in _EXTRA_PLANES],
                 [k for k, p in enumerate(self.planes) if p not in _EXTRA_PLANES],
