@@ -251,3 +251,19 @@ def test_normal_offset_moves_only_the_doubtful_normal_calls_and_goes_into_the_la
         np.testing.assert_allclose(predict_logits(result.net, x) - before, np.eye(7)[[0] * len(x)] * 0.5, atol=1e-5)
     finally:
         add_to_class_logit(result.net, 0, -0.5)
+
+
+def test_evaluate_notes_name_the_paper_models_largest_confusions() -> None:
+    from canmon.train.evaluate import Entry, notes
+
+    rng = np.random.default_rng(3)
+    y = np.repeat(np.arange(7), 20)
+    paper_pred = y.copy()
+    paper_pred[y == 4] = 0  # every bias called normal
+    entries = []
+    for name, pred in (("paper", paper_pred), ("production INT8", np.where(rng.random(len(y)) < 0.05, 0, y))):
+        s = Scores(name, y, pred, np.full(len(y), 10.0))
+        entries.append(Entry(name, s, s, {"b1": 0.1, "b9": 0.5}))
+    text = notes(entries)
+    assert any(line.startswith("Why the paper's LeNet") and "bias -> normal 20" in line for line in text), text
+    assert len(notes(entries[1:])) == len(text) - 1  # no paper model: no such line

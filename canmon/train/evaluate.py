@@ -565,6 +565,19 @@ def notes(entries: list[Entry]) -> list[str]:
         + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in pairs if n)
         + "."
     )
+    paper = next((e for e in entries if e.name == "paper"), None)
+    if paper is not None:
+        pc = paper.large.confusion()
+        worst = sorted(((pc[i, j], i, j) for i in range(7) for j in range(7) if i != j), reverse=True)[:3]
+        out.append(
+            "Why the paper's LeNet stays below its Table 4 here (largest confusions, large test: "
+            + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in worst if n)
+            + "): its image is the CWT of the z-scored window alone, with no level and no other channel, while "
+            "the normal windows here include the engine's steps and ramps (the lever moves). In one z-scored "
+            "window a bias's step and an engine step look alike. Our CNN on the same split, given the "
+            "window's level, its range-normalised CWT and its residual against the other channels as well "
+            "(`production (paper data)`), tells them apart."
+        )
     out.append(
         "One channel alone cannot always tell a sensor drift from an engine ramp (the nine channels move "
         "together through the engine, a sensor fault moves one): the residual planes give the CNN what "
