@@ -572,11 +572,11 @@ def notes(entries: list[Entry]) -> list[str]:
         out.append(
             "Why the paper's LeNet stays below its Table 4 here (largest confusions, large test: "
             + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in worst if n)
-            + "): its image is the CWT of the z-scored window alone, with no level and no other channel, while "
-            "the normal windows here include the engine's steps and ramps (the lever moves). In one z-scored "
-            "window a bias's step and an engine step look alike. Our CNN on the same split, given the "
-            "window's level, its range-normalised CWT and its residual against the other channels as well "
-            "(`production (paper data)`), tells them apart."
+            + "): its image is the CWT of the z-scored window alone. The z-score takes away a step's size, so a "
+            "bias's step and a step onto a rail (a short or open circuit) look alike; and with no other channel, "
+            "an engine ramp (the normal windows here include the lever's steps and ramps) looks like a drift. "
+            "Our CNN on the same split, given the window's level, its range-normalised CWT and its residual "
+            "against the other channels as well (`production (paper data)`), tells them apart."
         )
     out.append(
         "One channel alone cannot always tell a sensor drift from an engine ramp (the nine channels move "
