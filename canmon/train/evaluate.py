@@ -555,23 +555,24 @@ def run(cfg: EvalConfig) -> list[Entry]:
     return entries
 
 
+def _largest_confusions(entry: Entry, k: int) -> str:
+    """'true -> predicted n; ...' of the entry's k largest off-diagonal counts on the large test."""
+    cm = entry.large.confusion()
+    pairs = sorted(((cm[i, j], i, j) for i in range(7) for j in range(7) if i != j), reverse=True)[:k]
+    return "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in pairs if n)
+
+
 def notes(entries: list[Entry]) -> list[str]:
     out = []
     prod = next(e for e in entries if e.name == "production INT8")
-    cm = prod.large.confusion()
-    pairs = sorted(((cm[i, j], i, j) for i in range(7) for j in range(7) if i != j), reverse=True)[:4]
     out.append(
-        "Largest confusions of production INT8 (true -> predicted, large test): "
-        + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in pairs if n)
-        + "."
+        f"Largest confusions of production INT8 (true -> predicted, large test): {_largest_confusions(prod, 4)}."
     )
     paper = next((e for e in entries if e.name == "paper"), None)
     if paper is not None:
-        pc = paper.large.confusion()
-        worst = sorted(((pc[i, j], i, j) for i in range(7) for j in range(7) if i != j), reverse=True)[:3]
         out.append(
             "Why the paper's LeNet stays below its Table 4 here (largest confusions, large test: "
-            + "; ".join(f"{CLASS_NAMES[i]} -> {CLASS_NAMES[j]} {n}" for n, i, j in worst if n)
+            + _largest_confusions(paper, 3)
             + "): its image is the CWT of the z-scored window alone. The z-score takes away a step's size, so a "
             "bias's step and a step onto a rail (a short or open circuit) look alike; and with no other channel, "
             "an engine ramp (the normal windows here include the lever's steps and ramps) looks like a drift. "
