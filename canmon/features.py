@@ -360,8 +360,15 @@ def _cell_means(q: np.ndarray) -> np.ndarray:
     (the sum's order is the product's). Measured on the classifier's (9, 64, 8): 17 -> 3.5 us
     against an in-order reduction over a cell-major copy, and 11 -> 3.4 us against k strided adds
     at k = 4. NaN and inf carry into their cells' means, as in a sum."""
-    k = q.shape[-1]
-    return q @ np.full(k, 1.0 / k, dtype=q.dtype)
+    return q @ _mean_weights(q.shape[-1], q.dtype)
+
+
+@lru_cache(maxsize=8)
+def _mean_weights(k: int, dtype: np.dtype) -> np.ndarray:
+    """k weights of 1/k, made once per (k, dtype) and read-only (np.full on every call: ~1.5 us each)."""
+    w = np.full(k, 1.0 / k, dtype=dtype)
+    w.flags.writeable = False
+    return w
 
 
 def _edges(n_in: int, n_out: int) -> np.ndarray:
@@ -868,7 +875,7 @@ class _Engine:
     ) -> dict[str, np.ndarray]:
         """Full-resolution maps from c (m, S, window), each pooled to (m, out_scales, out_time).
 
-        dest: (m, n_maps, out_scales, out_time) view of the output to pool into directly, when the
+        dest: (m, n_maps, out_scales, out_time) view of the output to write the pooled maps into, when the
         maps are consecutive output planes and no scale pooling follows.
         """
         spec, k = self.spec, self.k
@@ -896,14 +903,17 @@ class _Engine:
             dst["range"] += src
         if "abs" in dst:
             np.abs(src, out=dst["abs"])
-        if k:
-            res = ws["res"][:m] if dest is None else dest
+        if k:  # into the contiguous buffer, then one copy into dest: the selection's bit operations on
+            res = ws["res"][:m]  # dest's strided view took 1.5x as long (measured: 37 -> 25 us at (9, 2, 16, 64))
             _pool_phase_major(full, spec.pooling, res, ws["mx"][:m], ws["mn"][:m])
             res = self._pool_scales(res)
         else:
             res = self._pool_image(full)
         if "range" in dst:
             res[:, self.maps.index("range")] *= post[:, None, None]
+        if dest is not None:
+            np.copyto(dest, res)
+            res = dest
         return {name: res[:, j] for j, name in enumerate(self.maps)}
 
     def _pool_image(self, a: np.ndarray) -> np.ndarray:
