@@ -107,7 +107,7 @@ def test_card_not_json(copy: Path) -> None:
 def test_feature_spec_must_match_the_input_shape(copy: Path) -> None:
     card_file = copy.with_suffix(".json")
     c = json.loads(card_file.read_text())
-    c["feature_spec"]["out_time"] = 32
+    c["feature_spec"]["out_time"] //= 2  # any other size than the ONNX input's
     card_file.write_text(json.dumps(c))
     with pytest.raises(ModelError, match="input shape .* does not match the feature spec"):
         Classifier.load(copy)
@@ -135,6 +135,10 @@ def test_input_errors_name_the_row() -> None:
         bad = x.copy()
         bad[3, 17] = np.nan
         with pytest.raises(InputError, match="row 3: .*NaN"):
+            clf.classify(bad, ch)
+        bad = x.copy()
+        bad[5, 0], bad[2, 9] = -np.inf, np.inf
+        with pytest.raises(InputError, match="row 2: .*inf"):
             clf.classify(bad, ch)
         with pytest.raises(InputError, match="row 0: window has 255 samples"):
             clf.classify(x[:, :255], ch)
