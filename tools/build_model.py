@@ -12,6 +12,7 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
     python tools/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
         --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
     python tools/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/lever.md section 10
+    python tools/build_model.py --out-time 32 --out build/t32    # half the time cells: section 11
 """
 
 from __future__ import annotations
@@ -139,6 +140,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--widths", type=lambda v: tuple(int(w) for w in v.split(",")), metavar="W1,W2,...",
                    help="the CNN's conv block widths (default %(default)s; "
                    "none: 16,32,64,128; 8,16,32,128: about 0.085 ms less ONNX time a hop, the 8-filter stem)")
+    p.add_argument("--out-time", type=int, default=0, metavar="CELLS",
+                   help="time cells of the feature image (default %(default)s; 0: the preset's 64; 32: about "
+                   "0.09 ms less ONNX time a hop)")
     p.add_argument("--calibrate-normal", type=int, default=0, metavar="PER_CLASS",
                    help="choose an offset to the normal class's logit on a calibration set of this many windows "
                    "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default "
@@ -191,6 +195,8 @@ def main(argv: list[str] | None = None) -> int:
         cfg.feature_overrides = {**cfg.feature_overrides, "decimate": args.decimate}
     if args.tail:
         cfg.feature_overrides = {**cfg.feature_overrides, "tail": args.tail}
+    if args.out_time:
+        cfg.feature_overrides = {**cfg.feature_overrides, "out_time": args.out_time}
     if args.widths:
         cfg.net = {**cfg.net, "widths": args.widths}
     print(
