@@ -7,6 +7,10 @@ evidence: 3 hops) is at least 2, 2.5 or 3 noise sigmas from zero. Those are the 
 residual alone reads like a small bias, and what ``dataset.flight_windows(min_residual_sigmas=)``
 draws from (docs/lever.md, section 9). The residuals are the whole flights'
 (``dataset.flight_evidence``; the lever's from its own model, run over each whole flight).
+
+``--by-noise``: the same share at 3 sigmas split by how noisy each channel is against the channels
+that predict it (its noise sigma over the median of the other eight's, in units of each range), and
+the correlation of that ratio's log with each flight's largest evidence (docs/lever.md, section 11).
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from canmon.channels import NAMES  # noqa: E402
+from canmon.channels import NAMES, RANGE  # noqa: E402
 from canmon.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
 from canmon.residual import ResidualModel  # noqa: E402
 from canmon.simulation import random_flights  # noqa: E402
@@ -32,6 +36,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--flights", type=int, default=100)
     p.add_argument("--seconds", type=float, default=40.0)
     p.add_argument("--seed", type=int, default=123)
+    p.add_argument("--by-noise", action="store_true", help="split by the channel's noise against the others'")
     a = p.parse_args(argv)
     model = ResidualModel.load()
     rng = np.random.default_rng(a.seed)
@@ -45,7 +50,27 @@ def main(argv: list[str] | None = None) -> int:
     for level in LEVELS:
         share = (mean >= level).mean(axis=(0, 1))
         print(f"| {level:g} | " + " | ".join(f"{100 * v:.2f} %" for v in share) + " |")
+    if a.by_noise:
+        print_by_noise(mean, sigma)
     return 0
+
+
+def print_by_noise(mean: np.ndarray, sigma: np.ndarray, level: float = 3.0, quiet: float = 0.7) -> None:
+    """Share of samples at least ``level`` sigmas off, for flights where the channel is quieter than
+    ``quiet`` times the others' median noise and for those where it is at least as noisy."""
+    p = sigma / RANGE
+    others = np.stack([np.median(np.delete(p, c, axis=1), axis=1) for c in range(len(NAMES))], axis=1)
+    ratio = p / others
+    share = (mean >= level).mean(axis=1)  # (flights, 9)
+    print(f"\nShare of samples at least {level:g} sigmas off, by the channel's noise over the median of the "
+          "other eight's (units of each range); corr: of that ratio's log with each flight's largest evidence")
+    print(f"| channel | flights, ratio < {quiet:g} | share | flights, ratio >= 1 | share | corr |")
+    print("|---|---:|---:|---:|---:|---:|")
+    for c, name in enumerate(NAMES):
+        q, n = ratio[:, c] < quiet, ratio[:, c] >= 1.0
+        corr = np.corrcoef(np.log(ratio[:, c]), mean[:, :, c].max(axis=1))[0, 1]
+        print(f"| {name} | {q.sum()} | {100 * share[q, c].mean():.2f} % | {n.sum()} | {100 * share[n, c].mean():.2f} % "
+              f"| {corr:+.2f} |")
 
 
 if __name__ == "__main__":
