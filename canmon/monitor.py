@@ -187,6 +187,8 @@ class MonitorConfig:
     # more of 1,008 found, 0 false alarms in 10 h either way)
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
+    residual_noise_power: float = 0.0  # experiment (docs/lever.md section 11): the model's own error times
+    # (the other channels' median noise / this channel's) ** this, where > 1; 0: off
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
     lever_evidence: bool = True  # PLA's evidence is its own model's (canmon.lever), as for the other channels
     lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
@@ -1252,11 +1254,27 @@ class Monitor:
         tail = self._tail_r[row].copy()
         if self._lever_history:
             tail[PLA] = LEVER_TAIL_R
+        if cfg.residual_noise_power:
+            tail = tail * self._noise_ratio(sigma) ** cfg.residual_noise_power
         self._model_error = tail / np.nan_to_num(sigma, nan=1.0)
         self._sigma_r = sigma  # this hop's noise sigmas, units of R
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
+
+    @staticmethod
+    def _noise_ratio(sigma: np.ndarray) -> np.ndarray:
+        """(9,) the median noise sigma of the other channels over each channel's own (units of R),
+        at least 1 (1 where a sigma is not known): where a channel is quieter than the channels
+        that predict it, its residual is larger in its own sigmas (docs/lever.md section 11)."""
+        s = np.asarray(sigma, float)
+        ok = np.isfinite(s) & (s > 0)
+        ratio = np.ones(N_CH)
+        for c in np.flatnonzero(ok):
+            others = s[ok & (np.arange(N_CH) != c)]
+            if others.size:
+                ratio[c] = max(float(np.median(others)) / s[c], 1.0)
+        return ratio
 
     def _residual_shape(self, ch: int) -> int | None:
         """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift

@@ -692,3 +692,13 @@ def test_running_median_of_nine_is_numpys() -> None:
         assert got.dtype == want.dtype and np.array_equal(got, want, equal_nan=True)
     perms = np.array([rng.permutation(9) for _ in range(5000)], np.float64)  # every order of 0..8
     assert (running_median9(perms)[:, 0] == 4.0).all()
+
+
+def test_noise_ratio_of_a_quiet_channel() -> None:
+    # the experiment's factor (MonitorConfig.residual_noise_power, off by default): the others'
+    # median noise over the channel's own, at least 1; a sigma not known counts as no channel
+    sigma = np.array([0.002, 0.004, 0.004, 0.004, 0.004, 0.004, 0.004, 0.008, np.nan])
+    ratio = Monitor._noise_ratio(sigma)
+    assert ratio[0] == pytest.approx(2.0) and np.all(ratio[1:] == 1.0)
+    assert np.all(Monitor._noise_ratio(np.full(9, np.nan)) == 1.0)
+    assert MonitorConfig().residual_noise_power == 0.0
