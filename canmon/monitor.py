@@ -98,6 +98,7 @@ from canmon.residual import (
     ResidualModel,
     bin_features,
     median,
+    noise_ratio,
     noise_sigma,
     normalised,
     window_points,
@@ -1254,27 +1255,14 @@ class Monitor:
         tail = self._tail_r[row].copy()
         if self._lever_history:
             tail[PLA] = LEVER_TAIL_R
-        if cfg.residual_noise_power:
-            tail = tail * self._noise_ratio(sigma) ** cfg.residual_noise_power
+        if cfg.residual_noise_power:  # a channel quieter than those that predict it
+            ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)
+            tail = tail * ratio**cfg.residual_noise_power
         self._model_error = tail / np.nan_to_num(sigma, nan=1.0)
         self._sigma_r = sigma  # this hop's noise sigmas, units of R
         if len(kept) < cfg.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
-
-    @staticmethod
-    def _noise_ratio(sigma: np.ndarray) -> np.ndarray:
-        """(9,) the median noise sigma of the other channels over each channel's own (units of R),
-        at least 1 (1 where a sigma is not known): where a channel is quieter than the channels
-        that predict it, its residual is larger in its own sigmas (docs/lever.md section 11)."""
-        s = np.asarray(sigma, float)
-        ok = np.isfinite(s) & (s > 0)
-        ratio = np.ones(N_CH)
-        for c in np.flatnonzero(ok):
-            others = s[ok & (np.arange(N_CH) != c)]
-            if others.size:
-                ratio[c] = max(float(np.median(others)) / s[c], 1.0)
-        return ratio
 
     def _residual_shape(self, ch: int) -> int | None:
         """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift

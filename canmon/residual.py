@@ -31,7 +31,7 @@ from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
 
 __all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "LEVER_RESIDUAL", "STEP", "ResidualModel", "bin_features",
-           "lever_window", "median", "noise_sigma", "normalised", "window_points"]
+           "lever_window", "median", "noise_ratio", "noise_sigma", "normalised", "window_points"]
 
 DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
 EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
@@ -70,6 +70,23 @@ def noise_sigma(x: np.ndarray, axis: int = -1, *, finite: bool = False) -> np.nd
     d = a[(*lead, slice(1, None))] - a[(*lead, slice(None, -1))]  # np.diff's values, without its wrapper
     np.abs(d, out=d)
     return median(d, axis, finite=finite) / 0.6745 / np.sqrt(2.0)
+
+
+def noise_ratio(sigma: np.ndarray) -> np.ndarray:
+    """Noise sigmas (..., 9) in units of each range -> (..., 9): the median of the other channels'
+    over each channel's own; NaN where a sigma is not known (or 0), which the medians skip. Above 1
+    a channel is quieter than the channels that predict it, and its residual is larger in its own
+    sigmas (docs/lever.md section 11)."""
+    s = np.asarray(sigma, np.float64)
+    s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
+    others = np.empty_like(s)
+    for c in range(s.shape[-1]):
+        rest = np.delete(s, c, axis=-1)
+        known = np.isfinite(rest).any(axis=-1)
+        others[..., c] = np.nan
+        if known.any():
+            others[..., c][known] = np.nanmedian(rest[known], axis=-1)
+    return others / s
 
 
 def median(d: np.ndarray, axis: int, *, finite: bool = False) -> np.ndarray:

@@ -16,7 +16,7 @@ from canmon.errors import ModelError
 from canmon.faults import Fault
 from canmon.health import FaultClass, Health
 from canmon.monitor import Monitor, MonitorConfig, line_ratio
-from canmon.residual import HISTORY, ResidualModel
+from canmon.residual import HISTORY, ResidualModel, noise_ratio
 from canmon.scenario import parse_scenario
 from canmon.simulation import random_flights
 
@@ -695,10 +695,12 @@ def test_running_median_of_nine_is_numpys() -> None:
 
 
 def test_noise_ratio_of_a_quiet_channel() -> None:
-    # the experiment's factor (MonitorConfig.residual_noise_power, off by default): the others'
-    # median noise over the channel's own, at least 1; a sigma not known counts as no channel
+    # the factor of MonitorConfig.residual_noise_power (an experiment, off by default): the others'
+    # median noise over the channel's own; a sigma not known is NaN and left out of the medians
     sigma = np.array([0.002, 0.004, 0.004, 0.004, 0.004, 0.004, 0.004, 0.008, np.nan])
-    ratio = Monitor._noise_ratio(sigma)
-    assert ratio[0] == pytest.approx(2.0) and np.all(ratio[1:] == 1.0)
-    assert np.all(Monitor._noise_ratio(np.full(9, np.nan)) == 1.0)
+    ratio = noise_ratio(sigma)
+    assert ratio[0] == pytest.approx(2.0) and ratio[7] == pytest.approx(0.5) and np.isnan(ratio[8])
+    assert np.allclose(ratio[1:7], 1.0)
+    assert np.allclose(noise_ratio(np.stack([sigma, sigma[::-1]]))[1], ratio[::-1], equal_nan=True)
+    assert np.isnan(noise_ratio(np.full(9, np.nan))).all()
     assert MonitorConfig().residual_noise_power == 0.0

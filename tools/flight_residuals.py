@@ -25,7 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from canmon.channels import NAMES, RANGE  # noqa: E402
 from canmon.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
-from canmon.residual import ResidualModel  # noqa: E402
+from canmon.residual import ResidualModel, noise_ratio  # noqa: E402
 from canmon.simulation import random_flights  # noqa: E402
 
 LEVELS = (2.0, 2.5, 3.0)
@@ -58,9 +58,7 @@ def main(argv: list[str] | None = None) -> int:
 def print_by_noise(mean: np.ndarray, sigma: np.ndarray, level: float = 3.0, quiet: float = 0.7) -> None:
     """Share of samples at least ``level`` sigmas off, for flights where the channel is quieter than
     ``quiet`` times the others' median noise and for those where it is at least as noisy."""
-    p = sigma / RANGE
-    others = np.stack([np.median(np.delete(p, c, axis=1), axis=1) for c in range(len(NAMES))], axis=1)
-    ratio = p / others
+    ratio = 1.0 / noise_ratio(sigma / RANGE)  # the channel's noise over the others' median
     share = (mean >= level).mean(axis=1)  # (flights, 9)
     print(f"\nShare of samples at least {level:g} sigmas off, by the channel's noise over the median of the "
           "other eight's (units of each range); corr: of that ratio's log with each flight's largest evidence")
