@@ -769,7 +769,7 @@ class _Engine:
         self.k = w // ot if self.block and w % ot == 0 else 0  # uniform time cells of k samples
         self.t_edges = _edges(w, ot)
         self.s_edges = _edges(len(spec.scales), spec.out_scales)
-        self.mean_weights = np.full(w, 1.0 / w)
+        self.mean_weights = _mean_weights(w, np.dtype(np.float64))
         if self.maps:
             self.bank = _bank(w, spec.scales)
             c1 = self.bank.ones_response
