@@ -658,8 +658,7 @@ class FeatureSpec:
         width = m + 2 if m < self.window else self.window  # the deviations of the first m read 2 more
         # 2 (x[t] - (x[t-2] + x[t+2]) / 2) = g[t-2] - g[t] with g[t] = x[t+2] - x[t]: two passes, the
         # 1/2 folded into the scale; g from the float64 readings, then float32 (noise-sized values)
-        g = np.empty((n, width - 2), np.float32)
-        np.subtract(x[:, 2:width], x[:, : width - 2], out=g)
+        g = (x[:, 2:width] - x[:, : width - 2]).astype(np.float32)  # into a float32 out: a cast loop, 1.7x slower
         dev = np.empty((n, width), np.float32)
         dev[:, :2] = dev[:, -2:] = 0.0
         np.subtract(g[:, :-2], g[:, 2:], out=dev[:, 2:-2])
@@ -773,8 +772,8 @@ class _Engine:
         if self.maps:
             self.bank = _bank(w, spec.scales)
             c1 = self.bank.ones_response
-            # phase-major (k, 1, S, ot) so that it lines up with the pooling buffer
-            self.c1 = c1.reshape(c1.shape[0], ot, self.k).transpose(2, 0, 1)[:, None].copy() if self.k else c1
+            # phase-major (1, k * S * ot), so that it lines up with a row of the pooling buffer
+            self.c1 = c1.reshape(c1.shape[0], ot, self.k).transpose(2, 0, 1).reshape(1, -1).copy() if self.k else c1
         if "cwt_range_pooled" in spec.planes:  # the pooled CWT of a window of ones, (out_scales, out_time)
             ones = _bank(w, spec.scales).ones_response.astype(np.float32)
             self.ones_pooled = np.ascontiguousarray(self._pool_image(ones), dtype=np.float32)
@@ -811,10 +810,10 @@ class _Engine:
                 "prod": np.empty((c, s, f), np.complex64),
                 "y": np.empty((c, s, b.nfft), np.float32),
             }
-            if self.k:
-                ws["full"] = np.empty((self.k, c, nm, s, ot), np.float32)
+            if self.k:  # flat: each chunk of m rows takes a contiguous (nm, m, k, s, ot) view (_pool_maps)
+                ws["full"] = np.empty(nm * self.k * c * s * ot, np.float32)
                 for name in ("res", "mx", "mn"):
-                    ws[name] = np.empty((c, nm, s, ot), np.float32)
+                    ws[name] = np.empty(nm * c * s * ot, np.float32)
             self._local.ws = ws
         return ws
 
@@ -881,10 +880,14 @@ class _Engine:
         spec, k = self.spec, self.k
         m, s, w = c.shape
         ot = spec.out_time
-        if k:  # uniform cells: phase-major (k, m, map, S, ot), so pooling runs on contiguous blocks
-            src = c.reshape(m, s, ot, k).transpose(3, 0, 1, 2)
-            full = ws["full"][:, :m]
-            maps = [full[:, :, j] for j in range(len(self.maps))]
+        nm = len(self.maps)
+        if k:  # uniform cells: (map, m, k, S, ot), phase-major within each row, so that pooling runs on
+            # contiguous blocks and each map is one block. With the maps interleaved, (k, m, map, S, ot),
+            # each ufunc between two maps copied one of them first (numpy's overlap check sees their
+            # bounds overlap): the range map's add took 19.5 us against 3.6 us, its product 18 against 4.
+            src = c.reshape(m, s, ot, k).transpose(0, 3, 1, 2)
+            full = ws["full"][: nm * m * k * s * ot].reshape(nm, m, k, s, ot)
+            maps = list(full)
         else:
             src = c
             full = np.empty((m, len(self.maps), s, w), dtype=np.float32)
@@ -897,16 +900,21 @@ class _Engine:
             # a CWT(z) + b CWT(1) = a (CWT(z) + (b / a) CWT(1)), and every pooling commutes with a
             # factor a > 0: the map is made without a's full-size product, the pooled one takes it
             # (a = 0, a flat window: CWT(z) = 0, and the map is b CWT(1) itself)
-            post = np.where(a_rn > 0, a_rn, np.float32(1.0))
+            pos = a_rn > 0
+            post = a_rn if pos.all() else np.where(pos, a_rn, np.float32(1.0))
             shift = b_rn / post
-            np.multiply(self.c1, shift[None, :, None, None] if k else shift[:, None, None], out=dst["range"])
+            if k:  # one outer product, (m, 1) x (1, k * S * ot)
+                np.multiply(shift[:, None], self.c1, out=dst["range"].reshape(m, -1))
+            else:
+                np.multiply(self.c1, shift[:, None, None], out=dst["range"])
             dst["range"] += src
         if "abs" in dst:
             np.abs(src, out=dst["abs"])
         if k:  # into the contiguous buffer, then one copy into dest: the selection's bit operations on
-            res = ws["res"][:m]  # dest's strided view took 1.5x as long (measured: 37 -> 25 us at (9, 2, 16, 64))
-            _pool_phase_major(full, spec.pooling, res, ws["mx"][:m], ws["mn"][:m])
-            res = self._pool_scales(res)
+            # dest's strided view took 1.5x as long (measured: 37 -> 25 us at (9, 2, 16, 64))
+            res, mx, mn = (ws[name][: nm * m * s * ot].reshape(nm, m, s, ot) for name in ("res", "mx", "mn"))
+            _pool_phase_major(full.transpose(2, 0, 1, 3, 4), spec.pooling, res, mx, mn)
+            res = self._pool_scales(res.swapaxes(0, 1))  # (m, map, S, ot)
         else:
             res = self._pool_image(full)
         if "range" in dst:

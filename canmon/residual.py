@@ -69,7 +69,7 @@ def noise_sigma(x: np.ndarray, axis: int = -1, *, finite: bool = False) -> np.nd
     lead = (slice(None),) * (axis % a.ndim)
     d = a[(*lead, slice(1, None))] - a[(*lead, slice(None, -1))]  # np.diff's values, without its wrapper
     np.abs(d, out=d)
-    return median(d, axis, finite=finite) / 0.6745 / np.sqrt(2.0)
+    return median(d, axis, finite=finite, overwrite=True) / 0.6745 / np.sqrt(2.0)
 
 
 def noise_ratio(sigma: np.ndarray) -> np.ndarray:
@@ -89,17 +89,23 @@ def noise_ratio(sigma: np.ndarray) -> np.ndarray:
     return others / s
 
 
-def median(d: np.ndarray, axis: int, *, finite: bool = False) -> np.ndarray:
+def median(d: np.ndarray, axis: int, *, finite: bool = False, overwrite: bool = False) -> np.ndarray:
     """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
     own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us).
-    ``finite``: d is known to hold no NaN."""
+    ``finite``: d is known to hold no NaN. ``overwrite``: d is the caller's scratch, partitioned in
+    place (a copy fewer: 18 -> 14 us on the classifier's (9, 511) differences)."""
     n = d.shape[axis]
     if n == 0 or (not finite and np.isnan(d).any()):  # np.median's NaN and empty cases
         return np.median(d, axis=axis)
     h = n // 2
+    kth = h if n % 2 else (h - 1, h)
+    if overwrite:
+        d.partition(kth, axis=axis)
+        p = d
+    else:
+        p = np.partition(d, kth, axis=axis)
     if n % 2:
-        return np.take(np.partition(d, h, axis=axis), h, axis=axis)
-    p = np.partition(d, (h - 1, h), axis=axis)
+        return np.take(p, h, axis=axis)
     return (np.take(p, h - 1, axis=axis) + np.take(p, h, axis=axis)) / 2.0
 
 

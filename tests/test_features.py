@@ -182,8 +182,11 @@ def test_compact_shape_dtype_finite() -> None:
         dataclasses.replace(feature_spec("compact"), scales=tuple(range(1, 101))),  # pool 100 -> 32 scales
         dataclasses.replace(feature_spec("compact"), pooling="mean"),
         dataclasses.replace(feature_spec("zabs", 1000), pooling="mean", scales=tuple(range(1, 41))),
+        # all three maps, not in map order: each one read back from its own block of the buffer
+        dataclasses.replace(feature_spec("compact"), planes=("abs_cwt_z", "level", "cwt_z", "cwt_range")),
     ],
-    ids=["compact", "zabs", "compact-1000", "compact-pool100", "compact-mean", "zabs-1000-mean-pool40"],
+    ids=["compact", "zabs", "compact-1000", "compact-pool100", "compact-mean", "zabs-1000-mean-pool40",
+         "three-maps-reordered"],
 )
 def test_transform_matches_naive_reference(spec: FeatureSpec) -> None:
     x, lo, hi = sensor_windows(3, spec.window, seed=5)
