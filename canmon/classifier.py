@@ -203,7 +203,7 @@ class Classifier:
                         f"row {i}: window has shape {np.shape(r)}, the model expects {self.window} samples"
                     )
             rows = np.asarray(seq, dtype=np.float64).reshape(len(seq), self.window)
-        x = np.asarray(rows, dtype=np.float64)
+        x = np.ascontiguousarray(rows, dtype=np.float64)  # rows in memory order: the features read by rows
         if x.ndim != 2:
             raise InputError(f"windows have shape {x.shape}: expected (rows, {self.window})")
         if x.shape[1] != self.window:

@@ -659,8 +659,7 @@ class FeatureSpec:
         # 2 (x[t] - (x[t-2] + x[t+2]) / 2) = g[t-2] - g[t] with g[t] = x[t+2] - x[t]: two passes, the
         # 1/2 folded into the scale; g from the float64 readings, then float32 (noise-sized values)
         g = (x[:, 2:width] - x[:, : width - 2]).astype(np.float32)  # into a float32 out: a cast loop, 1.7x slower
-        dev = np.empty((n, width), np.float32)
-        dev[:, :2] = dev[:, -2:] = 0.0
+        dev = np.zeros((n, width), np.float32)
         np.subtract(g[:, :-2], g[:, 2:], out=dev[:, 2:-2])
         dev = dev[:, :m]
         k = self._full_rate_cell
