@@ -684,7 +684,7 @@ class FeatureSpec:
         n = x.shape[0]
         if residual is None:
             return np.zeros((n, self.out_time), np.float32), np.zeros((n, self.out_time), np.float32)
-        res = np.asarray(residual, dtype=np.float64)
+        res = np.ascontiguousarray(residual, dtype=np.float64)  # one copy (column-major: two, 11.1 -> 10.2 us)
         if res.shape != (n, self.window):
             raise InputError(f"residual has shape {res.shape}: expected ({n}, {self.window})")
         k = self._full_rate_cell
@@ -847,7 +847,8 @@ class _Engine:
         i = 0
         for p in spec.planes:
             if p == "level":
-                out[:, i] = ((self._level(whole) - lo[:, None]) / span[:, None])[:, None, :]
+                row = ((self._level(whole) - lo[:, None]) / span[:, None]).astype(np.float32)
+                out[:, i] = row[:, None, :]  # cast, then broadcast over the scales (10.6 -> 9.5 us)
             elif p == "cwt_range_pooled":
                 np.multiply(pooled["z"], a_rn[:, None, None], out=out[:, i])
                 out[:, i] += b_rn[:, None, None] * self.ones_pooled

@@ -41,7 +41,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--model", type=Path, action="append", help="model file (repeatable; default: the shipped one)")
     p.add_argument("--from", dest="t0", type=float, default=0.0)
     p.add_argument("--to", dest="t1", type=float, default=float("inf"))
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="another MonitorConfig field, as in tools/campaign.py (repeatable)")
     a = p.parse_args(argv)
+    extra = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
     cases = campaign.make_cases(a.faults, a.hours, a.seed)
     groups = campaign.batches(cases)
     i = next((k for k, g in enumerate(groups) if any(c.flight == a.flight for c in g)), None)
@@ -72,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in a.model or [None]:
         with Classifier.load(m) as clf:
             print(f"{m or 'shipped model'} (window {clf.window}):")
-            mon = Traced(clf, codec, MonitorConfig(), residual)
+            mon = Traced(clf, codec, MonitorConfig(**extra), residual)
             mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), zeros, zeros)
             print("  detections:", [(round(d.time - campaign.START, 2), d.channel, d.health.name)
                                     for d in mon.detections])
