@@ -270,7 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cases = make_cases(a.faults, a.hours, a.seed)
     groups = batches(cases, a.batch)
-    extra: dict = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    extra = config_overrides(a.set)
     if a.residual:
         extra["residual_model"] = a.residual
     jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm, extra) for i, g in enumerate(groups)]
@@ -294,6 +294,11 @@ def main(argv: list[str] | None = None) -> int:
         a.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
         write_section(ROOT / "docs" / "results.md", "campaign", text)
     return 0
+
+
+def config_overrides(pairs: list[str]) -> dict[str, object]:
+    """--set KEY=VALUE pairs -> MonitorConfig fields (a value with a '.' a float, else an int)."""
+    return {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in pairs)}
 
 
 if __name__ == "__main__":

@@ -44,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="another MonitorConfig field, as in tools/campaign.py (repeatable)")
     a = p.parse_args(argv)
-    extra = {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in a.set)}
+    extra = campaign.config_overrides(a.set)
     cases = campaign.make_cases(a.faults, a.hours, a.seed)
     groups = campaign.batches(cases)
     i = next((k for k, g in enumerate(groups) if any(c.flight == a.flight for c in g)), None)
