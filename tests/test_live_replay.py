@@ -124,6 +124,29 @@ def test_missing_model_and_broken_dbc_fail_at_start_naming_the_file(tmp_path: Pa
     assert str(broken) in err and "T45" in err
 
 
+STOP_INSIDE_WAIT = """
+import signal
+from canmon.cli._common import stop_on_signals
+with stop_on_signals() as stop:
+    with stop._cond:  # what each stop.wait() holds for a moment (CPython's threading.Event)
+        signal.raise_signal(signal.SIGTERM)  # its handler runs here, on this thread
+    print(stop.wait(5.0))
+"""
+
+
+def test_a_signal_inside_stop_wait_still_stops() -> None:
+    # A SIGTERM that lands while the main thread holds the stop event's lock: Event.set() straight
+    # from the handler waited on that lock for good (the emulator hung, and SIGTERM could not end it)
+    proc = subprocess.Popen([sys.executable, "-c", STOP_INSIDE_WAIT], stdout=subprocess.PIPE, text=True)
+    try:
+        out, _ = proc.communicate(timeout=20)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.communicate()
+        pytest.fail("the stop event was never set: the signal handler waits on a lock its own thread holds")
+    assert proc.returncode == 0 and out.strip() == "True"
+
+
 def test_emulate_cli_sigterm_flushes_the_log(tmp_path: Path) -> None:
     log = tmp_path / "rt.log"
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
