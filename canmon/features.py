@@ -658,7 +658,8 @@ class FeatureSpec:
         width = m + 2 if m < self.window else self.window  # the deviations of the first m read 2 more
         # 2 (x[t] - (x[t-2] + x[t+2]) / 2) = g[t-2] - g[t] with g[t] = x[t+2] - x[t]: two passes, the
         # 1/2 folded into the scale; g from the float64 readings, then float32 (noise-sized values)
-        g = (x[:, 2:width] - x[:, : width - 2]).astype(np.float32)  # into a float32 out: a cast loop, 1.7x slower
+        g = np.empty((n, width - 2), np.float32)
+        np.subtract(x[:, 2:width], x[:, : width - 2], out=g)
         dev = np.zeros((n, width), np.float32)
         np.subtract(g[:, :-2], g[:, 2:], out=dev[:, 2:-2])
         dev = dev[:, :m]
@@ -890,8 +891,8 @@ class _Engine:
             maps = list(full)
         else:
             src = c
-            full = np.empty((m, len(self.maps), s, w), dtype=np.float32)
-            maps = [full[:, j] for j in range(len(self.maps))]
+            full = np.empty((m, nm, s, w), dtype=np.float32)
+            maps = [full[:, j] for j in range(nm)]
         dst = dict(zip(self.maps, maps, strict=True))
         if "z" in dst:  # one strided read of the bank output; the other maps read the contiguous copy
             np.copyto(dst["z"], src)
