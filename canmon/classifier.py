@@ -25,10 +25,10 @@ from canmon.channels import HI, LO, NAMES, SAMPLE_RATE_HZ
 from canmon.errors import CanmonError, InputError, ModelError
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
+from canmon.paths import MODELS_DIR
 
 __all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for", "read_card"]
 
-MODELS_DIR = Path(__file__).resolve().parent.parent / "models"
 DEFAULT_MODEL = MODELS_DIR / "canmon-production-int8.onnx"
 REQUIRED_CARD_KEYS = ("classes", "window", "sample_rate_hz", "feature_spec", "input", "output", "onnx")
 

@@ -12,10 +12,10 @@ import numpy as np
 import pytest
 
 from canmon.classifier import DEFAULT_MODEL, REQUIRED_CARD_KEYS, Classifier, card_path_for
-from canmon.dataset import simulate_windows
 from canmon.errors import InputError, ModelError
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
+from canmon.sim.dataset import simulate_windows
 
 SHIPPED_WINDOW = json.loads(card_path_for(DEFAULT_MODEL).read_text())["window"]
 

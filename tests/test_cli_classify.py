@@ -13,9 +13,9 @@ import pytest
 from canmon.channels import NAMES
 from canmon.classifier import DEFAULT_MODEL, Classifier, card_path_for
 from canmon.cli import main
-from canmon.dataset import simulate_windows
 from canmon.health import CLASS_NAMES
-from canmon.residual import ResidualModel
+from canmon.redundancy.residual import ResidualModel
+from canmon.sim.dataset import simulate_windows
 
 SHIPPED_WINDOW = json.loads(card_path_for(DEFAULT_MODEL).read_text())["window"]
 
@@ -133,7 +133,7 @@ def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:
 
 
 def test_dataset_command_records_the_residuals(tmp_path: Path, capsys) -> None:
-    from canmon.dataset import Dataset
+    from canmon.sim.dataset import Dataset
 
     out = tmp_path / "d.npz"
     assert main(["dataset", str(out), "--per-class", "2", "--seed", "5"]) == 0

@@ -1,4 +1,4 @@
-"""canmon.codec: round trips through cantools, E2E CRC and counter, the numpy batch decoder, DBC errors."""
+"""canmon.bus.codec: round trips through cantools, E2E CRC and counter, the numpy batch decoder, DBC errors."""
 
 from __future__ import annotations
 
@@ -14,8 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from canmon.channels import CHANNELS, HI, LO, NAMES
-from canmon.codec import (
+from canmon.bus.codec import (
     ALL_CHANNELS,
     DEFAULT_DBC,
     SENSOR_MESSAGES,
@@ -28,6 +27,7 @@ from canmon.codec import (
     frames_to_arrays,
     load_dbc,
 )
+from canmon.channels import CHANNELS, HI, LO, NAMES
 from canmon.errors import DbcError, InputError
 from canmon.health import FaultClass, Health
 

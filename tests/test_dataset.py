@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from canmon.channels import INDEX, NAMES
-from canmon.dataset import Dataset, simulate_windows
 from canmon.health import FaultClass
+from canmon.sim.dataset import Dataset, simulate_windows
 
 
 def test_windows_of_chosen_channels_only() -> None:

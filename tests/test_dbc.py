@@ -11,8 +11,7 @@ from pathlib import Path
 import cantools
 import pytest
 
-from canmon.channels import CHANNELS, Channel, messages
-from canmon.codec import (
+from canmon.bus.codec import (
     DEFAULT_DBC,
     E2E_MESSAGES,
     MonitorState,
@@ -21,6 +20,7 @@ from canmon.codec import (
     health_signal,
     required_signals,
 )
+from canmon.channels import CHANNELS, Channel, messages
 from canmon.health import FAULTS, Health
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -10,12 +10,12 @@ import numpy as np
 import pytest
 from conftest import virtual_bus
 
+from canmon.bus.codec import DEFAULT_DBC, Codec, FaultCommand, e2e_crc
 from canmon.channels import BY_NAME, INDEX, NAMES
-from canmon.codec import DEFAULT_DBC, Codec, FaultCommand, e2e_crc
-from canmon.emulator import Emulator, run
 from canmon.health import FaultClass
-from canmon.scenario import parse_scenario
-from canmon.simulation import run_scenario
+from canmon.sim.emulator import Emulator, run
+from canmon.sim.scenario import parse_scenario
+from canmon.sim.simulation import run_scenario
 
 SCENARIO = {"duration_s": 3, "seed": 5, "manoeuvre": {"kind": "ramps"}}
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from canmon.channels import HI, INDEX, LO, RANGE
-from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
+from canmon.sim.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
 
 
 @pytest.mark.parametrize("alt", [0.0, 3000.0, 6000.0])

@@ -24,18 +24,18 @@ import can
 import pytest
 from can.interfaces.virtual import VirtualBus
 
+from canmon.bus.codec import DEFAULT_DBC, Codec, load_dbc
+from canmon.bus.live import run_live
+from canmon.bus.logs import open_writer, read_log
 from canmon.classifier import DEFAULT_MODEL, Classifier, card_path_for
 from canmon.cli import main
-from canmon.codec import DEFAULT_DBC, Codec, load_dbc
-from canmon.emulator import Emulator
-from canmon.emulator import run as run_emulator
 from canmon.errors import DbcError
 from canmon.health import Health
 from canmon.hil import RemoteServer, open_remote_bus
-from canmon.live import run_live
-from canmon.logs import open_writer, read_log
 from canmon.monitor import Monitor
-from canmon.scenario import parse_scenario
+from canmon.sim.emulator import Emulator
+from canmon.sim.emulator import run as run_emulator
+from canmon.sim.scenario import parse_scenario
 
 CRUISE = {"seed": 4, "flight": {"altitude_m": 2000, "mach": 0.2}, "manoeuvre": {"kind": "hold", "start": "cruise"}}
 HEALTH_ID = 0x180

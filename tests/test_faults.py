@@ -5,10 +5,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from canmon import dataset
 from canmon.channels import BY_NAME, DT, INDEX, LO, RANGE
-from canmon.dataset import simulate_windows
-from canmon.faults import (
+from canmon.health import FAULTS, FaultClass
+from canmon.sim import dataset
+from canmon.sim.dataset import simulate_windows
+from canmon.sim.faults import (
     BIAS_OFFSET,
     BIAS_RAIL_CLEARANCE,
     DRIFT_RATE,
@@ -21,9 +22,8 @@ from canmon.faults import (
     clear_of_rails,
     random_fault,
 )
-from canmon.health import FAULTS, FaultClass
-from canmon.scenario import parse_scenario
-from canmon.simulation import run_scenario
+from canmon.sim.scenario import parse_scenario
+from canmon.sim.simulation import run_scenario
 
 T = np.arange(1000) * DT
 

@@ -24,10 +24,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-import canmon.monitor as monitor_module
-from canmon.channels import CHANNELS, HI, LO, RANGE
-from canmon.classifier import Classifier
-from canmon.codec import (
+import canmon.monitor.core as monitor_module
+from canmon.bus.codec import (
     FAULT_CLEAR,
     FAULT_INJECT,
     HEALTH_MESSAGE,
@@ -37,12 +35,14 @@ from canmon.codec import (
     Codec,
     e2e_crc,
 )
-from canmon.emulator import Emulator
+from canmon.bus.logs import FrameBatch
+from canmon.channels import CHANNELS, HI, LO, RANGE
+from canmon.classifier import Classifier
 from canmon.errors import InputError
 from canmon.health import Health
-from canmon.logs import FrameBatch
 from canmon.monitor import MAX_TIME_S, Counters, Monitor
-from canmon.scenario import parse_scenario
+from canmon.sim.emulator import Emulator
+from canmon.sim.scenario import parse_scenario
 
 # examples per target in the unmarked run (~20 s in all on one core); tools/fuzz.py sets its own
 EXAMPLES = {"decoder": 300, "intake": 150, "arrays": 150, "healthy": 30, "ticks": 40}

@@ -18,10 +18,9 @@ import can
 import numpy as np
 import pytest
 
+from canmon.bus.codec import Codec
 from canmon.channels import INDEX, NAMES
 from canmon.cli import main
-from canmon.codec import Codec
-from canmon.emulator import Emulator
 from canmon.errors import ScenarioError
 from canmon.health import FAULTS, FaultClass, Health
 from canmon.hil import (
@@ -35,7 +34,8 @@ from canmon.hil import (
     open_remote_bus,
     parse_hil_scenario,
 )
-from canmon.scenario import load_scenario, parse_scenario
+from canmon.sim.emulator import Emulator
+from canmon.sim.scenario import load_scenario, parse_scenario
 
 SUITE = Path(__file__).parent / "scenarios" / "hil"
 SUBSET = ("short_T45_cruise.toml", "two_faults_short_NL_periodic_T5.toml", "fault_free_high_envelope.toml")

@@ -1,4 +1,4 @@
-"""The lever's residual (canmon.lever): the control-law model explains fault-free lever moves, where
+"""The lever's residual (canmon.redundancy.lever): the control-law model explains fault-free lever moves, where
 the learned model cannot, and a lever sensor's bias or drift shows on it at its size and sign."""
 
 from __future__ import annotations
@@ -7,11 +7,11 @@ import numpy as np
 import pytest
 
 from canmon.channels import DT, INDEX, NAMES, RANGE
-from canmon.faults import Fault
 from canmon.health import FaultClass
-from canmon.lever import WARM, lever_residuals
-from canmon.residual import HISTORY, ResidualModel, lever_window
-from canmon.simulation import random_flights
+from canmon.redundancy.lever import WARM, lever_residuals, lever_window
+from canmon.redundancy.residual import HISTORY, ResidualModel
+from canmon.sim.faults import Fault
+from canmon.sim.simulation import random_flights
 
 PLA, NL, T1 = INDEX["PLA"], INDEX["NL"], INDEX["T1"]
 R = float(RANGE[PLA])
@@ -36,7 +36,7 @@ def test_fault_free_lever_moves_are_explained_where_the_learned_model_cannot(cle
     ours = np.abs(_mean_1s(r[:, WARM:])) * R  # deg
     # tools/lever_study.py, 60 flights: p99.9 2.4 deg; the learned model's 35 deg
     assert np.percentile(ours, 99.9) < 4.0, np.percentile(ours, [50, 99, 99.9])
-    learned = ResidualModel.load().window_residuals(reading, reading.shape[1] - HISTORY + 1, lever=False)
+    learned = ResidualModel.load().window_residuals(reading, reading.shape[1] - HISTORY + 1)
     theirs = np.abs(_mean_1s(learned[:, WARM:, PLA].astype(float))) * R
     assert np.percentile(theirs, 99.9) > 4 * np.percentile(ours, 99.9)
 
@@ -93,10 +93,10 @@ def test_windows_anywhere_in_a_flight_are_explained_thanks_to_the_warm_up_observ
         return float(np.abs(lever_window(hist, 256)[:, -100:].mean(axis=1)).max() * R)
 
     assert worst() < 4.0  # tools/lever_study.py, 40 flights: max 2.5 deg
-    import canmon.lever
+    import canmon.redundancy.lever
 
-    monkeypatch.setattr(canmon.lever, "GAIN_SPEED", 0.0)
-    monkeypatch.setattr(canmon.lever, "GAIN_DEMAND", 0.0)
+    monkeypatch.setattr(canmon.redundancy.lever, "GAIN_SPEED", 0.0)
+    monkeypatch.setattr(canmon.redundancy.lever, "GAIN_DEMAND", 0.0)
     assert worst() > 6.0  # started settled, with no observer: off by the transient it started in
 
 
@@ -118,9 +118,9 @@ def test_a_known_lever_drives_the_model_in_place_of_the_readings_deconvolution()
     """``lever=``: the simulator's own lever (delayed as the readings are) explains NL's reading in the
     transients where the reading's deconvolution leaves the model's mismatch; an offset of it shows as
     the residual at its size."""
-    from canmon.engine import Engine, FlightCondition, steady_state
-    from canmon.scenario import Manoeuvre
-    from canmon.sensor import SensorArray, delay_samples
+    from canmon.sim.engine import Engine, FlightCondition, steady_state
+    from canmon.sim.scenario import Manoeuvre
+    from canmon.sim.sensor import SensorArray, delay_samples
 
     n, T = len(SEEDS), 6000
     t = np.arange(T) * DT

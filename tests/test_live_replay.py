@@ -13,16 +13,16 @@ from pathlib import Path
 import can
 import pytest
 
+from canmon.bus.codec import Codec
+from canmon.bus.live import run_live
+from canmon.bus.logs import open_writer, read_log
+from canmon.bus.replay import replay
 from canmon.classifier import Classifier
 from canmon.cli import main
-from canmon.codec import Codec
-from canmon.emulator import Emulator
-from canmon.emulator import run as run_emulator
-from canmon.live import run_live
-from canmon.logs import open_writer, read_log
 from canmon.monitor import Monitor
-from canmon.replay import replay
-from canmon.scenario import parse_scenario
+from canmon.sim.emulator import Emulator
+from canmon.sim.emulator import run as run_emulator
+from canmon.sim.scenario import parse_scenario
 
 SCENARIO = {"seed": 8, "manoeuvre": {"kind": "steps"},
             "faults": [{"channel": "T5", "class": "open_circuit", "start_s": 4.0}]}
@@ -115,7 +115,7 @@ def test_missing_model_and_broken_dbc_fail_at_start_naming_the_file(tmp_path: Pa
     _write_flight_log(log, 1.0)
     assert main(["replay", str(log), "--model", str(tmp_path / "nope.onnx")]) == 1
     assert "nope" in capsys.readouterr().err
-    from canmon.codec import DEFAULT_DBC
+    from canmon.bus.codec import DEFAULT_DBC
 
     broken = tmp_path / "engine.dbc"
     broken.write_text(DEFAULT_DBC.read_text().replace(" SG_ T45 :", " SG_ T99 :"))

@@ -1,4 +1,4 @@
-"""canmon.logs: the candump reader against python-can, round trips of every format, bad input, writers."""
+"""canmon.bus.logs: the candump reader against python-can, round trips of every format, bad input, writers."""
 
 from __future__ import annotations
 
@@ -14,9 +14,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from canmon import logs
+from canmon.bus import logs
+from canmon.bus.logs import BadLine, FrameBatch, iter_candump_batches, open_log, open_writer, read_log
 from canmon.errors import CanmonError, LogFormatError
-from canmon.logs import BadLine, FrameBatch, iter_candump_batches, open_log, open_writer, read_log
 
 FILES = Path(__file__).parent / "files" / "logs"
 T0 = 1_700_000_000.0

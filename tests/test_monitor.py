@@ -8,17 +8,19 @@ import can
 import numpy as np
 import pytest
 
+from canmon.bus.codec import SENSOR_MESSAGES, Codec
 from canmon.channels import DT, INDEX, NAMES, RANGE
 from canmon.classifier import Classifier
-from canmon.codec import SENSOR_MESSAGES, Codec
-from canmon.emulator import Emulator
 from canmon.errors import ModelError
-from canmon.faults import Fault
 from canmon.health import FaultClass, Health
 from canmon.monitor import Monitor, MonitorConfig, line_ratio
-from canmon.residual import HISTORY, ResidualModel, noise_ratio
-from canmon.scenario import parse_scenario
-from canmon.simulation import random_flights
+from canmon.redundancy.planes import window_residuals
+from canmon.redundancy.residual import HISTORY, ResidualModel
+from canmon.redundancy.stats import noise_ratio
+from canmon.sim.emulator import Emulator
+from canmon.sim.faults import Fault
+from canmon.sim.scenario import parse_scenario
+from canmon.sim.simulation import random_flights
 
 START = 1000.0
 CRUISE = {"seed": 3, "flight": {"altitude_m": 2000, "mach": 0.2}, "manoeuvre": {"kind": "hold", "start": "cruise"}}
@@ -48,7 +50,7 @@ def as_tuples(out: list[can.Message]) -> list[tuple[float, int, bytes]]:
 def random_flight_detections(classifier: Classifier, seed: int, seconds: float, faults: list[Fault], *,
                              batch_seed: int, config: MonitorConfig | None = None,
                              prepare: Callable[[Monitor], None] | None = None) -> list[tuple[str, str, float]]:
-    """One random flight (``canmon.simulation``: lever steps and ramps) through the codec and a monitor:
+    """One random flight (``canmon.sim.simulation``: lever steps and ramps) through the codec and a monitor:
     its detections as (channel, class, seconds after START). ``prepare`` alters the monitor first."""
     codec = Codec()
     readings, _ = random_flights([seed], seconds, batch_seed=batch_seed, faults=faults)
@@ -482,7 +484,7 @@ def test_a_drift_is_found_while_another_channel_is_latched_faulty(classifier: Cl
     # the demo's sequence: T45's bias is latched (left out of the predictions), then NL drifts; the
     # residual model takes one channel out, not two, so NL's leave-one-out check cannot be had and
     # the others as they are decide (this drift once waited 14 s, until the CNN alone saw it)
-    from canmon.demo import SCENARIO
+    from canmon.hil.demo import SCENARIO
 
     sc = parse_scenario({**SCENARIO, "faults": [
         {"channel": "T45", "class": "bias", "start_s": 6.0, "magnitude": 0.08},
@@ -526,7 +528,7 @@ def test_the_cnn_gets_each_windows_residual_as_its_training_data_had_it(classifi
     for i in [*range(9), *range(len(x) - 9, len(x))]:  # the first hop's windows and the last's
         end = next(e for e in range(W, len(hist) + 1)
                    if np.array_equal(hist[e - W : e, ch[i]].astype(np.float32), x[i]))
-        want = model.window_residuals(hist[max(0, end - (HISTORY - 1 + W)) : end][None], W)[0, :, ch[i]]
+        want = window_residuals(model, hist[max(0, end - (HISTORY - 1 + W)) : end][None], W)[0, :, ch[i]]
         np.testing.assert_allclose(res[i], want, atol=1e-6)  # the dataset's own function, the same history
     assert np.isnan(res[0, 0]) and np.isfinite(res[0, -1])  # just after the start: its end only
     assert np.isfinite(res[-9:]).all()  # 9 s in: all known
@@ -557,7 +559,7 @@ def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(c
 
 def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_model(classifier: Classifier) -> None:
     # the slowest drift of the fault table (2.4 deg/s) in flights of aggressive lever steps and ramps:
-    # the lever's own model (canmon.lever) sees the engine not answer it; without it (the learned
+    # the lever's own model (canmon.redundancy.lever) sees the engine not answer it; without it (the learned
     # model's residual, and the engine-transient gate) it is found 1-5 s later, or not at all
     for seed in range(40, 45):
         fault = Fault("PLA", FaultClass.drift, start_s=8.0, rate=0.02)
@@ -572,7 +574,7 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
 def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: Classifier, monkeypatch) -> None:
     # a hop's window plane and its evidence (and a lever vote's evidence without another channel)
     # read the same history: its model's run is kept, not repeated
-    import canmon.monitor as monitor_module
+    import canmon.monitor.core as monitor_module
 
     codec = Codec()
     readings, _ = random_flights([40], 16.0, batch_seed=3, faults=[Fault("PLA", FaultClass.drift, 8.0, rate=0.04)])

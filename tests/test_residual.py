@@ -11,12 +11,14 @@ import numpy as np
 import pytest
 
 from canmon.channels import DT, NAMES, RANGE
-from canmon.dataset import RESIDUAL_TAIL_S, Dataset, flight_windows, simulate_windows
 from canmon.errors import ModelError
-from canmon.faults import DRIFT_RATE, Fault
 from canmon.health import FaultClass
-from canmon.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, STEP, ResidualModel, bin_features, median, noise_sigma
-from canmon.simulation import random_flights
+from canmon.redundancy.planes import channel_window_residuals, window_residuals
+from canmon.redundancy.residual import DEFAULT_RESIDUAL, EDGES, HISTORY, STEP, ResidualModel, bin_features
+from canmon.redundancy.stats import median, noise_sigma
+from canmon.sim.dataset import RESIDUAL_TAIL_S, Dataset, flight_windows, simulate_windows
+from canmon.sim.faults import DRIFT_RATE, Fault
+from canmon.sim.simulation import random_flights
 
 N_CH = len(NAMES)
 NB = len(EDGES) - 1
@@ -154,8 +156,8 @@ def test_noise_sigma_ignores_steps_and_ramps() -> None:
 
 def test_monitor_finds_a_drift_hidden_in_an_engine_ramp() -> None:
     """A slow drift during lever ramps: the window alone looks like the engine; the residual does not."""
+    from canmon.bus.codec import Codec
     from canmon.classifier import Classifier
-    from canmon.codec import Codec
     from canmon.monitor import Monitor, MonitorConfig
 
     # the fault table's slowest drift, 2 % of R per second (at 1 %, half of it, 1.6 noise sigmas a
@@ -219,7 +221,7 @@ def test_window_residuals_hold_each_prediction_over_its_step(model: ResidualMode
     reading, sigma = flights[0][0][:900], flights[1][0]
     h = np.stack([reading[a : a + HISTORY - 1 + 256] for a in (0, 130, 333)])
     every = model.residuals(h, 256)  # a prediction for every sample
-    held = model.window_residuals(h, 256, lever=False)  # the lever's own model: tests/test_lever.py
+    held = model.window_residuals(h, 256)  # the lever's own model: tests/test_lever.py
     assert held.shape == (3, 256, N_CH) and held.dtype == np.float32
     # at every STEP-th sample back from the last the prediction is that sample's own ...
     np.testing.assert_allclose(held[:, ::-STEP], every[:, ::-STEP], atol=1e-5)
@@ -232,15 +234,15 @@ def test_window_residuals_hold_each_prediction_over_its_step(model: ResidualMode
 
 def test_window_residuals_are_nan_where_the_history_is_short(model: ResidualModel, flights) -> None:
     reading = flights[0][0][:600]
-    full = model.window_residuals(reading[None, -(HISTORY - 1 + 256) :], 256, lever=False)[0]
+    full = model.window_residuals(reading[None, -(HISTORY - 1 + 256) :], 256)[0]
     assert np.isfinite(full).all()
     # 300 samples: 45 of history before the window (the lever's own model: tests/test_lever.py)
-    short = model.window_residuals(reading[None, -300:], 256, lever=False)[0]
+    short = model.window_residuals(reading[None, -300:], 256)[0]
     known = np.isfinite(short).all(axis=1)
     first = int(np.argmax(known))
     assert first > 0 and (256 - first) % STEP == 0 and known[first:].all() and not known[:first].any()
     np.testing.assert_allclose(short[first:], full[first:], atol=1e-6)  # the same samples, the same history
-    only = model.window_residuals(reading[None, -256:], 256, lever=False)[0]  # the last sample alone has its history
+    only = model.window_residuals(reading[None, -256:], 256)[0]  # the last sample alone has its history
     assert np.isnan(only[:-STEP]).all() and np.isfinite(only[-STEP:]).all()
     with pytest.raises(ValueError, match="at least 256 samples"):
         model.window_residuals(reading[None, :200], 256)
@@ -253,16 +255,16 @@ def test_one_channel_residuals_are_that_column_of_all_nine(model: ResidualModel,
     h = np.stack([reading[a : a + HISTORY - 1 + 256] for a in (0, 130, 333, 380, 389)])
     ch = np.array([0, 3, 8, 3, 6])  # PLA (the lever's own model) among them
     for missing in (None, np.arange(N_CH) == 5):
-        every = model.window_residuals(h, 256, missing)[np.arange(5), :, ch]
-        one = model.channel_window_residuals(h, 256, ch, missing)
+        every = window_residuals(model, h, 256, missing)[np.arange(5), :, ch]
+        one = channel_window_residuals(model, h, 256, ch, missing)
         assert one.shape == (5, 256) and one.dtype == np.float32 and np.isfinite(one).all()
         np.testing.assert_allclose(one, every, rtol=0, atol=1e-6)
-        short = model.channel_window_residuals(reading[None, -300:], 256, np.array([1]), missing)[0]
-        want = model.window_residuals(reading[None, -300:], 256, missing)[0, :, 1]
+        short = channel_window_residuals(model, reading[None, -300:], 256, np.array([1]), missing)[0]
+        want = window_residuals(model, reading[None, -300:], 256, missing)[0, :, 1]
         assert np.array_equal(np.isnan(short), np.isnan(want)) and np.isnan(short).any()
         np.testing.assert_allclose(short, want, rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="channel: expected shape"):
-        model.channel_window_residuals(h, 256, ch[:2])
+        channel_window_residuals(model, h, 256, ch[:2])
 
 
 def test_dataset_windows_carry_their_residual(model: ResidualModel) -> None:
@@ -305,7 +307,7 @@ def test_noise_sigma_median_is_numpys(shape: tuple[int, ...], axis: int) -> None
 
 def test_windows_left_one_out_carry_the_residual_of_a_monitor_with_a_channel_latched(model: ResidualModel) -> None:
     """leave_one_out: the same windows, each residual computed with another channel left out. The
-    lever's needs NL and T1 (canmon.lever): with one of the eight others left out at random, about a
+    lever's needs NL and T1 (canmon.redundancy.lever): with one of the eight others left out at random, about a
     quarter of its windows have none; another channel's stays near the noise."""
     pla, p3 = NAMES.index("PLA"), NAMES.index("P3")
     kw = {"seed": 41, "residual_model": model, "classes": (FaultClass.normal,)}

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from canmon.errors import ScenarioError
-from canmon.scenario import load_scenario, parse_scenario
-from canmon.simulation import Simulator, run_scenario
+from canmon.sim.scenario import load_scenario, parse_scenario
+from canmon.sim.simulation import Simulator, run_scenario
 
 GOOD = """
 name = "climb"

@@ -3,7 +3,7 @@
 import numpy as np
 
 from canmon.channels import DT, RANGE
-from canmon.sensor import SensorArray, delay_samples, discrete_filter, draw_sigma, step_response
+from canmon.sim.sensor import SensorArray, delay_samples, discrete_filter, draw_sigma, step_response
 
 
 def _unit_step(n: int) -> np.ndarray:

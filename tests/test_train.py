@@ -11,10 +11,10 @@ torch = pytest.importorskip("torch")
 onnx = pytest.importorskip("onnx")
 
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.dataset import simulate_windows  # noqa: E402
 from canmon.features import FeatureSpec, feature_spec  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
-from canmon.residual import ResidualModel  # noqa: E402
+from canmon.redundancy.residual import ResidualModel  # noqa: E402
+from canmon.sim.dataset import simulate_windows  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train.data import Splits, features  # noqa: E402
 from canmon.train.fit import TrainConfig, fit, load_checkpoint, lr_at, predict_logits, save_checkpoint  # noqa: E402

@@ -23,8 +23,8 @@ import can  # noqa: E402
 import numpy as np  # noqa: E402
 from cantools.autosar.end_to_end import compute_profile2_crc  # noqa: E402
 
+from canmon.bus.codec import Codec, frames_to_arrays  # noqa: E402
 from canmon.channels import HI, LO  # noqa: E402
-from canmon.codec import Codec, frames_to_arrays  # noqa: E402
 
 
 def best(fn: Callable[[], object], repeat: int) -> float:

@@ -35,9 +35,10 @@ from bench_features import measure  # noqa: E402
 
 from canmon.classifier import MODELS_DIR, Classifier  # noqa: E402
 from canmon.features import engine_context  # noqa: E402
-from canmon.residual import HISTORY, ResidualModel  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
-from canmon.simulation import run_scenario  # noqa: E402
+from canmon.redundancy.planes import window_residuals  # noqa: E402
+from canmon.redundancy.residual import HISTORY, ResidualModel  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.sim.simulation import run_scenario  # noqa: E402
 
 MODELS = {"INT8": MODELS_DIR / "canmon-production-int8.onnx", "fp32": MODELS_DIR / "canmon-production-fp32.onnx"}
 FLIGHT = {"seed": 21, "manoeuvre": {"kind": "random"},
@@ -53,7 +54,7 @@ def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> tuple[np.
     model = ResidualModel.load()
     ends = np.arange(HISTORY - 1 + window, len(reading) + 1, hop)
     hist = np.stack([reading[e - (HISTORY - 1 + window) : e] for e in ends])
-    residual = model.window_residuals(hist, window)  # (hops, window, 9)
+    residual = window_residuals(model, hist, window)  # (hops, window, 9)
     return hist[:, -window:].transpose(0, 2, 1), residual.transpose(0, 2, 1)
 
 

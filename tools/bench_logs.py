@@ -15,7 +15,7 @@ from pathlib import Path
 import can
 import numpy as np
 
-from canmon.logs import iter_candump_batches
+from canmon.bus.logs import iter_candump_batches
 
 
 def write_candump(path: Path, lines: int, seed: int = 0) -> None:

@@ -1,7 +1,7 @@
 """Replay speed: the monitor core (decode, windows, features, INT8 CNN, decisions) over a log.
 
 Simulates a nine-channel 100 Hz flight (default one hour), writes it as a candump log, then times
-`canmon.replay.replay` over it with the shipped model, on one thread: log parsing, decoding, windows,
+`canmon.bus.replay.replay` over it with the shipped model, on one thread: log parsing, decoding, windows,
 features and INT8 inference and decisions all included. Reports x real time.
 """
 
@@ -17,12 +17,12 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from canmon.bus.logs import open_writer  # noqa: E402
+from canmon.bus.replay import replay  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.emulator import Emulator  # noqa: E402
-from canmon.logs import open_writer  # noqa: E402
 from canmon.monitor import Monitor  # noqa: E402
-from canmon.replay import replay  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
 
 
 def main() -> int:

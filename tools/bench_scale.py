@@ -48,10 +48,10 @@ from bench_features import measure  # noqa: E402
 
 from canmon.channels import DT  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.emulator import Emulator  # noqa: E402
 from canmon.monitor import Monitor, MonitorConfig  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
-from canmon.simulation import run_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.sim.simulation import run_scenario  # noqa: E402
 
 POLL_S = 0.05  # the live runner's batching
 GRID = (9, 27, 90, 270, 900, 2700)

@@ -34,7 +34,8 @@ sys.path.insert(0, str(ROOT))
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.features import feature_spec  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
-from canmon.residual import LEVER_RESIDUAL, STEP, ResidualModel  # noqa: E402
+from canmon.redundancy.lever import LEVER_RESIDUAL  # noqa: E402
+from canmon.redundancy.residual import STEP, ResidualModel  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train import plots  # noqa: E402
 from canmon.train.calibrate import add_to_class_logit, choose_normal_offset  # noqa: E402

@@ -1,6 +1,6 @@
-"""Train the analytical-redundancy model (canmon/residual.py) and write models/canmon-residual.{npz,json}.
+"""Train the analytical-redundancy model (canmon/redundancy/residual.py) and write models/canmon-residual.{npz,json}.
 
-Fault-free random flights (``canmon.simulation.random_flights``: 0-6 km, Mach 0-0.6, aggressive lever
+Fault-free random flights (``canmon.sim.simulation.random_flights``: 0-6 km, Mach 0-0.6, aggressive lever
 steps and ramps, noise 0.2-1 % of range) from seeds the campaign never uses; a torch MLP learns each
 channel's reading from the other channels' binned history; a share of the training rows has one
 other input channel corrupted (offset, rail or ramp) so that one faulty sensor barely moves the
@@ -27,8 +27,8 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from canmon.channels import LO, NAMES, RANGE  # noqa: E402
-from canmon.residual import EDGES, HISTORY, ResidualModel, bin_features  # noqa: E402
-from canmon.simulation import random_flights  # noqa: E402
+from canmon.redundancy.residual import EDGES, HISTORY, ResidualModel, bin_features  # noqa: E402
+from canmon.sim.simulation import random_flights  # noqa: E402
 
 N_CH = len(NAMES)
 NB = len(EDGES) - 1

@@ -10,7 +10,7 @@ to be seen counts as missed, never excluded.
     python tools/campaign.py                       # 1,008 faults + 10 fault-free hours -> docs/results.md
     python tools/campaign.py --faults 84 --hours 0.5 --no-write   # a quick look
 
-Flights are generated in batches through the vectorised engine (``canmon.engine.Engine``), then each
+Flights are generated in batches through the vectorised engine (``canmon.sim.engine.Engine``), then each
 flight's readings go through ``Codec.encode_sensor_batch`` to frames and ``Monitor.feed_arrays``.
 """
 
@@ -34,10 +34,10 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from canmon.channels import DT, NAMES  # noqa: E402
-from canmon.faults import Fault, random_fault  # noqa: E402
 from canmon.health import CLASS_NAMES, FAULTS, FaultClass  # noqa: E402
 from canmon.report import write_section  # noqa: E402
-from canmon.simulation import random_flights  # noqa: E402
+from canmon.sim.faults import Fault, random_fault  # noqa: E402
+from canmon.sim.simulation import random_flights  # noqa: E402
 
 SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
 FAULT_FLIGHT_S = 20.0
@@ -71,10 +71,10 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> lis
     cases, batch_seed, model, hop_s, confirm, extra = args
     extra = dict(extra)
     residual_path = extra.pop("residual_model", None)
+    from canmon.bus.codec import Codec
     from canmon.classifier import Classifier
-    from canmon.codec import Codec
     from canmon.monitor import Monitor, MonitorConfig
-    from canmon.residual import ResidualModel
+    from canmon.redundancy.residual import ResidualModel
 
     codec = Codec()
     readings, sigmas = _flights(cases, batch_seed)

@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from canmon.channels import DT  # noqa: E402
-from canmon.residual import HISTORY  # noqa: E402
+from canmon.redundancy.residual import HISTORY  # noqa: E402
 
 
 def delays(path: Path) -> dict[str, list[tuple[float, float]]]:

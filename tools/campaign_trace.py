@@ -24,11 +24,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import campaign  # noqa: E402  (tools/, beside this script)
 
+from canmon.bus.codec import Codec  # noqa: E402
 from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.codec import Codec  # noqa: E402
 from canmon.monitor import HopView, Monitor, MonitorConfig  # noqa: E402
-from canmon.residual import ResidualModel  # noqa: E402
+from canmon.redundancy.residual import ResidualModel  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -24,9 +24,9 @@ sys.path.insert(0, str(ROOT))
 from model_errors import predict  # noqa: E402  (tools/, beside this script)
 
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.dataset import Dataset, flight_windows, simulate_windows  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
-from canmon.residual import ResidualModel  # noqa: E402
+from canmon.redundancy.residual import ResidualModel  # noqa: E402
+from canmon.sim.dataset import Dataset, flight_windows, simulate_windows  # noqa: E402
 
 NORMAL_SEED, FAULT_SEED, FLIGHT_CHECK_SEED = 7777, 8888, 9999
 

@@ -3,7 +3,7 @@
     python tools/culprit_study.py                          # P3 biases of 6 noise sigmas, seeds 0-29, both signs
     python tools/culprit_study.py --channel T45 --sigmas 4 --seeds 10
 
-Each flight is a random flight (``canmon.simulation.random_flights``: flight condition, noise, aggressive
+Each flight is a random flight (``canmon.sim.simulation.random_flights``: flight condition, noise, aggressive
 lever steps and ramps) of 16 s with the bias from 8 s. For each it prints what the monitor confirmed in each
 configuration (columns in that order), and at the end how often each found the right channel and class, another
 channel, or nothing.
@@ -23,13 +23,13 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from canmon.bus.codec import Codec  # noqa: E402
 from canmon.channels import DT, INDEX, NAMES, RANGE  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.codec import Codec  # noqa: E402
-from canmon.faults import Fault  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
 from canmon.monitor import Monitor, MonitorConfig  # noqa: E402
-from canmon.simulation import random_flights  # noqa: E402
+from canmon.sim.faults import Fault  # noqa: E402
+from canmon.sim.simulation import random_flights  # noqa: E402
 
 
 def outcome(found: list[tuple[str, str]], channel: str) -> str:

@@ -19,8 +19,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from canmon.dataset import simulate_windows  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.sim.dataset import simulate_windows  # noqa: E402
 from canmon.train import export as ex  # noqa: E402
 from canmon.train.data import Splits, features  # noqa: E402
 from canmon.train.fit import TrainConfig, fit, predict_logits  # noqa: E402

@@ -24,9 +24,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from canmon.channels import NAMES, RANGE  # noqa: E402
-from canmon.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
-from canmon.residual import ResidualModel, noise_ratio  # noqa: E402
-from canmon.simulation import random_flights  # noqa: E402
+from canmon.redundancy.residual import ResidualModel  # noqa: E402
+from canmon.redundancy.stats import noise_ratio  # noqa: E402
+from canmon.sim.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
+from canmon.sim.simulation import random_flights  # noqa: E402
 
 LEVELS = (2.0, 2.5, 3.0)
 

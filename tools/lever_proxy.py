@@ -1,7 +1,7 @@
 """Would a better lever estimate lift the CNN's lever windows? A lever specialist (the production net
 and features, trained on the lever's windows alone) is given three lever residuals on the same windows:
 
-- ``shipped``: ``canmon.lever`` as the monitor runs it (the reading deconvolved, rolled off at 14 rad/s);
+- ``shipped``: ``canmon.redundancy.lever`` as the monitor runs it (the reading deconvolved, rolled off at 14 rad/s);
 - ``trend``: the model driven by an L1 trend-filtered deconvolution of the reading (the lever's own
   prior: piecewise linear, steps at the pilot's 80 deg/s), the reading's noise kept out of the rate
   limit without the roll-off's lag;
@@ -33,13 +33,13 @@ from scipy.signal import lfilter  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-import canmon.dataset  # noqa: E402
-import canmon.lever  # noqa: E402
+import canmon.redundancy.lever  # noqa: E402
+import canmon.sim.dataset  # noqa: E402
 from canmon.channels import INDEX  # noqa: E402
-from canmon.dataset import Dataset, simulate_windows  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
-from canmon.residual import ResidualModel  # noqa: E402
-from canmon.sensor import discrete_filter  # noqa: E402
+from canmon.redundancy.residual import ResidualModel  # noqa: E402
+from canmon.sim.dataset import Dataset, simulate_windows  # noqa: E402
+from canmon.sim.sensor import discrete_filter  # noqa: E402
 
 PLA = INDEX["PLA"]
 SEEDS = {"train": 71, "val": 72, "test": 73}
@@ -91,7 +91,7 @@ def trend_lever(pla: np.ndarray) -> np.ndarray:
 
 
 def _with_lever(estimate: Callable[[np.ndarray], np.ndarray]) -> Callable[..., np.ndarray]:
-    shipped = canmon.lever.lever_residuals
+    shipped = canmon.redundancy.lever.lever_residuals
 
     def residuals(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
         h = np.asarray(history, np.float64)
@@ -102,16 +102,16 @@ def _with_lever(estimate: Callable[[np.ndarray], np.ndarray]) -> Callable[..., n
 
 def _simulate(variant: str, n: int, seed: int, model: ResidualModel, window: int) -> Dataset:
     """The lever's windows of one split, with the variant's lever residual."""
-    lever_residuals, draw = canmon.lever.lever_residuals, canmon.dataset.draw_sigma
+    lever_residuals, draw = canmon.redundancy.lever.lever_residuals, canmon.sim.dataset.draw_sigma
     if variant == "trend":
-        canmon.lever.lever_residuals = _with_lever(trend_lever)  # type: ignore[assignment]
+        canmon.redundancy.lever.lever_residuals = _with_lever(trend_lever)  # type: ignore[assignment]
     if variant == "known":  # the same runs, the lever's noise off: its reading deconvolved at 200 rad/s
-        canmon.lever.lever_residuals = _with_lever(lambda y: canmon.lever.deconvolve(y, 200.0))  # type: ignore[assignment]
-        canmon.dataset.draw_sigma = lambda rng, b: draw(rng, b) * np.where(np.arange(9) == PLA, 1e-6, 1.0)  # type: ignore[assignment]
+        canmon.redundancy.lever.lever_residuals = _with_lever(lambda y: canmon.redundancy.lever.deconvolve(y, 200.0))  # type: ignore[assignment]
+        canmon.sim.dataset.draw_sigma = lambda rng, b: draw(rng, b) * np.where(np.arange(9) == PLA, 1e-6, 1.0)  # type: ignore[assignment]
     try:
         ds = simulate_windows(n, window=window, seed=seed, residual_model=model, channels=(PLA,))
     finally:
-        canmon.lever.lever_residuals, canmon.dataset.draw_sigma = lever_residuals, draw  # type: ignore[assignment]
+        canmon.redundancy.lever.lever_residuals, canmon.sim.dataset.draw_sigma = lever_residuals, draw  # type: ignore[assignment]
     return ds
 
 

@@ -1,5 +1,5 @@
-"""How well is the lever's reading explained: the learned residual (canmon.residual) against the
-forward model of the control law (canmon.lever), on fault-free aggressive flights and on lever faults.
+"""How well is the lever's reading explained: the learned residual (canmon.redundancy.residual) against the
+forward model of the control law (canmon.redundancy.lever), on fault-free aggressive flights and on lever faults.
 
     python tools/lever_study.py                 # 40 flights of 60 s, seed 5
     python tools/lever_study.py --flights 100
@@ -23,11 +23,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from canmon.channels import DT, RANGE  # noqa: E402
-from canmon.faults import Fault  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
-from canmon.lever import lever_residuals  # noqa: E402
-from canmon.residual import HISTORY, ResidualModel  # noqa: E402
-from canmon.simulation import random_flights  # noqa: E402
+from canmon.redundancy.lever import lever_residuals  # noqa: E402
+from canmon.redundancy.residual import HISTORY, ResidualModel  # noqa: E402
+from canmon.sim.faults import Fault  # noqa: E402
+from canmon.sim.simulation import random_flights  # noqa: E402
 
 PLA_R = float(RANGE[0])
 LAST = 64  # samples: the window's last 0.64 s (the CNN's last 16 time cells), over which the lever residual is meant
@@ -41,7 +41,7 @@ def lever_moving(pla: np.ndarray) -> np.ndarray:
 
 def learned_window(model: ResidualModel, hist: np.ndarray) -> np.ndarray:
     """(n, 256) the learned model's PLA residual (deg) over the window at the end of each history."""
-    return model.window_residuals(hist, 256, lever=False)[:, :, 0] * PLA_R
+    return model.window_residuals(hist, 256)[:, :, 0] * PLA_R
 
 
 def windows(readings: np.ndarray, ends: np.ndarray, span: int = HISTORY - 1 + 256) -> np.ndarray:
@@ -72,7 +72,7 @@ def flown_windows(seeds: list[int], seconds: float, seed: int, still: bool = Fal
     """Fault-free histories (windows ending every 0.25 s) and whether each window's lever moves (its
     last and first 0.32 s differ by 2 % of R); ``still``: without the engine's speed-demand
     disturbance, ``quiet``: without sensor noise."""
-    import canmon.simulation as sim
+    import canmon.sim.simulation as sim
 
     engine, draw = sim.Engine, sim.draw_sigma
     if still:
@@ -110,7 +110,7 @@ def roll_off_sweep(seeds: list[int], seconds: float, seed: int,
                    roll_offs: tuple[float, ...] = (14.0, 25.0, 40.0)) -> None:
     """The deconvolution's roll-off, as flown and with neither disturbance nor noise: a faster one
     leaves less of the model's mismatch in transients and lets more sensor noise through."""
-    import canmon.lever as lever
+    import canmon.redundancy.lever as lever
 
     shipped = lever.ROLL_OFF
     print("  roll-off sweep, forward model, window's last 0.64 s |mean| (units of R), moving p90 / p99, still p99:")
@@ -132,7 +132,7 @@ def roll_off_sweep(seeds: list[int], seconds: float, seed: int,
 
 def engine_evidence(runs: int, seed: int, W: int = 256) -> None:
     """How much of a lever drift the engine shows at all, whatever the lever estimator: lever drifts
-    drawn as the dataset draws them (``canmon.dataset``: its lever profiles, onsets and SNR), the model
+    drawn as the dataset draws them (``canmon.sim.dataset``: its lever profiles, onsets and SNR), the model
     driven with what no monitor has, the simulator's own lever plus the drift as the reading implies it
     (G's second-order part inverted: the offset, plus 2 xi / wn times its slope). Its residual over the
     window's last 0.64 s, on noise-free readings, is the engine's evidence; it is set against the same
@@ -140,9 +140,9 @@ def engine_evidence(runs: int, seed: int, W: int = 256) -> None:
     NL's noise and the engine's speed-demand disturbance), and with NL noise-free (the disturbance,
     which no lever model knows)."""
     from canmon.channels import HI, LO
-    from canmon.dataset import ONSET_RANGE, WARMUP, simulate_runs
-    from canmon.faults import random_fault
-    from canmon.sensor import WN, XI, delay_samples
+    from canmon.sim.dataset import ONSET_RANGE, WARMUP, simulate_runs
+    from canmon.sim.faults import random_fault
+    from canmon.sim.sensor import WN, XI, delay_samples
 
     rng = np.random.default_rng(seed)
     t = np.arange(W) * DT
@@ -165,7 +165,7 @@ def engine_evidence(runs: int, seed: int, W: int = 256) -> None:
     evidence, floor, own = last(clean, implied), last(np.clip(noisy, LO, HI), lever), last(clean, lever)
     big, moving = snr >= 5, lever_moving(clean[:, -W:, 0])
     p99, own99 = float(np.percentile(floor, 99)), float(np.percentile(own, 99))
-    print(f"  engine evidence of lever drifts, windows of {W} samples ({runs} runs as canmon.dataset draws them, "
+    print(f"  engine evidence of lever drifts, windows of {W} samples ({runs} runs as canmon.sim.dataset draws them, "
           f"seed {seed}; {int(big.sum())} with SNR >= 5, the lever moving in {moving[big].mean():.1%} of those),")
     print(f"  window's last 0.64 s |mean| in units of R; without the fault, the lever known: "
           f"p50 {np.median(floor):.4f}, "
@@ -186,8 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--evidence-windows", type=int, nargs="+", default=[256, 512], help="window lengths (samples)")
     args = ap.parse_args(argv)
     model = ResidualModel.load()
-    residuals = {"learned (canmon.residual)": lambda h: learned_window(model, h),
-                 "forward (canmon.lever)": lambda h: lever_residuals(h) * PLA_R}
+    residuals = {"learned (canmon.redundancy.residual)": lambda h: learned_window(model, h),
+                 "forward (canmon.redundancy.lever)": lambda h: lever_residuals(h) * PLA_R}
     seeds = list(range(args.seed * 10_000, args.seed * 10_000 + args.flights))
     clean, sigma = random_flights(seeds, args.seconds, args.seed)
     span = HISTORY - 1 + 256

@@ -20,8 +20,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:  # run as a script from a checkout
     sys.path.insert(0, str(ROOT))
 
-from canmon.channels import CHANNELS, messages  # noqa: E402
-from canmon.codec import (  # noqa: E402
+from canmon.bus.codec import (  # noqa: E402
     ALL_CHANNELS,
     FAULT_CLEAR,
     FAULT_INJECT,
@@ -33,6 +32,7 @@ from canmon.codec import (  # noqa: E402
     crc_signal,
     health_signal,
 )
+from canmon.channels import CHANNELS, messages  # noqa: E402
 from canmon.health import FAULTS, Health  # noqa: E402
 
 DBC_VERSION = "canmon-engine 1.0"

@@ -21,8 +21,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from canmon.emulator import Emulator, run  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator, run  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
 
 
 def main() -> int:

@@ -1,7 +1,7 @@
 """Live monitoring cost: CPU share of one core at the nominal 300 frames/s (nine channels), and peak RSS.
 
 The emulator runs in a thread in real time on a python-can virtual bus; the monitor runs in the
-main thread (`canmon.live.run_live`). The monitor's share is its own thread's CPU time (the
+main thread (`canmon.bus.live.run_live`). The monitor's share is its own thread's CPU time (the
 Notifier thread that feeds it is counted too) over wall time.
 
     python tools/measure_live.py --seconds 30
@@ -20,12 +20,12 @@ import can
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from canmon.bus.live import run_live  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.emulator import Emulator  # noqa: E402
-from canmon.emulator import run as run_emulator  # noqa: E402
-from canmon.live import run_live  # noqa: E402
 from canmon.monitor import Monitor  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator  # noqa: E402
+from canmon.sim.emulator import run as run_emulator  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
 
 
 def main() -> int:

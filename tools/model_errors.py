@@ -28,10 +28,10 @@ from lever_study import LAST, lever_moving  # noqa: E402
 
 from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.dataset import Dataset  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
 from canmon.monitor import MonitorConfig, rail_band  # noqa: E402
 from canmon.report import write_section  # noqa: E402
+from canmon.sim.dataset import Dataset  # noqa: E402
 from canmon.train.data import TEST_SEED, large_test  # noqa: E402
 
 PLA = NAMES.index("PLA")
@@ -95,7 +95,7 @@ def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
 
 
 def lever_table(ds: Dataset, pred: np.ndarray, sel: np.ndarray) -> list[str]:
-    """The lever's normal and drift windows by the lever residual (canmon.lever) they end with."""
+    """The lever's normal and drift windows by the lever residual (canmon.redundancy.lever) they end with."""
     res = np.abs(ds.residual[:, -LAST:].mean(axis=1))  # type: ignore[index]
     moving = lever_moving(ds.x)
     lever = sel & (ds.channel == PLA)
@@ -105,7 +105,7 @@ def lever_table(ds: Dataset, pred: np.ndarray, sel: np.ndarray) -> list[str]:
             ("drift, found", drift & (pred == FaultClass.drift)),
             ("drift, missed", drift & (pred != FaultClass.drift))]
     L = ["### The lever's windows and their lever residual", "",
-         f"The size of the mean lever residual over the window's last {LAST / 100:.2f} s (`canmon.lever`, "
+         f"The size of the mean lever residual over the window's last {LAST / 100:.2f} s (`canmon.redundancy.lever`, "
          "units of PLA's range R) of the PLA windows above. A lever drift's first second shows there only "
          "through the "
          "engine's reply; the lever model's own error during a lever move is what it has to exceed. "

@@ -58,10 +58,10 @@ def synthetic(threshold: float, n_noise: int = 400_000, seed: int = 1) -> None:
 
 def _flights(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
     """Per flight: the hops where the CNN called a periodic disturbance, and the monitor's detections."""
+    from canmon.bus.codec import Codec
     from canmon.classifier import Classifier
-    from canmon.codec import Codec
     from canmon.monitor import Monitor
-    from canmon.residual import ResidualModel
+    from canmon.redundancy.residual import ResidualModel
 
     cases, batch_seed, periodic_only = args
     codec = Codec()

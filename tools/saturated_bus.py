@@ -5,7 +5,7 @@
 Three nodes on one python-can ``virtual`` bus, in one process: the ECU emulator (real time, a fault
 scenario), a random-traffic generator (like can-utils ``cangen``: random standard IDs outside the
 DBC, a share of extended IDs, random DLC and data) topping the bus up to ``--fps`` frames/s in
-total, and the live monitor (``canmon.live.run_live``, the production runner: Notifier, 50 ms
+total, and the live monitor (``canmon.bus.live.run_live``, the production runner: Notifier, 50 ms
 batches, flags back on the bus) recording everything it hears and sends. Every sending node stamps
 its frames on send (the virtual bus's ``time.time()``), as a receiving controller would.
 
@@ -39,17 +39,17 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+from canmon.bus.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec  # noqa: E402
+from canmon.bus.live import run_live  # noqa: E402
+from canmon.bus.logs import open_writer  # noqa: E402
+from canmon.bus.replay import replay  # noqa: E402
 from canmon.channels import DT, INDEX, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec  # noqa: E402
-from canmon.emulator import Emulator  # noqa: E402
-from canmon.emulator import run as run_emulator  # noqa: E402
 from canmon.health import Health  # noqa: E402
-from canmon.live import run_live  # noqa: E402
-from canmon.logs import open_writer  # noqa: E402
 from canmon.monitor import Monitor  # noqa: E402
-from canmon.replay import replay  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator  # noqa: E402
+from canmon.sim.emulator import run as run_emulator  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
 
 EMULATOR_FPS = 300  # three sensor frames every 10 ms
 MONITOR_INFO = "saturated-bus monitor"  # the monitor bus's channel_info: names its Notifier thread

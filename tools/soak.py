@@ -44,15 +44,15 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench import cpu_model  # noqa: E402
 
+from canmon.bus.codec import MONITOR_RESET, STATUS_MESSAGE, Codec  # noqa: E402
 from canmon.channels import DT, INDEX, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
-from canmon.codec import MONITOR_RESET, STATUS_MESSAGE, Codec  # noqa: E402
-from canmon.faults import Fault, Pulse  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
 from canmon.monitor import Monitor  # noqa: E402
 from canmon.report import write_section  # noqa: E402
-from canmon.scenario import parse_scenario  # noqa: E402
-from canmon.simulation import Simulator  # noqa: E402
+from canmon.sim.faults import Fault, Pulse  # noqa: E402
+from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.sim.simulation import Simulator  # noqa: E402
 
 SECTION = "Soak: 24 simulated hours through the monitor core"
 START = 1.7e9  # frame time of sample 0 (2023-11-14): float64 microseconds hold at this size

@@ -24,9 +24,9 @@ def add_monitor_arguments(p: argparse.ArgumentParser) -> None:
 
 def build_monitor(args: argparse.Namespace) -> Monitor:
     """Load DBC and model (clear errors naming the file) and build the core."""
+    from canmon.bus.codec import Codec, load_dbc
     from canmon.classifier import Classifier
-    from canmon.codec import Codec, load_dbc
-    from canmon.residual import ResidualModel
+    from canmon.redundancy.residual import ResidualModel
 
     codec = Codec(load_dbc(args.dbc)) if args.dbc else Codec()
     classifier = Classifier.load(args.model)

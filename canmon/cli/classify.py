@@ -15,7 +15,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names; "
         "optionally residual (n, W): each window's residual in units of its channel's range (NaN: not known), "
-        "which the shipped model classifies better with (canmon.residual.ResidualModel.window_residuals)"
+        "which the shipped model classifies better with (canmon.redundancy.planes.window_residuals)"
     )
     p.add_argument(
         "--model", type=Path, help="ONNX model (default: the shipped one); its card is the same stem + .json"

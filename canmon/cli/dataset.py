@@ -22,9 +22,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_dataset(args: argparse.Namespace) -> int:
-    from canmon.dataset import simulate_windows
     from canmon.health import CLASS_NAMES
-    from canmon.residual import ResidualModel
+    from canmon.redundancy.residual import ResidualModel
+    from canmon.sim.dataset import simulate_windows
 
     model = None if args.no_residual else ResidualModel.load(args.residual)
     ds = simulate_windows(args.per_class, window=args.window, seed=args.seed, residual_model=model)

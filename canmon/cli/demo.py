@@ -21,7 +21,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_demo(args: argparse.Namespace) -> int:
-    from canmon.demo import run_demo
+    from canmon.hil.demo import run_demo
 
     monitor = build_monitor(args)
     with contextlib.ExitStack() as stack:
@@ -29,7 +29,7 @@ def _do_demo(args: argparse.Namespace) -> int:
         if not args.no_table and sys.stdout.isatty():
             from rich.live import Live
 
-            from canmon.display import table
+            from canmon.cli.display import table
 
             view = stack.enter_context(Live(table(monitor, "canmon demo"), refresh_per_second=8))
             update = lambda: view.update(table(monitor, "canmon demo"))  # noqa: E731

@@ -30,9 +30,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_emulate(args: argparse.Namespace) -> int:
-    from canmon.emulator import Emulator, run
-    from canmon.logs import open_writer
-    from canmon.scenario import Scenario, load_scenario
+    from canmon.bus.logs import open_writer
+    from canmon.sim.emulator import Emulator, run
+    from canmon.sim.scenario import Scenario, load_scenario
 
     scenario = load_scenario(args.scenario) if args.scenario else Scenario(duration_s=None)
     duration = args.duration if args.duration is not None else scenario.duration_s

@@ -21,10 +21,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def conditions(channel: str, seed: int, duration_s: float = 6.0, onset_s: float = 2.0) -> dict[str, np.ndarray]:
     """The same healthy flight, then each fault class from ``onset_s`` on: name -> readings."""
     from canmon.channels import INDEX
-    from canmon.faults import random_fault
     from canmon.health import FaultClass
-    from canmon.scenario import Scenario
-    from canmon.simulation import Simulator
+    from canmon.sim.faults import random_fault
+    from canmon.sim.scenario import Scenario
+    from canmon.sim.simulation import Simulator
 
     out = {}
     rng = np.random.default_rng(seed)

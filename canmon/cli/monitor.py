@@ -25,8 +25,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _do_monitor(args: argparse.Namespace) -> int:
     import json
 
-    from canmon.live import run_live
-    from canmon.logs import open_writer
+    from canmon.bus.live import run_live
+    from canmon.bus.logs import open_writer
 
     monitor = build_monitor(args)
     open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
@@ -37,7 +37,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
         if not args.no_table and sys.stdout.isatty():
             from rich.live import Live
 
-            from canmon.display import table
+            from canmon.cli.display import table
 
             live_view = stack.enter_context(Live(table(monitor), refresh_per_second=4))
             update = lambda: live_view.update(table(monitor))  # noqa: E731

@@ -23,8 +23,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _do_replay(args: argparse.Namespace) -> int:
-    from canmon.logs import open_writer
-    from canmon.replay import replay
+    from canmon.bus.logs import open_writer
+    from canmon.bus.replay import replay
 
     monitor = build_monitor(args)
     output = args.output or args.input.with_name(args.input.name.split(".")[0] + ".flags.log")

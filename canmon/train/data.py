@@ -12,10 +12,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.dataset import Dataset, flight_windows, simulate_windows, split_by_run
 from canmon.features import FeatureSpec
 from canmon.health import FaultClass
-from canmon.residual import STEP, ResidualModel
+from canmon.redundancy.residual import STEP, ResidualModel
+from canmon.sim.dataset import Dataset, flight_windows, simulate_windows, split_by_run
 
 # Simulator seeds of the splits: every one different.
 PAPER_SEED = 500  # the paper's 500 per class, split 70/30 by run

@@ -22,12 +22,13 @@ from typing import Any
 import numpy as np
 import torch
 
+from canmon import paths
 from canmon.channels import HI, LO, NAMES
 from canmon.classifier import DEFAULT_MODEL, MODELS_DIR, Classifier, read_card
-from canmon.dataset import Dataset
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
 from canmon.report import with_sections_of
+from canmon.sim.dataset import Dataset
 from canmon.train import plots
 from canmon.train.data import PAPER_SEED, SPLIT_SEED, TEST_SEED, VAL_SEED, Splits, large_test, paper_splits
 from canmon.train.export import median_ms
@@ -35,7 +36,7 @@ from canmon.train.fit import TrainConfig, dataset_digest, dataset_info, fit, loa
 from canmon.train.metrics import SNR_LABELS, Scores
 from canmon.train.nets import n_params
 
-ROOT = Path(__file__).resolve().parents[2]
+ROOT = paths.ROOT
 PAPER_TABLE4 = "97.0-99.6 % per class (the paper's Table 4 range); RBF network 91.45 % overall"
 
 
@@ -307,7 +308,7 @@ def write_report(
         "on the paper image average-pooled to 3x16x16, ridge least-squares read-out), paper split; "
         "`production (paper data)` = our architecture trained on the paper split only; `production "
         "fp32` / `production INT8` = the shipped model (large simulated training set), given each "
-        "window's residual against the other eight channels (`canmon.residual`, as the monitor "
+        "window's residual against the other eight channels (`canmon.redundancy.residual`, as the monitor "
         "computes it); `production INT8, no residual` = the same file given the window alone (what "
         "`canmon classify` does without a `residual` array); `MiniRocket` = "
         "aeon MiniRocketClassifier on the range-normalised window, paper split. The paper, rbf and "
@@ -319,7 +320,7 @@ def write_report(
     L += [
         "## Accuracy (%) against SNR, large test",
         "",
-        "SNR = fault size / noise sigma of the channel (`canmon.dataset`). Counts per bin are those of "
+        "SNR = fault size / noise sigma of the channel (`canmon.sim.dataset`). Counts per bin are those of "
         "the large test set.",
         "",
     ]

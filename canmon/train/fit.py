@@ -21,8 +21,8 @@ from torch import nn
 from torch.nn import functional as F
 from tqdm import tqdm
 
-from canmon.dataset import Dataset
 from canmon.features import FeatureSpec, feature_spec
+from canmon.sim.dataset import Dataset
 from canmon.train.data import Splits, features
 from canmon.train.nets import NetConfig, RBFNet, build_net, fit_rbf
 

@@ -11,9 +11,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from canmon.dataset import Dataset  # noqa: E402
 from canmon.features import FeatureSpec, feature_spec  # noqa: E402
 from canmon.health import CLASS_NAMES  # noqa: E402
+from canmon.sim.dataset import Dataset  # noqa: E402
 from canmon.train.metrics import SNR_LABELS, Scores  # noqa: E402
 
 SHORT = ("normal", "short", "open", "spike", "bias", "drift", "periodic")

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
-from canmon.codec import Codec
+from canmon.bus.codec import Codec
+from canmon.bus.logs import read_log
 from canmon.health import Health
-from canmon.logs import read_log
 
 HEALTH, STATUS, LOAD = 0x180, 0x181, 0x7F0
 SENSORS = (0x100, 0x101, 0x102)
@@ -62,9 +62,9 @@ def rate(ts: list[float]) -> float | None:
 def host_replay(candump: Path, model: Path | None) -> list[tuple[float, bytes]]:
     import can
 
+    from canmon.bus.replay import replay
     from canmon.classifier import Classifier
     from canmon.monitor import Monitor
-    from canmon.replay import replay
 
     out: list[can.Message] = []
     with Classifier.load(model) as clf:

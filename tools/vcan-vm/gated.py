@@ -16,8 +16,8 @@ import time
 from pathlib import Path
 
 HEAVY = {
-    "emulate": ("canmon.emulator", "canmon.scenario", "canmon.logs", "can.interfaces.socketcan"),
-    "replay": ("canmon.replay", "canmon.classifier", "canmon.monitor", "canmon.logs", "canmon.features"),
+    "emulate": ("canmon.sim.emulator", "canmon.sim.scenario", "canmon.bus.logs", "can.interfaces.socketcan"),
+    "replay": ("canmon.bus.replay", "canmon.classifier", "canmon.monitor", "canmon.bus.logs", "canmon.features"),
 }
 
 

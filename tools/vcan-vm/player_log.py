@@ -14,9 +14,9 @@ import sys
 
 import can
 
-from canmon.emulator import Emulator
-from canmon.logs import open_writer
-from canmon.scenario import load_scenario
+from canmon.bus.logs import open_writer
+from canmon.sim.emulator import Emulator
+from canmon.sim.scenario import load_scenario
 
 LOAD_ID = 0x7F0
 

@@ -1,18 +1,18 @@
 """The lever's residual: its reading against what the gas-generator speed NL says the lever was.
 
-The other channels follow the engine, and :mod:`canmon.residual` predicts each of them from the
+The other channels follow the engine, and :mod:`canmon.redundancy.residual` predicts each of them from the
 rest. The lever (PLA) leads the engine: a pilot's step reaches NL through the ECU's speed-demand
 schedule, its acceleration limits and the spool's lag, over up to ~4 s, so NL at t cannot tell the
 lever at t (the learned model's PLA residual, over a window's last second: p99.9 32 deg on
 fault-free flights, ``tools/lever_study.py``; this module's: 2.0 deg).
 Run the other way, the lever's reading predicts NL: this module drives a model of the ECU's control
-law (``canmon.engine``'s schedule and limits, which the ECU's own monitor knows) and of the spool's
+law (``canmon.sim.engine``'s schedule and limits, which the ECU's own monitor knows) and of the spool's
 lag with the lever's reading, and compares the NL it predicts with NL's reading. A lever sensor's
 bias or drift moves the predicted NL and not the engine: the residual, in lever units (1 deg of
 lever = 0.5 % of NL demand), grows to the fault's size as fast as the spool answers (0.5-1.8 s;
 a 6 deg bias: 18 % of it in the last second's mean 1 s after its onset, 65 % at 2 s, 88 % at 3 s).
 
-Both readings come through the sensors' G(s) (``canmon.sensor``); the rate limit does not commute
+Both readings come through the sensors' G(s) (``canmon.sim.sensor``); the rate limit does not commute
 with it, so the lever's reading is first deconvolved (G's second-order part inverted, rolled off by
 a critically damped low-pass of ``ROLL_OFF`` rad/s), the model's NL is filtered by G's second-order
 part again and NL's reading by the same low-pass (measured in ``tools/lever_study.py``: without the
@@ -35,9 +35,10 @@ import numpy as np
 from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, INDEX, RANGE
-from canmon.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
-from canmon.residual import HISTORY, median
-from canmon.sensor import WN, XI, discrete_filter
+from canmon.redundancy.residual import HISTORY
+from canmon.redundancy.stats import median
+from canmon.sim.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
+from canmon.sim.sensor import WN, XI, discrete_filter
 
 __all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "deconvolve",
            "lever_residuals"]
@@ -60,6 +61,9 @@ _SETTLE = 10  # samples of NL's reading averaged for the model's starting speed
 _SCALAR_ROWS = 2  # histories up to this many run the recurrence on Python floats, more as arrays
 _DEMAND_GAIN = 40.0 / (MAX_PLA - IDLE_PLA)  # % of NL demand per degree of lever (inside the schedule)
 PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: -2
+
+# what a window's PLA residual is, recorded in the CNN's card: a CNN trained on another kind is refused
+LEVER_RESIDUAL = "canmon.lever/1"
 
 
 @cache
@@ -214,3 +218,11 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None,
     r /= _DEMAND_GAIN * RANGE[PLA]
     out[ok] = r
     return out
+
+
+def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None) -> np.ndarray:
+    """(g, window) the lever's residual (:func:`lever_residuals`, units of R) over the last ``window``
+    samples, its model run over the last ``HISTORY - 1 + window`` samples of ``history`` (g, T, 9)
+    (all of them if fewer): what a window's residual plane gets for PLA."""
+    h = history[:, -min(history.shape[1], HISTORY - 1 + window) :]
+    return lever_residuals(h, missing)[:, -window:].astype(np.float32)

@@ -6,7 +6,7 @@ sigmas, and a PLA manoeuvre with steps and ramps placed so that many windows hol
 transient. A run carries at most one faulty channel; a fault window has its onset between 10 %
 and 75 % of the window. Each window records its SNR: the fault size (``Fault.size``) over the
 channel's noise sigma. Splits come from different seeds, so they never share a run. Given a
-residual model, every window also records its residual (``ResidualModel.window_residuals``: the
+residual model, every window also records its residual (``canmon.redundancy.planes.window_residuals``: the
 reading minus its prediction from the other eight channels, as the monitor computes it), for
 models with the ``residual`` planes.
 """
@@ -20,12 +20,13 @@ from typing import Any
 import numpy as np
 
 from canmon.channels import DT, HI, LO, NAMES, RANGE
-from canmon.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
-from canmon.faults import clear_of_rails, random_fault
 from canmon.features import engine_context
 from canmon.health import CLASS_NAMES, LEVEL_FAULTS, FaultClass
-from canmon.residual import HISTORY, ResidualModel
-from canmon.sensor import SensorArray, draw_sigma
+from canmon.redundancy.planes import channel_window_residuals, window_residuals
+from canmon.redundancy.residual import HISTORY, ResidualModel
+from canmon.sim.engine import IDLE_PLA, MAX_PLA, Engine, FlightCondition, steady_state
+from canmon.sim.faults import clear_of_rails, random_fault
+from canmon.sim.sensor import SensorArray, draw_sigma
 
 # samples simulated before the window: it does not start in a textbook steady state, and the
 # residual of its first sample has the history it needs
@@ -46,7 +47,7 @@ class Dataset:
     seed: int
     window: int
     context: np.ndarray | None = None  # (n, W) float32 engine context (features.engine_context)
-    residual: np.ndarray | None = None  # (n, W) float32 residual, units of R (ResidualModel.window_residuals)
+    residual: np.ndarray | None = None  # (n, W) float32 residual, units of R (redundancy.planes.window_residuals)
 
     def __len__(self) -> int:
         return len(self.label)
@@ -243,7 +244,7 @@ def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: 
     for k in np.unique(left_out).tolist():
         sel = np.flatnonzero(left_out == k)
         missing = None if k < 0 else np.arange(len(NAMES)) == k
-        out[sel] = model.channel_window_residuals(readings[runs[sel]], window, chans[sel], missing)
+        out[sel] = channel_window_residuals(model, readings[runs[sel]], window, chans[sel], missing)
     return out
 
 
@@ -251,7 +252,7 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
                    flight_s: float = 40.0, per_flight: int = 4, batch: int = 250,
                    min_residual_sigmas: float = 0.0) -> Dataset:
     """``n`` normal windows cut from fault-free flights as the campaign flies them
-    (:func:`canmon.simulation.random_flights`: a lever move every 1-8 s, one transient on another's
+    (:func:`canmon.sim.simulation.random_flights`: a lever move every 1-8 s, one transient on another's
     heels), where :func:`simulate_windows`' runs make at most two moves. ``per_flight`` windows of
     each flight, each of a channel and an end drawn at random (the residual's history whole: at
     least ``WARMUP`` samples before the window).
@@ -261,7 +262,7 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
     the residual model's own error as large as a small bias (at 2.5 sigmas: 13 % of T1's flight
     samples, 4 % of P5's and of the lever's, 1.5 % of P3's; NH's, T25's and T5's almost never:
     ``tools/flight_residuals.py``)."""
-    from canmon.simulation import random_flights
+    from canmon.sim.simulation import random_flights
 
     if min_residual_sigmas > 0 and residual_model is None:
         raise ValueError("min_residual_sigmas needs a residual_model")
@@ -290,7 +291,7 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
             continue
         hist = np.stack([reading[f, e - WARMUP - window : e] for f, e in zip(fl, end)])  # (k, WARMUP+W, 9)
         if residual_model is not None:
-            res = residual_model.channel_window_residuals(hist, window, ch)
+            res = channel_window_residuals(residual_model, hist, window, ch)
             if min_residual_sigmas > 0:  # each window's own residual decides (the lever's model starts
                 # afresh on every window's history: off by up to 2 sigmas from the whole flight's)
                 m = int(round(RESIDUAL_TAIL_S / DT))
@@ -326,7 +327,7 @@ def flight_evidence(model: ResidualModel, reading: np.ndarray, sigma: np.ndarray
     channel's residual of the whole flights at once (the predictions' points line up with the
     flights' ends, not each window's: close enough to choose windows by, or to count them)."""
     g, T, _ = reading.shape
-    r = model.window_residuals(reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]  # (g, T', 9)
+    r = window_residuals(model, reading, T - HISTORY + 1) / (sigma / RANGE)[:, None, :]  # (g, T', 9)
     m = int(round(RESIDUAL_TAIL_S / DT))
     c = np.concatenate([np.zeros((g, 1, len(NAMES))), np.cumsum(np.nan_to_num(r, nan=0.0), axis=1)], axis=1)
     ends = np.arange(HISTORY - 1 + m if first_end is None else first_end, T + 1)

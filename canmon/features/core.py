@@ -19,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, DTypeLike
 
 from canmon.errors import CanmonError, InputError
-from canmon.residual import noise_sigma
+from canmon.redundancy.stats import noise_sigma
 
 __all__ = [
     "COMPACT_SCALES",

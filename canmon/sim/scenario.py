@@ -35,10 +35,10 @@ from typing import Any
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.engine import IDLE_PLA, MAX_PLA, PLA_LEVELS, FlightCondition
 from canmon.errors import ScenarioError
-from canmon.faults import Fault, Pulse, random_fault
 from canmon.health import CLASS_NAMES, FaultClass
+from canmon.sim.engine import IDLE_PLA, MAX_PLA, PLA_LEVELS, FlightCondition
+from canmon.sim.faults import Fault, Pulse, random_fault
 
 if sys.version_info >= (3, 11):
     import tomllib

@@ -29,22 +29,20 @@ import numpy as np
 
 from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
+from canmon.paths import MODELS_DIR
 
-__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "LEVER_RESIDUAL", "STEP", "ResidualModel", "bin_features",
-           "lever_window", "median", "noise_ratio", "noise_sigma", "normalised", "window_points"]
+__all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "STEP", "ResidualModel", "bin_features", "normalised",
+           "window_points"]
 
-DEFAULT_RESIDUAL = Path(__file__).resolve().parent.parent / "models" / "canmon-residual.npz"
+DEFAULT_RESIDUAL = MODELS_DIR / "canmon-residual.npz"
 EDGES = (0, 2, 4, 8, 16, 32, 64, 128, 256)  # sample ages: bin j averages ages EDGES[j] .. EDGES[j+1]-1
 HISTORY = EDGES[-1]  # samples of history a prediction needs (ending at the predicted sample)
 N_CH = len(NAMES)
-PLA = NAMES.index("PLA")
 # window residuals: a prediction every STEP samples back from the window's last one, held over the
 # STEP - 1 samples before it; the monitor's hops are whole 50 ms ticks (5 samples), so the points of
 # one hop's window are those of the last hop's, shifted, and it computes only the newest
 STEP = 5
 _LAYERS = ("w1", "b1", "w2", "b2", "w3", "b3")
-# what a window's PLA residual is, recorded in the CNN's card: a CNN trained on another kind is refused
-LEVER_RESIDUAL = "canmon.lever/1"
 
 
 def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.ndarray:
@@ -60,53 +58,6 @@ def bin_features(u: np.ndarray, last: int, at: np.ndarray | None = None) -> np.n
     for j, (a, b) in enumerate(zip(EDGES[:-1], EDGES[1:])):
         out[..., j] = (cs[:, at - a + 1] - cs[:, at - b + 1]) / (b - a)
     return out
-
-
-def noise_sigma(x: np.ndarray, axis: int = -1, *, finite: bool = False) -> np.ndarray:
-    """Robust white-noise sigma from first differences (median absolute difference); steps barely move it.
-    ``finite``: x is known to hold no NaN (the median's NaN check is skipped)."""
-    a = np.asarray(x)
-    lead = (slice(None),) * (axis % a.ndim)
-    d = a[(*lead, slice(1, None))] - a[(*lead, slice(None, -1))]  # np.diff's values, without its wrapper
-    np.abs(d, out=d)
-    return median(d, axis, finite=finite, overwrite=True) / 0.6745 / np.sqrt(2.0)
-
-
-def noise_ratio(sigma: np.ndarray) -> np.ndarray:
-    """Noise sigmas (..., 9) in units of each range -> (..., 9): the median of the other channels'
-    over each channel's own; NaN where a sigma is not known (or 0), which the medians skip. Above 1
-    a channel is quieter than the channels that predict it, and its residual is larger in its own
-    sigmas (docs/lever.md section 11)."""
-    s = np.asarray(sigma, np.float64)
-    s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
-    others = np.empty_like(s)
-    for c in range(s.shape[-1]):
-        rest = np.delete(s, c, axis=-1)
-        known = np.isfinite(rest).any(axis=-1)
-        others[..., c] = np.nan
-        if known.any():
-            others[..., c][known] = np.nanmedian(rest[known], axis=-1)
-    return others / s
-
-
-def median(d: np.ndarray, axis: int, *, finite: bool = False, overwrite: bool = False) -> np.ndarray:
-    """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
-    own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us).
-    ``finite``: d is known to hold no NaN. ``overwrite``: d is the caller's scratch, partitioned in
-    place (a copy fewer: 18 -> 14 us on the classifier's (9, 511) differences)."""
-    n = d.shape[axis]
-    if n == 0 or (not finite and np.isnan(d).any()):  # np.median's NaN and empty cases
-        return np.median(d, axis=axis)
-    h = n // 2
-    kth = h if n % 2 else (h - 1, h)
-    if overwrite:
-        d.partition(kth, axis=axis)
-        p = d
-    else:
-        p = np.partition(d, kth, axis=axis)
-    if n % 2:
-        return np.take(p, h, axis=axis)
-    return (np.take(p, h - 1, axis=axis) + np.take(p, h, axis=axis)) / 2.0
 
 
 def normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
@@ -253,16 +204,16 @@ class ResidualModel:
         return u[:, -last:, :] - self.predict_normalised(bin_features(u, last), missing)
 
     def window_residuals(self, history: np.ndarray, window: int, missing: np.ndarray | None = None,
-                         step: int = STEP, chunk: int = 16, lever: bool = True) -> np.ndarray:
-        """history (g, T, 9) physical units -> (g, window, 9) float32 residuals of the last ``window`` samples.
+                         step: int = STEP, chunk: int = 16) -> np.ndarray:
+        """history (g, T, 9) physical units -> (g, window, 9) float32 residuals of the last ``window`` samples,
+        every channel's from this model (the lever's too; the CNN's plane takes the lever's from its own
+        model: :func:`canmon.redundancy.planes.window_residuals`).
 
-        What the classifier's residual plane sees (the dataset and the monitor both compute it this
-        way). The prediction is computed at every ``step``-th sample back from the last
+        The prediction is computed at every ``step``-th sample back from the last
         (:func:`window_points`) and held over the ``step - 1`` samples before it: it is smooth in
         time (its inputs are bin means), while every reading counts. Where T is under
         ``HISTORY + window - 1`` (but at least ``window``), the first samples, whose prediction
-        lacks its history, are NaN. The lever's (PLA's) is :func:`lever_window`'s (``lever=False``:
-        the learned model's, which the lever leads by up to ~4 s: ``tools/lever_study.py``).
+        lacks its history, are NaN.
         """
         g, T, _ = history.shape
         at, valid = _prediction_points(T, window, step)
@@ -274,15 +225,13 @@ class ResidualModel:
             if valid.any():
                 p[:, valid] = self.predict_normalised(bin_features(u, 0, at[valid]), missing)
             out[a : a + chunk] = u[:, -window:] - p[:, window_points(window, step)]
-        if lever:
-            out[:, :, PLA] = lever_window(history, window, missing)
         return out
 
     def channel_window_residuals(self, history: np.ndarray, window: int, channel: np.ndarray,
                                  missing: np.ndarray | None = None, step: int = STEP,
                                  chunk: int = 256) -> np.ndarray:
         """history (g, T, 9), channel (g,) int -> (g, window) float32: of each history, one channel's
-        column of :meth:`window_residuals` (the lever's by :func:`lever_window`), computed alone."""
+        column of :meth:`window_residuals`, computed alone."""
         g, T, _ = history.shape
         channel = np.asarray(channel, np.intp)
         if channel.shape != (g,):
@@ -290,17 +239,13 @@ class ResidualModel:
         at, valid = _prediction_points(T, window, step)
         points = window_points(window, step)
         out = np.empty((g, window), np.float32)
-        learned = np.flatnonzero(channel != PLA)
-        for a in range(0, len(learned), chunk):
-            rows = learned[a : a + chunk]
+        for a in range(0, g, chunk):
+            rows = np.arange(a, min(a + chunk, g))
             u = normalised(history[rows], missing)
             p = np.full((len(rows), len(at)), np.nan)
             if valid.any():
                 p[:, valid] = self.predict_channel(bin_features(u, 0, at[valid]), channel[rows], missing)
             out[rows] = u[:, -window:][np.arange(len(rows)), :, channel[rows]] - p[:, points]
-        lever = np.flatnonzero(channel == PLA)
-        if len(lever):
-            out[lever] = lever_window(history[lever], window, missing)
         return out
 
 
@@ -311,16 +256,6 @@ def _prediction_points(T: int, window: int, step: int) -> tuple[np.ndarray, np.n
         raise ValueError(f"residuals of the last {window} samples need at least {window} samples, got {T}")
     at = T - 1 - step * np.arange(-(-window // step))
     return at, at >= HISTORY - 1
-
-
-def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None) -> np.ndarray:
-    """(g, window) the lever's residual (:func:`canmon.lever.lever_residuals`, units of R) over the last
-    ``window`` samples, its model run over the last ``HISTORY - 1 + window`` samples of ``history``
-    (g, T, 9) (all of them if fewer): what a window's residual plane gets for PLA."""
-    from canmon.lever import lever_residuals  # scipy's filters: not for canmon.features' numpy-only import
-
-    h = history[:, -min(history.shape[1], HISTORY - 1 + window) :]
-    return lever_residuals(h, missing)[:, -window:].astype(np.float32)
 
 
 def window_points(window: int, step: int = STEP) -> np.ndarray:

@@ -43,11 +43,11 @@ from typing import Any
 
 import can
 
+from canmon.bus.codec import HEALTH_MESSAGE, SENSOR_MESSAGES, STATUS_MESSAGE, Codec, FaultCommand, health_signal
 from canmon.channels import DT, INDEX, NAMES
-from canmon.codec import HEALTH_MESSAGE, SENSOR_MESSAGES, STATUS_MESSAGE, Codec, FaultCommand, health_signal
 from canmon.errors import CanmonError, ScenarioError
 from canmon.health import FAULTS, FaultClass, Health
-from canmon.scenario import read_toml
+from canmon.sim.scenario import read_toml
 
 __all__ = [
     "LOAD_ID",
@@ -72,7 +72,7 @@ __all__ = [
     "run_scenario",
 ]
 
-BLOCK_S = 0.1  # the emulator obeys bus commands between blocks of 0.1 s (canmon.emulator.BLOCK)
+BLOCK_S = 0.1  # the emulator obeys bus commands between blocks of 0.1 s (canmon.sim.emulator.BLOCK)
 SEND_LEAD_S = 0.08  # a FaultInject is sent this long before the block boundary where it should act
 LOAD_ID = 0x7F0  # the id of the harness's load frames: not in the DBC, the monitor counts them as unknown
 LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
@@ -230,7 +230,7 @@ def _injection(src: str, i: int, t: Any, duration: float) -> Injection:
 
 def parse_hil_scenario(data: dict[str, Any], source: str = "<string>") -> HilScenario:
     """A parsed TOML document -> HilScenario; every mistake is a ScenarioError naming file and key."""
-    from canmon.scenario import parse_scenario
+    from canmon.sim.scenario import parse_scenario
 
     _keys(source, "", data, _TOP_KEYS)
     for required in ("duration_s",):
@@ -818,32 +818,34 @@ def run_scenario(scenario: HilScenario, workdir: Path, *, python: str = sys.exec
     result.wall_s = time.monotonic() - t_wall0
     if result.error is None:
         result.replay = replay_check(workdir / "monitor.log", monitor_args,
-                                     until=obs.latest_ts if obs.latest_ts is not None else math.inf)
+                                     until=obs.latest_ts if obs.latest_ts is not None else math.inf, python=python)
     _collect(result, scenario, obs, emulator, monitor, workdir, sent_at, load_sent[0], fps)
     return result
 
 
-def replay_check(log: Path, monitor_args: Sequence[str], until: float) -> dict[str, Any]:
-    """Replay the live monitor's --log through a monitor built from the same arguments and compare
+def replay_check(log: Path, monitor_args: Sequence[str], until: float, *,
+                 python: str = sys.executable) -> dict[str, Any]:
+    """Replay the live monitor's --log with ``canmon replay`` and the same monitor arguments, and compare
     the SensorHealth frames up to frame time ``until`` (the last sensor frame): the core is a pure
     function of its frames, so any difference means the live run was disturbed (or the code changed)."""
-    from canmon.cli import build_parser
-    from canmon.cli._monitor_args import build_monitor
-    from canmon.logs import read_log
-    from canmon.replay import replay
+    from canmon.bus.logs import read_log
 
     health_id = Codec().frame_ids[HEALTH_MESSAGE]
+    flags = log.with_name(log.stem + ".replayed.log")
+    proc = subprocess.run([python, "-m", "canmon", "replay", str(log), *monitor_args, "--output", str(flags)],
+                          capture_output=True, text=True)
+    if proc.returncode != 0:
+        return {"identical": False, "detail": f"replay failed (status {proc.returncode}): "
+                                              f"{proc.stderr.strip()[-400:]}"}
     try:
-        args = build_parser().parse_args(["monitor", *monitor_args])
-        out: list[can.Message] = []
-        replay(build_monitor(args), log, on_output=out.extend)
         frames = read_log(log).frames
+        out = read_log(flags).frames
     except (CanmonError, OSError) as e:
         return {"identical": False, "detail": f"replay failed: {e}"}
     live = [(round(float(t), 6), bytes(d[:8])) for t, i, d in zip(frames.timestamp, frames.arbitration_id, frames.data)
             if int(i) == health_id and t <= until + 1e-9]
-    rep = [(round(m.timestamp, 6), bytes(m.data)) for m in out if m.arbitration_id == health_id
-           and m.timestamp <= until + 1e-9]
+    rep = [(round(float(t), 6), bytes(d[:8])) for t, i, d in zip(out.timestamp, out.arbitration_id, out.data)
+           if int(i) == health_id and t <= until + 1e-9]
     if live == rep:
         return {"identical": True, "frames": len(live), "detail": f"{len(live)} SensorHealth frames identical"}
     i = next((k for k, (a, b) in enumerate(zip(live, rep)) if a != b), min(len(live), len(rep)))
@@ -855,7 +857,7 @@ def code_fingerprint() -> str:
     """sha256 over canmon's own sources: the harness notes it, so a tree edited during a run shows."""
     import hashlib
 
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]
     h = hashlib.sha256()
     for p in sorted(root.rglob("*.py")):
         h.update(str(p.relative_to(root)).encode() + b"\0" + p.read_bytes())

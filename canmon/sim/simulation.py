@@ -11,10 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from canmon.channels import DT, HI, INDEX, LO, NAMES, RANGE
-from canmon.engine import Engine, steady_state
-from canmon.faults import Fault, clear_of_rails
-from canmon.scenario import Scenario
-from canmon.sensor import SensorArray, draw_sigma
+from canmon.sim.engine import Engine, steady_state
+from canmon.sim.faults import Fault, clear_of_rails
+from canmon.sim.scenario import Scenario
+from canmon.sim.sensor import SensorArray, draw_sigma
 
 
 @dataclass
@@ -95,8 +95,8 @@ def random_flights(seeds: list[int], duration_s: float, batch_seed: int,
     ``faults.clear_of_rails``). The campaign (tools/campaign.py) and the residual model's training
     (tools/build_residual.py) fly these.
     """
-    from canmon.engine import FlightCondition
-    from canmon.scenario import Manoeuvre
+    from canmon.sim.engine import FlightCondition
+    from canmon.sim.scenario import Manoeuvre
 
     rng = np.random.default_rng(batch_seed)
     n = len(seeds)

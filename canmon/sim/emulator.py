@@ -15,12 +15,12 @@ from dataclasses import dataclass, field
 import can
 import numpy as np
 
+from canmon.bus.codec import FAULT_CLEAR, FAULT_INJECT, Codec, FaultCommand, FrameError
 from canmon.channels import DT, NAMES
-from canmon.codec import FAULT_CLEAR, FAULT_INJECT, Codec, FaultCommand, FrameError
-from canmon.faults import Fault, Pulse, random_fault
 from canmon.health import FaultClass
-from canmon.scenario import Scenario
-from canmon.simulation import Simulator
+from canmon.sim.faults import Fault, Pulse, random_fault
+from canmon.sim.scenario import Scenario
+from canmon.sim.simulation import Simulator
 
 BLOCK = 10  # samples simulated at a time (0.1 s): a received FaultInject takes effect within it
 

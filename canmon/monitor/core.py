@@ -24,7 +24,7 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
   of R above lo, 4.5 % below hi; normal operation stays 9 % clear) is a short or open circuit,
   unless the CNN says drift and the window has no jump (a drift that ran into the rail stays a
   drift); it also catches a window that starts inside the fault, after a reset;
-- analytical redundancy (``canmon.residual``): every hop, each channel is predicted from the other
+- analytical redundancy (``canmon.redundancy.residual``): every hop, each channel is predicted from the other
   eight; its *evidence* is its mean residual over the last ``residual_hops`` hops, in noise sigmas.
   A CNN bias/drift vote counts only with evidence of ``residual_sigmas`` (``..._transient`` while
   the engine moves) and ``residual_tail`` times the model's own error now (its card's p99.9 in
@@ -36,7 +36,7 @@ Decision layer, per channel (docs/monitor.md tells why each rule is there):
   the kept hops are recomputed when that set changes. Until the evidence is there (2.8 s of
   history and 3 hops, after the start or a gap) bias/drift votes wait, ``residual_wait_hops``
   at most. The lever (PLA) leads the engine, so no other channel predicts it: its evidence is
-  ``canmon.lever``'s (its reading drives a model of the control law and the spool, whose NL is
+  ``canmon.redundancy.lever``'s (its reading drives a model of the control law and the spool, whose NL is
   compared with NL's reading; ``lever_evidence``), doubtful while NL or T1, the readings that model
   runs on, show evidence of their own. Where no residual can be had (a broken history;
   ``residual=False``) the engine-transient gate decides: while ``transient_channels`` or more
@@ -74,8 +74,7 @@ from typing import Protocol
 import can
 import numpy as np
 
-from canmon.channels import DT, LO, NAMES, RANGE
-from canmon.codec import (
+from canmon.bus.codec import (
     ALL_CHANNELS,
     FAULT_CLEAR,
     FAULT_INJECT,
@@ -86,23 +85,14 @@ from canmon.codec import (
     Codec,
     MonitorState,
 )
+from canmon.channels import DT, LO, NAMES, RANGE
 from canmon.errors import ModelError
 from canmon.health import LEVEL_FAULTS, FaultClass, Health
-from canmon.lever import PER_NL as LEVER_PER_NL
-from canmon.lever import TAIL_R as LEVER_TAIL_R
-from canmon.lever import lever_residuals
-from canmon.residual import (
-    HISTORY,
-    LEVER_RESIDUAL,
-    STEP,
-    ResidualModel,
-    bin_features,
-    median,
-    noise_ratio,
-    noise_sigma,
-    normalised,
-    window_points,
-)
+from canmon.redundancy.lever import LEVER_RESIDUAL, lever_residuals
+from canmon.redundancy.lever import PER_NL as LEVER_PER_NL
+from canmon.redundancy.lever import TAIL_R as LEVER_TAIL_R
+from canmon.redundancy.residual import HISTORY, STEP, ResidualModel, bin_features, normalised, window_points
+from canmon.redundancy.stats import median, noise_ratio, noise_sigma
 
 TICK_S = 0.05
 TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
@@ -110,7 +100,7 @@ SLOW = (FaultClass.bias, FaultClass.drift)  # what an engine transient can look 
 T1 = NAMES.index("T1")
 PLA = NAMES.index("PLA")
 NL = NAMES.index("NL")
-_LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.lever's model reads
+_LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.redundancy.lever's model reads
 _LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MiB)
 QUICK = (FaultClass.short_circuit, FaultClass.open_circuit, FaultClass.drift)  # with the range check
 # A spike, as the fault table has it: at most PULSE_RUNS pulses of at most PULSE_WIDTH samples each;
@@ -174,7 +164,7 @@ class MonitorConfig:
     health_period_s: float = 0.1
     status_period_s: float = 1.0
     max_fill: int = 3  # lost frames (skipped counters) held at the last value; more: a gap
-    residual: bool = True  # analytical redundancy (canmon.residual) decides bias/drift votes where it can
+    residual: bool = True  # analytical redundancy (canmon.redundancy.residual) decides bias/drift votes where it can
     residual_max_left_out: int = 1  # with more channels left out (latched or lost), no residual evidence
     residual_hops: int = 3  # hops whose mean residual is the channel's evidence (0.75 s)
     residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
@@ -191,7 +181,7 @@ class MonitorConfig:
     residual_noise_power: float = 0.0  # experiment (docs/lever.md section 11): the model's own error times
     # (the other channels' median noise / this channel's) ** this, where > 1; 0: off
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
-    lever_evidence: bool = True  # PLA's evidence is its own model's (canmon.lever), as for the other channels
+    lever_evidence: bool = True  # PLA's evidence is its own model's (redundancy.lever), as for the other channels
     lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
     echo_check: bool = True  # a channel whose evidence is another's fault seen through its prediction is not its own
     echo_by_change: bool = True  # ... judged by each evidence's change since BASELINE_LAG hops before too
@@ -386,7 +376,7 @@ class Monitor:
         self._window_residual = self.residual is not None and bool(getattr(classifier, "needs_residual", False))
         if self._window_residual:
             self._check_residual_of(classifier)
-        # the lever's evidence: its own model (canmon.lever) over the history a window's residual has
+        # the lever's evidence: its own model (canmon.redundancy.lever) over the history a window's residual has
         self._lever_history = HISTORY - 1 + self.window if cfg.lever_evidence and self.residual is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
                             HISTORY - 1 + self.window if self._window_residual else 0, self._lever_history)
@@ -475,8 +465,8 @@ class Monitor:
         return self.feed_arrays(ts, ids, data, dlc, ext, other)
 
     def feed_batch(self, batch: object) -> list[can.Message]:
-        """Feed a ``canmon.logs.FrameBatch`` (the fast replay path)."""
-        b = batch  # duck-typed to keep canmon.logs out of the core
+        """Feed a ``canmon.bus.logs.FrameBatch`` (the fast replay path)."""
+        b = batch  # duck-typed to keep canmon.bus.logs out of the core
         other = b.is_remote | b.is_error | b.is_fd  # type: ignore[attr-defined]
         data = b.data  # type: ignore[attr-defined]  # at least 8 bytes wide
         return self.feed_arrays(b.timestamp, b.arbitration_id.astype(np.int64), data,  # type: ignore[attr-defined]
@@ -835,7 +825,7 @@ class Monitor:
         return hist
 
     def _window_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray) -> np.ndarray:
-        """(hops, W, 9) float32: each channel's residual over its window, as ``canmon.dataset`` made
+        """(hops, W, 9) float32: each channel's residual over its window, as ``canmon.sim.dataset`` made
         them for training (``ResidualModel.window_residuals``), with the channels latched faulty or
         lost left out of the predictions; NaN where not known (a history not all there, a channel
         left out, too many left out). The CNN then classifies that window alone.
@@ -939,7 +929,7 @@ class Monitor:
         return out
 
     def _lever_residuals(self, hist: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
-        """:func:`canmon.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
+        """:func:`canmon.redundancy.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
         window plane, its evidence and its evidence without another channel (``_evidence_without``) run
         the lever's model over the same readings. Kept by a digest of the readings it reads (PLA, NL,
         T1), so no caller needs to know where its history came from. (``make bench``, when its per-sample
@@ -1062,7 +1052,7 @@ class Monitor:
         windowed = np.isin(np.arange(N_CH), list(votes))  # the channels with a window
         self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
-        lever = bool(self._lever_history)  # the lever's evidence is its own model's (canmon.lever)
+        lever = bool(self._lever_history)  # the lever's evidence is its own model's (canmon.redundancy.lever)
         # never another channel's strongest: the learned model's lever residual is large in every
         # transient, and the lever's own model's echoes NL's faults (an NL drift, 25 sigmas, was held
         # back as weaker than the lever's 58, with T45 latched)
@@ -1394,7 +1384,7 @@ class Monitor:
 
     def _lever_leans_on_its_inputs(self, evidence: np.ndarray, transient: bool) -> bool:
         """Is the lever's evidence a fault of NL or T1, the readings its model runs on? NL reading 1 %
-        high makes the lever's residual 2 deg low (``canmon.lever.PER_NL``): where NL's own residual
+        high makes the lever's residual 2 deg low (``canmon.redundancy.lever.PER_NL``): where NL's own residual
         (predicted without the lever) is off by ``residual_sigmas`` and, so converted, makes at least
         half of the lever's, with its sign, the lever's evidence is NL's (a small NL bias, 3-5 sigmas
         of NL's noise, is 10-20 of a quiet lever's; an NL drift reaches the lever's residual before

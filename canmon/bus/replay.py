@@ -1,6 +1,6 @@
 """Replay: a recorded log -> the monitor core -> output frames (a log) and a report.
 
-Reading is batched (``canmon.logs``), the core is fed whole batches (its fast path); with
+Reading is batched (``canmon.bus.logs``), the core is fed whole batches (its fast path); with
 ``realtime`` the frames are paced by python-can's ``MessageSync`` and fed one by one. Both give
 the same flags: the core depends only on the frames.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import can
 
-from canmon.logs import LogStats, LogWriter, open_log
+from canmon.bus.logs import LogStats, LogWriter, open_log
 from canmon.monitor import Monitor
 
 

@@ -17,13 +17,13 @@ from typing import Any
 import can
 import numpy as np
 
+from canmon.bus.codec import Codec, FaultCommand
 from canmon.channels import INDEX, NAMES
-from canmon.codec import Codec, FaultCommand
-from canmon.emulator import Emulator
-from canmon.emulator import run as run_emulator
 from canmon.health import FaultClass
 from canmon.monitor import Monitor
-from canmon.scenario import parse_scenario
+from canmon.sim.emulator import Emulator
+from canmon.sim.emulator import run as run_emulator
+from canmon.sim.scenario import parse_scenario
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,8 @@ def evaluate(monitor: Monitor, start: float, injected: list[tuple[float, Injecti
 
 def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: bool = False,
              on_update: Any = None, channel: str = "canmon-demo") -> dict[str, Any]:
-    from canmon.live import run_live
-    from canmon.logs import open_writer
+    from canmon.bus.live import run_live
+    from canmon.bus.logs import open_writer
 
     out_dir.mkdir(parents=True, exist_ok=True)
     log_path = out_dir / "demo.log"
@@ -148,9 +148,9 @@ def timeline(log_path: Path, png: Path, start: float, injected: list[tuple[float
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    from canmon.bus.logs import read_log
     from canmon.channels import HI, LO
     from canmon.health import Health
-    from canmon.logs import read_log
 
     frames = read_log(log_path).frames
     ids = frames.arbitration_id.astype(np.int64)

@@ -27,6 +27,7 @@ from cantools.database.can import Message as DbcMessage
 from canmon.channels import CHANNELS, INDEX, messages
 from canmon.errors import CanmonError, DbcError, InputError
 from canmon.health import FAULTS, FaultClass, Health
+from canmon.paths import DBC_DIR
 
 __all__ = [
     "ALL_CHANNELS",
@@ -54,7 +55,7 @@ __all__ = [
     "required_signals",
 ]
 
-DEFAULT_DBC = Path(__file__).resolve().parent.parent / "dbc" / "engine.dbc"
+DEFAULT_DBC = DBC_DIR / "engine.dbc"
 
 SENSOR_MESSAGES: tuple[str, ...] = tuple(messages())
 HEALTH_MESSAGE = "SensorHealth"
