@@ -706,3 +706,22 @@ def test_noise_ratio_of_a_quiet_channel() -> None:
     assert np.allclose(noise_ratio(np.stack([sigma, sigma[::-1]]))[1], ratio[::-1], equal_nan=True)
     assert np.isnan(noise_ratio(np.full(9, np.nan))).all()
     assert MonitorConfig().residual_noise_power == 0.0
+
+
+def test_on_hop_traces_every_decided_hop_and_changes_nothing(classifier: Classifier) -> None:
+    frames = flight(12.0, [{"channel": "P5", "class": "open_circuit", "start_s": 8.0}])
+    plain = Monitor(classifier)
+    plain_out = plain.feed(frames)
+    traces: list = []
+    hooked = Monitor(classifier, on_hop=traces.append)
+    assert as_tuples(hooked.feed(frames)) == as_tuples(plain_out)
+    assert hooked.detections == plain.detections and len(plain.detections) == 1
+    times = [t.time for t in traces]
+    assert len(traces) == hooked.counters.hops and np.allclose(np.diff(times), 0.25)
+    found = plain.detections[0]
+    p5 = INDEX["P5"]
+    at = next(t for t in traces if t.latched[p5] is not None)
+    assert at.time == found.time and at.health[p5] == found.health
+    assert all(t.latched[p5] is None for t in traces if t.time < found.time)
+    assert traces[-1].evidence.shape == traces[-1].model_error.shape == (9,)
+    assert p5 in traces[-1].view.votes

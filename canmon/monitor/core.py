@@ -67,7 +67,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -216,6 +216,19 @@ class HopView:
     residual: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # see Monitor._hop_residuals
 
 
+@dataclass(frozen=True)
+class HopTrace:
+    """What one hop saw and decided, handed to ``Monitor(on_hop=...)`` after the decision: for tools
+    that study the decision layer hop by hop without reaching into the monitor."""
+
+    time: float  # frame time of the hop
+    view: HopView  # each channel's vote and the per-window checks
+    evidence: np.ndarray  # (9,) each channel's mean residual over the last hops, noise sigmas (NaN: none)
+    model_error: np.ndarray  # (9,) what the residual model itself can be off by now, noise sigmas
+    latched: tuple[Health | None, ...]  # per channel: the confirmed fault, if any
+    health: tuple[Health, ...]  # per channel: the health state after this hop
+
+
 @dataclass
 class Counters:
     frames: int = 0  # every frame fed, but our own output frames
@@ -354,8 +367,10 @@ class Monitor:
     """The streaming core; feed it frames (:meth:`feed`, :meth:`feed_arrays`), send what it returns."""
 
     def __init__(self, classifier: WindowClassifier, codec: Codec | None = None,
-                 config: MonitorConfig | None = None, residual: ResidualModel | None = None) -> None:
+                 config: MonitorConfig | None = None, residual: ResidualModel | None = None,
+                 on_hop: Callable[[HopTrace], None] | None = None) -> None:
         self.classifier = classifier
+        self.on_hop = on_hop  # called with each hop's HopTrace, after its decision
         self.codec = codec or Codec()
         self.config = config or MonitorConfig()
         cfg = self.config
@@ -368,6 +383,7 @@ class Monitor:
         self._tail = self.residual.tail if self.residual is not None else np.zeros(N_CH)
         self._tail_r = self.residual.tail_r if self.residual is not None else np.zeros((N_CH + 1, N_CH))
         self._has_tail_r = bool(self._tail_r.any())  # a card from before the tails: sigma-based tails
+        self._hop_evidence = np.full(N_CH, np.nan)  # the latest hop's evidence, for on_hop
         self._model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
         self._sigma_r = np.full(N_CH, np.nan)  # the latest hop's noise sigmas, units of R
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
@@ -644,6 +660,9 @@ class Monitor:
                     latched_when_classified = self._latched_mask()
                     results[r:] = self._classify_hops(hops[r:], tt, before_tick, lost, count=False)
                 changed |= self._decide(b, results[r])
+                if self.on_hop is not None:
+                    self.on_hop(HopTrace(b, results[r], self._hop_evidence.copy(), self._model_error.copy(),
+                                         tuple(self.latched), tuple(self.health)))
                 r += 1
             if changed or k % self._health_ticks == 0:
                 out.append(self.codec.encode_health([int(h) for h in self.health], timestamp=b))
@@ -1049,6 +1068,7 @@ class Monitor:
         self._recent_slow = [*self._recent_slow[-(cfg.transient_hops - 1):], moving]
         recent = set().union(*self._recent_slow)
         evidence = self._evidence(hop.residual)
+        self._hop_evidence = evidence
         windowed = np.isin(np.arange(N_CH), list(votes))  # the channels with a window
         self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
