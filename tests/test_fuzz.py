@@ -24,7 +24,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-import canmon.monitor.core as monitor_module
+import canmon.monitor.clock as monitor_module
 from canmon.bus.codec import (
     FAULT_CLEAR,
     FAULT_INJECT,

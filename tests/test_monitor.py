@@ -14,6 +14,7 @@ from canmon.classifier import Classifier
 from canmon.errors import ModelError
 from canmon.health import FaultClass, Health
 from canmon.monitor import Monitor, MonitorConfig, line_ratio
+from canmon.monitor.checks import window_checks
 from canmon.redundancy.planes import window_residuals
 from canmon.redundancy.residual import HISTORY, ResidualModel
 from canmon.redundancy.stats import noise_ratio
@@ -432,7 +433,7 @@ def test_pulses_strong_enough_for_a_vote_of_their_own_are_beyond_any_noise(class
     x = rng.standard_normal((3, 256))
     x[1, 200] += 7.0
     x[2, 200] += 12.0
-    moving, abrupt, pulse, crowded, sparse, strong = Monitor(classifier)._moving(x)
+    moving, abrupt, pulse, crowded, sparse, strong = window_checks(x, 25, MonitorConfig())
     assert pulse.tolist() == [False, True, True] and sparse.tolist() == [False, True, True]
     assert strong.tolist() == [False, False, True]
 
@@ -445,10 +446,10 @@ def test_a_pulse_rises_from_its_baseline_a_slow_crest_has_shoulders(classifier: 
     crest[:, 190:230] += 30.0 * np.sin(2 * np.pi * 5.0 * t) * (t < 0.1)  # half a period: one crest, quiet after
     pulse = np.random.default_rng(1).standard_normal((40, 256))
     pulse[:, 200] += 14.0
-    assert Monitor(classifier)._moving(pulse)[2].all()
-    assert Monitor(classifier)._moving(crest)[2].sum() <= 4
-    no_shoulders = Monitor(classifier, config=MonitorConfig(pulse_shoulder_sigmas=100.0))
-    assert no_shoulders._moving(crest)[2].sum() >= 20  # the case this guards
+    assert window_checks(pulse, 25, MonitorConfig())[2].all()
+    assert window_checks(crest, 25, MonitorConfig())[2].sum() <= 4
+    no_shoulders = MonitorConfig(pulse_shoulder_sigmas=100.0)
+    assert window_checks(crest, 25, no_shoulders)[2].sum() >= 20  # the case this guards
 
 
 def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classifier) -> None:
@@ -539,7 +540,7 @@ def test_the_cnn_gets_each_windows_residual_as_its_training_data_had_it(classifi
         m.feed(frames[a : a + 40])
     got = np.concatenate([r for _, _, r in few.calls if r is not None])
     np.testing.assert_allclose(got, res, atol=1e-6, equal_nan=True)
-    assert len(m._point_cache) <= 4 * 52  # kept only while a window holds them
+    assert len(m.evidence._point_cache) <= 4 * 52  # kept only while a window holds them
 
 
 def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(classifier: Classifier) -> None:
@@ -551,7 +552,7 @@ def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(c
     assert [(d.channel, d.health.name) for d in m.detections] == [("PLA", "drift")]
     # (the lever's own model now finds its drift before T45 is called: the guard shown without it)
     no_check = Monitor(classifier, config=MonitorConfig(lever_evidence=False))
-    no_check._leans_on_another = lambda ch, evidence, need, transient=False: False  # type: ignore[method-assign]
+    no_check.decider.iso.leans_on_another = lambda ch, evidence, need, transient=False: False  # type: ignore[method-assign]
     no_check.feed(flight(16.0, [{"channel": "PLA", "class": "drift", "start_s": 6.0, "rate": 0.04}], seed=3,
                          manoeuvre={"kind": "steps", "start": "cruise"}))
     assert any(d.channel != "PLA" for d in no_check.detections)  # the case this guards
@@ -574,7 +575,7 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
 def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: Classifier, monkeypatch) -> None:
     # a hop's window plane and its evidence (and a lever vote's evidence without another channel)
     # read the same history: its model's run is kept, not repeated
-    import canmon.monitor.core as monitor_module
+    import canmon.monitor.evidence as monitor_module
 
     codec = Codec()
     readings, _ = random_flights([40], 16.0, batch_seed=3, faults=[Fault("PLA", FaultClass.drift, 8.0, rate=0.04)])
@@ -645,7 +646,7 @@ def test_an_nl_drift_is_not_taken_for_the_levers_whose_model_runs_on_nl(classifi
     # NL reading low makes the lever's residual high (2 deg per %): the lever's evidence is NL's
     # where NL's own residual, predicted without the lever, explains it
     def unchecked(m: Monitor) -> None:
-        m._lever_leans_on_its_inputs = lambda evidence, transient: False  # type: ignore[method-assign]
+        m.decider.iso.lever_leans_on_its_inputs = lambda evidence, transient: False  # type: ignore[method-assign]
 
     found = {}
     for check in (True, False):

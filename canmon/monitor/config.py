@@ -1,0 +1,82 @@
+"""The monitor's settings (:class:`MonitorConfig`) and the facts of its time grid and channels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from canmon.channels import DT, NAMES
+
+TICK_S = 0.05
+TICK_US = 50_000  # ticks live on the microsecond grid of the frame times: exact comparisons
+MAX_TIME_S = 1e10  # |timestamp| beyond this (the year 2286) cannot be placed in time: rejected
+N_CH = len(NAMES)
+T1 = NAMES.index("T1")
+PLA = NAMES.index("PLA")
+NL = NAMES.index("NL")
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    hop_s: float = 0.25  # classify every channel this often (a multiple of 50 ms)
+    confirm: int = 2  # consecutive faulty hops that confirm an abrupt fault (short, open, spike, periodic)
+    quick_spike_p: float = 0.9  # ... with the CNN this sure of it
+    sure_spike_p: float = 0.99  # a spike vote without isolated pulses confirms only with the CNN this sure
+    pulse_vote: bool = True  # isolated pulses and a jump are a spike vote where the CNN sees nothing abrupt
+    pulse_vote_sigmas: float = 9.0  # ... pulses this many (robust) noise sigmas off their running median
+    pulse_vote_unlined: bool = True  # ... and where the CNN sees a periodic disturbance the spectrum does not show
+    pulse_shoulder_sigmas: float = 3.0  # a pulse's neighbours are no further than this (or PULSE_SHOULDER of it) off
+    hold_jumps: bool = True  # a jump the CNN's vote does not explain starts a streak
+    confirm_quick: int = 1  # ... a short/open circuit the range check sees, a spike that is a pulse
+    confirm_slow: int = 4  # ... that confirm a bias or a drift, the classes an engine transient mimics
+    confirm_lever: int = 10  # ... a bias or drift of PLA: the time the engine takes to answer a real lever move
+    confirm_bias_step: int = 2  # ... a bias that stepped (a jump no engine makes) and the residual confirms
+    transient_channels: int = 2  # this many OTHER channels moving: the engine moved, not one sensor
+    transient_hops: int = 4  # ... within this many hops (1 s)
+    transient_sigmas: float = 6.0  # a channel "moves" when its window's ends differ by this many noise sigmas
+    transient_periodic_p: float = 0.9  # in an engine transient a periodic vote needs the CNN this sure
+    periodic_latest_p: float = 0.9  # a periodic disturbance confirms on a vote this sure (else waits a hop)
+    # ... in ``confirm`` hops where a spectral line shows (line_ratio at least this), else in
+    # ``confirm_periodic_unlined`` hops (the CNN's periodic calls in noise, 0.9-1.0 sure for up to 3 hops:
+    # line ratios of at most 24, where its real onsets had 33 or more when it confirmed them)
+    periodic_line_ratio: float = 40.0
+    confirm_periodic_unlined: int = 6
+    jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
+    rail_short: float = 0.065  # hop median below lo + this * R: at the low rail (short circuit)
+    rail_open: float = 0.955  # hop median above lo + this * R: at the top rail (open circuit)
+    timeout_periods: int = 10  # sensor periods (10 ms) without a valid frame -> signal_lost
+    health_period_s: float = 0.1
+    status_period_s: float = 1.0
+    max_fill: int = 3  # lost frames (skipped counters) held at the last value; more: a gap
+    residual: bool = True  # analytical redundancy (canmon.redundancy.residual) decides bias/drift votes where it can
+    residual_max_left_out: int = 1  # with more channels left out (latched or lost), no residual evidence
+    residual_hops: int = 3  # hops whose mean residual is the channel's evidence (0.75 s)
+    residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
+    residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
+    # ... while the engine is in a transient: no more, since the model's own error (residual_tail), measured
+    # on flights of aggressive manoeuvres, is part of the need (6 held back biases of 4-5 sigmas on a
+    # model good to 1 there: campaign seed 2026 detection 98.8 -> 99.4 %, bias p95 1.50 -> 1.38 s, 0 false alarms)
+    residual_sigmas_transient: float = 3.0
+    residual_alone_sigmas: float = 3.5  # the residual alone is a bias/drift vote from this many sigmas ...
+    residual_alone_sigmas_transient: float = 5.0  # ... or this many in a transient (10 before: seed 2026, one bias
+    # more of 1,008 found, 0 false alarms in 10 h either way)
+    residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
+    residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
+    residual_noise_power: float = 0.0  # experiment (docs/lever.md section 11): the model's own error times
+    # (the other channels' median noise / this channel's) ** this, where > 1; 0: off
+    lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
+    lever_evidence: bool = True  # PLA's evidence is its own model's (redundancy.lever), as for the other channels
+    lever_tail: float = 1.5  # ... and its bias/drift votes need this many times that model's own error now
+    echo_check: bool = True  # a channel whose evidence is another's fault seen through its prediction is not its own
+    echo_by_change: bool = True  # ... judged by each evidence's change since BASELINE_LAG hops before too
+    drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
+    batch_windows: int = 1024  # windows per classifier call
+
+    def ticks(self, seconds: float, what: str) -> int:
+        k = round(seconds / TICK_S)
+        if k < 1 or abs(k * TICK_S - seconds) > 1e-9:
+            raise ValueError(f"{what} = {seconds} s is not a positive multiple of {TICK_S} s")
+        return k
+
+    @property
+    def timeout_s(self) -> float:
+        return self.timeout_periods * DT

@@ -1,0 +1,326 @@
+"""Residual evidence: analytical redundancy turned into each channel's evidence at each hop.
+
+Every hop, each channel is predicted from the other eight (:mod:`canmon.redundancy.residual`); its
+*evidence* is its mean residual over the last ``residual_hops`` hops, in noise sigmas. The lever (PLA)
+leads the engine, so no other channel predicts it: its evidence is its own model's
+(:mod:`canmon.redundancy.lever`). Channels latched faulty, or lost, are left out of every prediction;
+the kept hops are recomputed when that set changes. The CNN's residual plane (each window's residual)
+is made here too, each prediction point computed once, by the first hop whose window holds it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from canmon.channels import RANGE
+from canmon.health import FaultClass
+from canmon.monitor.config import N_CH, NL, PLA, T1, MonitorConfig
+from canmon.monitor.intake import Intake
+from canmon.monitor.windows import aligned_history, unbroken_length
+from canmon.redundancy.lever import TAIL_R as LEVER_TAIL_R
+from canmon.redundancy.lever import lever_residuals
+from canmon.redundancy.residual import HISTORY, STEP, ResidualModel, bin_features, normalised, window_points
+from canmon.redundancy.stats import noise_ratio, noise_sigma
+
+_LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.redundancy.lever's model reads
+_LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MiB)
+# The echo check also weighs each evidence's change since BASELINE_LAG hops before (1.5 s: before the
+# onset of a bias found within that time), which a model's own offset without a channel does not move
+BASELINE_LAG = 6
+
+
+@dataclass
+class HopView:
+    """What one hop saw: each channel's vote from its latest window, and the per-window checks, as
+    sets of channels."""
+
+    votes: dict[int, tuple[int, np.ndarray]] = field(default_factory=dict)  # channel -> (class, probabilities)
+    moving: set[int] = field(default_factory=set)  # level moved by ``transient_sigmas``
+    abrupt: set[int] = field(default_factory=set)  # a one-sample jump no engine makes
+    pulses: set[int] = field(default_factory=set)  # isolated sharp pulses, quiet after
+    crowded: set[int] = field(default_factory=set)  # more samples off their running median than a spike makes
+    sparse: set[int] = field(default_factory=set)  # samples off: no more than a spike's pulses
+    strong: set[int] = field(default_factory=set)  # pulses ``pulse_vote_sigmas`` off: no noise makes them
+    lined: set[int] = field(default_factory=set)  # a spectral line stands out of the noise (line_ratio)
+    at_rail: set[int] = field(default_factory=set)  # the range check gave the class
+    residual: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None  # see Monitor._hop_residuals
+
+
+def noise_in_r(history: np.ndarray) -> np.ndarray:
+    """(..., T, 9) histories -> (..., 9) noise sigma per channel in units of R (floor 0.1 % of R)."""
+    with np.errstate(invalid="ignore"):
+        return np.maximum(noise_sigma(history, axis=-2) / RANGE, 1e-3)
+
+
+class ResidualEvidence:
+    """The residual model's evidence, hop by hop, and the per-hop state it keeps (the last hops'
+    residuals and histories, the model's own error now). Without a model (``model=None``) every
+    evidence is NaN."""
+
+    def __init__(self, model: ResidualModel | None, config: MonitorConfig, intake: Intake, window: int,
+                 hop_samples: int, lever_history: int) -> None:
+        self.model = model
+        self.config = config
+        self.intake = intake
+        self.window = window
+        self._hop_samples = hop_samples
+        self._lever_history = lever_history  # samples the lever's own model reads (0: not used)
+        self.tail = model.tail if model is not None else np.zeros(N_CH)
+        self.tail_r = model.tail_r if model is not None else np.zeros((N_CH + 1, N_CH))
+        self.has_tail_r = bool(self.tail_r.any())  # a card from before the tails: sigma-based tails
+        self.model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
+        self.sigma_r = np.full(N_CH, np.nan)  # the latest hop's noise sigmas, units of R
+        # the windows' residuals: the prediction at each point, kept while a window still holds it
+        self._points = window_points(window)
+        self._point_cache: dict[tuple[int, int, int, int], np.ndarray] = {}
+        # the lever model's residual series, by the readings it ran on (see lever_residuals)
+        self._lever_cache: dict[bytes, np.ndarray] = {}
+        # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
+        self._recent_residual: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._without: dict[tuple[int, bool], np.ndarray] = {}  # this hop's evidence with a channel left out
+        # the channels left out and the histories of the last residual_hops + BASELINE_LAG hops, the
+        # channels left out now, and the evidence BASELINE_LAG hops ago (with a channel left out too)
+        self._older: list[tuple[np.ndarray, np.ndarray]] = []
+        self._want = np.zeros(N_CH, bool)
+        self._base: dict[int | None, np.ndarray] = {}
+        self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
+
+    @property
+    def lever(self) -> bool:
+        """Is the lever's evidence its own model's?"""
+        return bool(self._lever_history)
+
+    def hop_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray,
+                      latched: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+        """Per hop: (mean residual per channel over the hop's samples in noise sigmas (9,), the channels
+        left out of the predictions (9,) bool, the nine aligned histories (T, 9) it came from, their
+        noise sigmas in units of R (9,)).
+
+        The nine channels' histories are aligned by sample index (the three messages are sent
+        together every 10 ms). Left out: the channels latched faulty now and those lost at the hop;
+        a hop where another channel lacks an unbroken history gets NaN. :meth:`_decide` recomputes a
+        hop whose left-out set has changed since (a latch or a reset earlier in the same batch).
+        """
+        short = HISTORY - 1 + self._hop_samples
+        # the lever's longer history where a hop has it, else as much as it has (at least ``short``):
+        # the other channels' evidence needs only ``short``, 2.8 s after a start or a gap, where a
+        # full lever history held it back until HISTORY - 1 + W (7.67 s at W = 512; campaign seed
+        # 2026 at W = 512, biases begun before it: delay p50 0.93 s against 0.45 s after it)
+        hist = aligned_history(self.intake, hops, before_tick, max(short, self._lever_history), at_least=short)
+        left_out = lost[hops] | latched[None, :]
+        out = np.full((len(hops), N_CH), np.nan)
+        for mask in np.unique(left_out, axis=0):
+            sel = np.flatnonzero((left_out == mask).all(axis=1))
+            out[sel] = self.residual_means(hist[sel], mask)
+        sigma = noise_in_r(hist[:, -short:])  # (hops, 9): for the model's own error in sigmas (NaN: unknown)
+        return [(out[h], left_out[h], hist[h], sigma[h]) for h in range(len(hops))]
+
+    def window_residuals(self, hops: np.ndarray, before_tick: list[np.ndarray], lost: np.ndarray,
+                         latched: np.ndarray) -> np.ndarray:
+        """(hops, W, 9) float32: each channel's residual over its window, as ``canmon.sim.dataset`` made
+        them for training (``ResidualModel.window_residuals``), with the channels latched faulty or
+        lost left out of the predictions; NaN where not known (a history not all there, a channel
+        left out, too many left out). The CNN then classifies that window alone.
+
+        A window's points (every STEP-th sample back from its last) are the last hop's, shifted by
+        the hop: each point's prediction is computed once, by the first hop that holds it, and kept
+        by its samples' absolute indices and the channels left out (measured, replay of a 600 s log:
+        130x real time, 111x with all 52 points of every window computed at every hop).
+        """
+        assert self.model is not None
+        W, n_points = self.window, int(self._points[0]) + 1
+        left_out = lost[hops] | latched[None, :]
+        # the history each hop has: the shortest unbroken one of the messages whose channels are used
+        # (shorter than the full one after a start or a gap: the window's first residuals are NaN then)
+        length = np.full(len(hops), HISTORY - 1 + W)
+        for m, st in enumerate(self.intake.streams):
+            used = ~left_out[:, self.intake.msg_of_channel == m].all(axis=1)
+            length = np.where(used, np.minimum(length, unbroken_length(st, before_tick[m][hops])), length)
+        ok = left_out.sum(axis=1) <= self.config.residual_max_left_out
+        valid = np.where(ok & (length >= W), np.minimum(n_points - 1, (length - HISTORY) // STEP), -1)  # newest k
+        end = np.stack([st.base + before_tick[m][hops] for m, st in enumerate(self.intake.streams)], axis=1)
+        bits = left_out @ (1 << np.arange(N_CH))
+
+        def key(h: int, k: int) -> tuple[int, int, int, int]:
+            e0 = int(end[h, 0]) - 1 - STEP * k
+            return e0, int(end[h, 1] - end[h, 0]), int(end[h, 2] - end[h, 0]), int(bits[h])
+
+        # the points not kept yet, each from the hop that holds it nearest its end
+        owner: dict[tuple[int, int, int, int], tuple[int, int]] = {}
+        for h in range(len(hops)):
+            for k in range(int(valid[h]) + 1):
+                kk = key(h, k)
+                if kk not in self._point_cache and (kk not in owner or owner[kk][1] > k):
+                    owner[kk] = (h, k)
+        newest: dict[int, int] = {}
+        for h, k in owner.values():
+            newest[h] = max(newest.get(h, -1), k)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for h, k in newest.items():
+            groups.setdefault((int(bits[h]), k), []).append(h)
+        for (_, kmax), members in groups.items():
+            sel = np.array(members)
+            mask = left_out[sel[0]]
+            T = HISTORY + STEP * kmax
+            u = normalised(aligned_history(self.intake, hops[sel], before_tick, T), mask)
+            at = T - 1 - STEP * np.arange(kmax + 1)
+            pred = self.model.predict_normalised(bin_features(u, 0, at), mask)  # (g, kmax + 1, 9)
+            for j, h in enumerate(members):
+                for k in range(kmax + 1):
+                    kk = key(h, k)
+                    if owner.get(kk) == (h, k):
+                        self._point_cache[kk] = pred[j, k]
+        # each window: its readings less the predictions of its points
+        out = np.full((len(hops), W, N_CH), np.nan, np.float32)
+        has = np.flatnonzero(valid >= 0)
+        if len(has):
+            P = np.full((len(has), n_points, N_CH), np.nan)
+            for j, h in enumerate(has.tolist()):
+                for k in range(int(valid[h]) + 1):
+                    P[j, k] = self._point_cache[key(h, k)]
+            u = normalised(aligned_history(self.intake, hops[has], before_tick, W), None)
+            r = (u - P[:, self._points]).astype(np.float32)
+            # the lever's: its own model, over the history each hop has (as residual.lever_window runs it)
+            span = np.minimum(length[has], HISTORY - 1 + W)
+            for n in np.unique(span).tolist():
+                sel = np.flatnonzero(span == n)
+                lever = self.lever_residuals(aligned_history(self.intake, hops[has[sel]], before_tick, n), None)
+                r[sel, :, PLA] = lever[:, -W:]
+            r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
+            r[left_out[has][:, NL] | left_out[has][:, T1], :, PLA] = np.nan
+            out[has] = r
+            oldest = int(end[:, 0].max()) - 1 - STEP * n_points - 2 * self._hop_samples
+            if len(self._point_cache) > 4 * n_points:
+                self._point_cache = {kk: v for kk, v in self._point_cache.items() if kk[0] >= oldest}
+        return out
+
+    def residual_means(self, hist: np.ndarray, left_out: np.ndarray, lever: bool = True) -> np.ndarray:
+        """hist (g, T, 9) -> (g, 9) mean residual of the last hop in noise sigmas (NaN: unknown;
+        the lever's too with ``lever=False``, which spares its model's run)."""
+        assert self.model is not None
+        out = np.full((len(hist), N_CH), np.nan)
+        if left_out.sum() > self.config.residual_max_left_out:
+            return out  # the model was trained with one channel missing at most: no evidence
+        short = hist[:, -(HISTORY - 1 + self._hop_samples):]
+        full = np.flatnonzero(~np.isnan(short[:, :, ~left_out]).any(axis=(1, 2)))
+        if len(full):
+            h = short[full]
+            r = self.model.mean_residuals(h, self._hop_samples, left_out)  # (g, 9), units of R
+            sigma = noise_in_r(h)  # (g, 9)
+            out[full] = np.where(left_out, np.nan, r / sigma)
+            if lever and self._lever_history and not left_out[PLA]:
+                # the lever's: its own model's, over the longer history, or as much of it as the hop
+                # has after a start or a gap (as the window plane runs it: _window_residuals)
+                hf = hist[full]
+                have = np.isfinite(hf[:, :, _LEVER_INPUTS]).all(axis=2).sum(axis=1)  # NaN lead only
+                own = np.full(len(full), np.nan)
+                for n in np.unique(have[have >= short.shape[1]]).tolist():
+                    sel = np.flatnonzero(have == n)
+                    own[sel] = self.lever_residuals(hf[sel, -n:], left_out)[:, -self._hop_samples:].mean(axis=1)
+                out[full, PLA] = own / sigma[:, PLA]
+        return out
+
+    def lever_residuals(self, hist: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
+        """:func:`canmon.redundancy.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
+        window plane, its evidence and its evidence without another channel (``_evidence_without``) run
+        the lever's model over the same readings. Kept by a digest of the readings it reads (PLA, NL,
+        T1), so no caller needs to know where its history came from. (``make bench``, when its per-sample
+        loop ran on arrays, ~5 ms a run: run twice a hop, it took live CPU from 5.0 to 9.8 % of a core; once, 7.3 %.)"""
+        if missing is not None and (missing[NL] or missing[T1]):
+            return np.full(hist.shape[:2], np.nan)
+        # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys; the 24 h soak's RSS
+        # was 200 MiB with them, 168 before the cache)
+        keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, _LEVER_INPUTS]]
+        todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
+        for i, r in zip(todo, lever_residuals(hist[todo]) if todo else ()):
+            self._lever_cache[keys[i]] = r
+        out = np.stack([self._lever_cache[k] for k in keys])
+        for old in list(self._lever_cache)[: max(0, len(self._lever_cache) - _LEVER_CACHE)]:
+            del self._lever_cache[old]  # the oldest first (dicts keep insertion order)
+        return out
+
+    def evidence(self, hop: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None,
+                 latched: np.ndarray) -> np.ndarray:
+        """Each channel's mean residual over the last ``residual_hops`` hops (noise sigmas; NaN: unknown).
+
+        The hops are kept with their histories; when the channels left out change (one latched
+        faulty, or reset), the kept hops are recomputed without them, so a fault found on one
+        channel stops weighing on the others' evidence at once.
+        """
+        cfg = self.config
+        self._without, self._base = {}, {}
+        if hop is None:
+            self._older = []
+            return np.full(N_CH, np.nan)
+        res, left_out, hist, sigma = hop
+        want = left_out | latched
+        self._want = want
+        self._older = [*self._older[-(cfg.residual_hops + BASELINE_LAG - 1):], (left_out, hist)]
+        self._recent_residual = [*self._recent_residual[-(cfg.residual_hops - 1):], (res, left_out, hist)]
+        self._hop_means = [*self._hop_means[-7:], res]
+        kept = []
+        for r, used, h in self._recent_residual:
+            if not np.array_equal(used | want, used):
+                used = used | want
+                r = self.residual_means(h[None], used)[0]
+            kept.append((r, used, h))
+        self._recent_residual = kept
+        # what the model itself can be off by now, in this hop's noise sigmas (its card's tails in
+        # units of R, for the channel left out now, if one is)
+        used = kept[-1][1]
+        row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
+        tail = self.tail_r[row].copy()
+        if self._lever_history:
+            tail[PLA] = LEVER_TAIL_R
+        if cfg.residual_noise_power:  # a channel quieter than those that predict it
+            ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)
+            tail = tail * ratio**cfg.residual_noise_power
+        self.model_error = tail / np.nan_to_num(sigma, nan=1.0)
+        self.sigma_r = sigma  # this hop's noise sigmas, units of R
+        if len(kept) < cfg.residual_hops:
+            return np.full(N_CH, np.nan)
+        return np.mean([r for r, _, _ in kept], axis=0)
+
+    def residual_shape(self, ch: int) -> int | None:
+        """Bias or drift, from the channel's hop residuals: still growing, away from zero, is a drift
+        (None until 6 hops of them are there to tell)."""
+        m = np.array([r[ch] for r in self._hop_means])
+        if len(m) < 6 or not np.isfinite(m[-6:]).all():
+            return None
+        recent, older = float(np.mean(m[-2:])), float(np.mean(m[-6:-4]))  # 1 s apart
+        growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
+        return int(FaultClass.drift if growing else FaultClass.bias)
+
+    def evidence_without(self, ch: int, lever: bool = False) -> np.ndarray:
+        """Every channel's evidence over the kept hops with ``ch`` left out too (NaN where that leaves
+        too many out for the model; the lever's unless ``lever``). Kept for the hop: one vote's checks ask
+        for the same channel left out up to four times."""
+        if (ch, lever) not in self._without:
+            gone = np.zeros(N_CH, bool)
+            gone[ch] = True
+            self._without[ch, lever] = self._mean_evidence([(used, h) for _, used, h in self._recent_residual],
+                                                           gone, lever)
+        return self._without[ch, lever]
+
+    def _mean_evidence(self, hops: list[tuple[np.ndarray, np.ndarray]], also_out: np.ndarray,
+                       lever: bool) -> np.ndarray:
+        """The mean over ``hops`` (the channels each left out, its history) of their residual means
+        with ``also_out`` left out too: evidence recomputed for another set of channels left out."""
+        return np.mean([self.residual_means(h[None], used | also_out, lever)[0] for used, h in hops], axis=0)
+
+    def baseline(self, gone: int | None = None) -> np.ndarray:
+        """Every channel's evidence ``BASELINE_LAG`` hops before this one, with the channels left out
+        now (and ``gone`` too; NaN where unknown, the lever's always). Kept for the hop."""
+        if gone not in self._base:
+            n = self.config.residual_hops
+            base = np.full(N_CH, np.nan)
+            if len(self._older) == n + BASELINE_LAG:
+                extra = np.zeros(N_CH, bool)
+                if gone is not None:
+                    extra[gone] = True
+                base = self._mean_evidence(self._older[:n], self._want | extra, lever=False)
+            self._base[gone] = base
+        return self._base[gone]

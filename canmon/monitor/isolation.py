@@ -1,0 +1,137 @@
+"""Isolation: is a channel's residual evidence its own fault, or another channel's seen through the
+predictions that lean on it? Leave-one-out checks over :class:`~canmon.monitor.evidence.ResidualEvidence`:
+with another channel left out, does this one's evidence collapse (an echo), and with this one left
+out, do the others agree (the fault is here)?"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from canmon.channels import RANGE
+from canmon.monitor.config import N_CH, NL, PLA, T1, MonitorConfig
+from canmon.monitor.evidence import ResidualEvidence
+from canmon.redundancy.lever import PER_NL as LEVER_PER_NL
+
+
+class Isolation:
+    """The leave-one-out checks of one hop's evidence (``ev``), with the monitor's config."""
+
+    def __init__(self, ev: ResidualEvidence, config: MonitorConfig) -> None:
+        self.ev = ev
+        self.config = config
+
+    def need(self, ch: int, transient: bool) -> float:
+        """The evidence a bias/drift vote of ``ch`` needs: ``residual_sigmas`` (``..._transient``) and
+        ``residual_tail`` times the model's own error now (the lever's model: ``lever_tail``, a heavier tail)."""
+        cfg = self.config
+        tail = cfg.lever_tail if ch == PLA else cfg.residual_tail
+        return max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas, tail * self.ev.model_error[ch])
+
+    def leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
+        """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
+        collapse (under ``need`` and under half of what it was) once the lever, or the channel with
+        the strongest other evidence, is left out too? (A drifting lever sensor moved the NL and P3
+        predictions; the CNN, given their residuals, called them drifts before the lever's own was
+        confirmed.) A fault of ``ch`` stays in its reading whatever the others' predictions lean on,
+        give or take the model's error without that channel (a T45 bias at 6.2 sigmas in a
+        transient, 6 then needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s).
+        Or is it that channel's echo (:meth:`_echoes`)?"""
+        mag = np.abs(np.nan_to_num(evidence))
+        mag[[ch, PLA]] = 0.0
+        own = abs(float(evidence[ch]))
+        for k in sorted({PLA, int(np.argmax(mag))} - {ch}):
+            e = self.ev.evidence_without(k, lever=ch == PLA)[ch]
+            if (np.isfinite(e) and abs(e) < min(need, 0.5 * own)
+                    # ... where the model without k is not merely offset: k's evidence is ch's echo
+                    # by the changes since the baseline (a P3 bias: P3's 7.9 was 2.6 without P5,
+                    # -5.4 before the fault; P5's -18.3 was -18.6 without P3, -16.4 before)
+                    and not (self.config.echo_check and self.echoes_by_change(k, ch, evidence, transient))):
+                return True
+        # (a P3 bias moves the NL and the P5 predictions: P5's strongest other is NL's echo, not P3)
+        return self.config.echo_check and any(self.echoes(ch, k, evidence, transient) for k in range(N_CH)
+                                              if k != ch and mag[k] >= self.need(k, transient))
+
+    def strongest_without(self, ch: int) -> tuple[int | None, float]:
+        """The channel (not the lever) with the largest evidence once ``ch`` is left out too, and its
+        size (None and infinite where that leaves too many out for the model: not consistent)."""
+        wo = self.ev.evidence_without(ch)
+        if not np.isfinite(np.delete(wo, [ch, PLA])).any():
+            return None, math.inf
+        mag = np.abs(np.where(np.isfinite(wo), wo, 0.0))
+        mag[[ch, PLA]] = 0.0
+        k = int(np.argmax(mag))
+        return k, float(mag[k])
+
+    def kept_without(self, ch: int, need: float, evidence: np.ndarray, transient: bool) -> bool:
+        """With ``ch`` left out too, do the others still disagree: does one keep ``need`` and half of
+        ``ch``'s evidence (a fault elsewhere stays; one of ``ch``'s leaves with it), unless that one's
+        is ``ch``'s echo?"""
+        k, others = self.strongest_without(ch)
+        return others >= max(need, 0.5 * abs(float(evidence[ch]))) and not (
+            self.config.echo_check and k is not None and self.echoes(k, ch, evidence, transient))
+
+    def echoes(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
+        """Is ``k``'s evidence ``ch``'s fault seen through ``k``'s prediction, and not the other way
+        round: with ``ch`` left out, ``k``'s falls under half of what it was (in its own
+        direction), while ``ch``'s, with ``k`` left out, keeps its need and half of itself, with its
+        sign? Where one model is poor without the other, its
+        evidence does not collapse to nothing: a P3 bias drags the P5 prediction, which leans on it, and
+        P5's evidence (10 sigmas) outgrew P3's own (6.5) while staying at 3.7 without P3, P5's model's
+        own offset there before the fault (4.1): P5's drift was confirmed, P3's bias missed (6 of the
+        three campaigns' 21 misses: seeds 2026, 7, 11). Judged on each evidence's change since before
+        the onset (:meth:`_echoes_by_change`), or else on the levels, unless the changes say the reverse.
+        Never the lever's (its evidence is its own model's)."""
+        if PLA in (k, ch) or k == ch or not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])):
+            return False
+        if self.echoes_by_change(k, ch, evidence, transient):
+            return True
+        # ... by the levels, unless the changes say the reverse (the model without k offset: k's fault
+        # seen through ch's prediction, ch's evidence collapsing without k by that offset alone)
+        return (self.echo(k, ch, evidence, self.ev.evidence_without(ch)[k], self.ev.evidence_without(k)[ch], transient)
+                and not self.echoes_by_change(ch, k, evidence, transient))
+
+    def echoes_by_change(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
+        """:meth:`_echoes` on each evidence's change since ``BASELINE_LAG`` hops before: where the
+        model without the other channel is offset (P5's without P3: -16 sigmas in steady flight), its
+        level says nothing of the fault, its change does (seed-7 campaign: 2 P3 biases taken for P5's
+        fault, P3's own evidence also collapsing without P5, which offset it by -5)."""
+        if PLA in (k, ch) or k == ch or not self.config.echo_by_change:
+            return False
+        base = self.ev.baseline()
+        return self.echo(k, ch, evidence - base, self.ev.evidence_without(ch)[k] - self.ev.baseline(ch)[k],
+                          self.ev.evidence_without(k)[ch] - self.ev.baseline(k)[ch], transient)
+
+    def echo(self, k: int, ch: int, evidence: np.ndarray, k_without: float, ch_without: float,
+              transient: bool) -> bool:
+        """k's evidence halves in its own direction without ch, while ch's keeps its need and half of
+        itself without k (``evidence``: each channel's, or its change)."""
+        if not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])
+                and np.isfinite(k_without) and np.isfinite(ch_without)):
+            return False
+        # signed: what is left of each in its own direction (P5's -6.7 became +4.6 without P3: no part of it)
+        k_left = k_without * np.sign(evidence[k])
+        ch_left = ch_without * np.sign(evidence[ch])
+        return bool(k_left < 0.5 * abs(evidence[k])
+                    and ch_left >= max(self.need(ch, transient), 0.5 * abs(evidence[ch])))
+
+    def lever_leans_on_its_inputs(self, evidence: np.ndarray, transient: bool) -> bool:
+        """Is the lever's evidence a fault of NL or T1, the readings its model runs on? NL reading 1 %
+        high makes the lever's residual 2 deg low (``canmon.redundancy.lever.PER_NL``): where NL's own residual
+        (predicted without the lever) is off by ``residual_sigmas`` and, so converted, makes at least
+        half of the lever's, with its sign, the lever's evidence is NL's (a small NL bias, 3-5 sigmas
+        of NL's noise, is 10-20 of a quiet lever's; an NL drift reaches the lever's residual before
+        NL's own confirms: 3 and 5 false lever drifts in the campaign before this). T1 (the corrected
+        speed's temperature): its own evidence where it counts."""
+        cfg = self.config
+        without = self.ev.evidence_without(PLA)
+        own = float(evidence[PLA])
+        # (with another channel left out already the model takes no second: NL's evidence as it is)
+        nl = without[NL] if np.isfinite(without[NL]) else evidence[NL]
+        if np.isfinite(nl) and abs(nl) >= cfg.residual_sigmas:
+            nl_pct = nl * self.ev.sigma_r[NL] * RANGE[NL]
+            expected = LEVER_PER_NL * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas
+            if np.isfinite(expected) and expected * own > 0 and abs(expected) >= 0.5 * abs(own):
+                return True
+        return bool(np.isfinite(without[T1]) and abs(without[T1]) >= self.need(T1, transient))

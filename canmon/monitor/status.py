@@ -1,0 +1,58 @@
+"""What the monitor says of itself: its state for ``MonitorStatus``, the status frame, and the summary
+of a run (counters, first confirmed fault per channel, every detection)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import can
+
+from canmon.bus.codec import Codec, MonitorState
+from canmon.channels import NAMES
+from canmon.health import Health
+from canmon.monitor.intake import Counters
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A confirmed fault: when the decision was taken, on which channel, which class."""
+
+    time: float
+    channel: str
+    health: Health
+    probability: float
+
+
+def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool]) -> MonitorState:
+    """``bus_error`` when the live runner's bus failed; ``starting`` until a channel has a health;
+    ``degraded`` while a channel is lost; else ``running``."""
+    if bus_error:
+        return MonitorState.bus_error
+    if all(h == Health.not_available for h in health):
+        return MonitorState.starting
+    if any(lost):
+        return MonitorState.degraded
+    return MonitorState.running
+
+
+def status_frame(codec: Codec, state: MonitorState, counts: tuple[int, int, int], timeouts: int,
+                 b: float) -> can.Message:
+    """The ``MonitorStatus`` frame at time b; ``counts``: (frames, rejected, counter errors) before b."""
+    frames, rejected, seq = counts
+    return codec.encode_status(state, frames_received=frames, crc_errors=rejected, counter_errors=seq,
+                               timeouts=timeouts, timestamp=b)
+
+
+def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection]) -> dict[str, object]:
+    """Counters, first confirmed fault per channel, and every detection (for reports)."""
+    first: dict[str, dict[str, object]] = {}
+    for d in detections:
+        first.setdefault(d.channel, {"class": d.health.name, "time": d.time, "probability": d.probability})
+    return {
+        "counters": vars(counters).copy(),
+        "health": {NAMES[i]: h.name for i, h in enumerate(health)},
+        "first_fault": {ch: first.get(ch) for ch in NAMES},
+        "detections": [{"time": d.time, "channel": d.channel, "class": d.health.name,
+                        "probability": d.probability} for d in detections],
+    }
