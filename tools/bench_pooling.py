@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_features import SHIPPED_CARD, measure  # noqa: E402
 
 from canmon.features import FeatureSpec  # noqa: E402
-from canmon.features.core import _Engine  # noqa: E402
+from canmon.features.transform import _Engine  # noqa: E402
 
 
 def pooling_session(c1: np.ndarray, m: int, k: int):  # noqa: ANN201
