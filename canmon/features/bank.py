@@ -117,4 +117,5 @@ class MorletBank:
 
 @lru_cache(maxsize=16)
 def _bank(n: int, scales: tuple[float, ...]) -> MorletBank:
+    """The float32 bank for windows of n samples at these scales, one per (n, scales), shared by the specs."""
     return MorletBank(n, np.array(scales), np.float32)

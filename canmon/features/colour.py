@@ -45,4 +45,3 @@ def _symmetric_unit(c: np.ndarray) -> np.ndarray:
     m = np.abs(c).max(axis=(-2, -1), keepdims=True)
     half = np.divide(0.5, m, out=np.zeros_like(m), where=m > 0)
     return c * half + np.float32(0.5)
-

@@ -54,4 +54,3 @@ def _context_of(z: np.ndarray, c: int) -> np.ndarray:
     with np.errstate(all="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nan_to_num(np.nanmedian(sub, axis=1), nan=0.0).astype(np.float32)
-

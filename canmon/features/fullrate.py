@@ -46,7 +46,7 @@ def _pulse_plane(x: np.ndarray, span: np.ndarray, scale: np.ndarray, window: int
     dev = dev[:, :m]
     k = _full_rate_cell(window, out_time)
     cells = out_time if before is None else m // k
-    if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k: ~10x slower)
+    if k:  # phase-major, as the CWT maps are pooled (a reduction over a last axis of k is far slower)
         pooled, mx, mn = (np.empty((n, cells), np.float32) for _ in range(3))
         _pool_phase_major(dev.reshape(n, cells, k).transpose(2, 0, 1).copy(), "maxabs", pooled, mx, mn)
     else:
@@ -66,7 +66,7 @@ def _residual_plane(residual: ArrayLike | None, scale: np.ndarray, n: int, windo
     of the time cell has its residual)."""
     if residual is None:
         return np.zeros((n, out_time), np.float32), np.zeros((n, out_time), np.float32)
-    res = np.ascontiguousarray(residual, dtype=np.float64)  # one copy (column-major: two, 11.1 -> 10.2 us)
+    res = np.ascontiguousarray(residual, dtype=np.float64)  # cast and laid out by rows in one copy
     if res.shape != (n, window):
         raise InputError(f"residual has shape {res.shape}: expected ({n}, {window})")
     k = _full_rate_cell(window, out_time)

@@ -1,7 +1,7 @@
-"""Normalisation of windows: the z-score and the range normalisation of the features' planes.
+"""Normalisation of windows: the z-score and the range normalisation that the planes are defined on.
 
-numpy only; the same arithmetic as :class:`~canmon.features.spec.FeatureSpec` applies to the
-windows it transforms, offered for callers that want a normalised window on its own.
+:meth:`~canmon.features.spec.FeatureSpec.transform` computes both inside its own fast path; these
+are the same definitions as functions, for a window on its own.
 """
 
 from __future__ import annotations

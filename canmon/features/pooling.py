@@ -26,7 +26,7 @@ _BLOCK_POOLINGS = ("maxabs", "mean")
 def _maxabs_select(mx: np.ndarray, mn: np.ndarray, out: np.ndarray) -> None:
     """out = mx where |mx| >= |mn| else mn (given mx >= mn), from the sign bit of mx + mn.
 
-    Bit operations on integer views of the same width, ~4x faster than np.where. mn is used as
+    Bit operations on integer views of the same width, several times faster than np.where. mn is used as
     scratch; all three are float32 (or all float64) arrays of one shape (out may be a strided view).
     """
     it = np.int32 if out.dtype == np.float32 else np.int64
@@ -49,7 +49,7 @@ def _pool_phase_major(q: np.ndarray, how: str, out: np.ndarray, mx: np.ndarray, 
         if k > 1:
             out *= np.float32(1.0 / k)
         return
-    np.maximum.reduce(q, axis=0, out=mx)  # one call over the phases (a loop of k - 1: up to 2.6x slower)
+    np.maximum.reduce(q, axis=0, out=mx)  # one call over the phases, faster than a loop of k - 1
     np.minimum.reduce(q, axis=0, out=mn)
     _maxabs_select(mx, mn, out)
 
@@ -71,15 +71,14 @@ def _pool_cells(a: np.ndarray, edges: np.ndarray, axis: int, how: str) -> np.nda
 def _cell_means(q: np.ndarray) -> np.ndarray:
     """q (..., cells, k) -> (..., cells) means: one product with k weights of 1/k (exact for k a
     power of two), the values of ``np.add.reduceat`` over the cells / k to the last bits of float64
-    (the sum's order is the product's). Measured on the classifier's (9, 64, 8): 17 -> 3.5 us
-    against an in-order reduction over a cell-major copy, and 11 -> 3.4 us against k strided adds
-    at k = 4. NaN and inf carry into their cells' means, as in a sum."""
+    (the sum's order is the product's), and faster than an in-order reduction over a cell-major copy
+    or k strided adds. NaN and inf carry into their cells' means, as in a sum."""
     return q @ _mean_weights(q.shape[-1], q.dtype)
 
 
 @lru_cache(maxsize=8)
 def _mean_weights(k: int, dtype: np.dtype) -> np.ndarray:
-    """k weights of 1/k, made once per (k, dtype) and read-only (np.full on every call: ~1.5 us each)."""
+    """k weights of 1/k, made once per (k, dtype) rather than on every call, and read-only (they are shared)."""
     w = np.full(k, 1.0 / k, dtype=dtype)
     w.flags.writeable = False
     return w

@@ -3,7 +3,7 @@
 :class:`FeatureSpec` names the scales, the planes (kinds from :data:`PLANES`), the image size and
 the pooling, so that the monitor rebuilds exactly the features the model was trained on;
 :func:`feature_spec` names the presets (:data:`PRESETS`). :meth:`FeatureSpec.transform` checks the
-windows, makes the window's own planes through the transform (``transform.py``) and the others
+windows, makes the window's own planes through :mod:`canmon.features.transform` and the others
 (engine context, pulse, residual) beside it.
 """
 
@@ -113,10 +113,10 @@ class FeatureSpec:
     z-scores to zeros. decimate: the window's own planes (CWT and level) are made from the means of
     runs of ``decimate`` samples (``cwt_window`` of them; scales are in those samples), while the
     residual planes keep every sample: a 512-sample window at decimate 2 costs about what 256
-    samples do (docs/lever.md section 7). tail: the CWT planes are made from the window's last
+    samples do. tail: the CWT planes are made from the window's last
     ``tail`` samples at full rate (``cwt_window`` = tail), while the level plane and the full-rate
     planes (pulse, residual) span the whole window: a long memory for the slow planes at the cost
-    of a short CWT (docs/lever.md section 8). 0: the CWT reads the whole window.
+    of a short CWT. 0: the CWT reads the whole window.
     """
 
     name: str

@@ -108,7 +108,7 @@ class _Engine:
         if self.maps:
             ws = self._buffers()
             m, n = x.shape
-            mu = x @ self.mean_weights  # the rows' means (x.mean(axis=1) to the last bits; 3x faster)
+            mu = x @ self.mean_weights  # the rows' means: x.mean(axis=1) to the last bits, in one product
             d = x - mu[:, None]
             sd = np.sqrt(np.vecdot(d, d) * (1.0 / n))
             ok = sd > spec.eps  # a window with sd <= eps z-scores to zeros (and its CWT is 0)
@@ -129,7 +129,7 @@ class _Engine:
         for p in spec.planes:
             if p == "level":
                 row = ((self._level(whole) - lo[:, None]) / span[:, None]).astype(np.float32)
-                out[:, i] = row[:, None, :]  # cast, then broadcast over the scales (10.6 -> 9.5 us)
+                out[:, i] = row[:, None, :]  # cast the (m, out_time) row once, then broadcast it over the scales
             elif p == "cwt_range_pooled":
                 np.multiply(pooled["z"], a_rn[:, None, None], out=out[:, i])
                 out[:, i] += b_rn[:, None, None] * self.ones_pooled
@@ -163,9 +163,9 @@ class _Engine:
         ot = spec.out_time
         nm = len(self.maps)
         if k:  # uniform cells: (map, m, k, S, ot), phase-major within each row, so that pooling runs on
-            # contiguous blocks and each map is one block. With the maps interleaved, (k, m, map, S, ot),
-            # each ufunc between two maps copied one of them first (numpy's overlap check sees their
-            # bounds overlap): the range map's add took 19.5 us against 3.6 us, its product 18 against 4.
+            # contiguous blocks and each map is one block. numpy copies one operand of a ufunc between
+            # two maps whose bounds overlap, as interleaved maps, (k, m, map, S, ot), do: the map-major
+            # layout avoids that copy (tools/bench_features.py times the transform)
             src = c.reshape(m, s, ot, k).transpose(0, 3, 1, 2)
             full = ws["full"][: nm * m * k * s * ot].reshape(nm, m, k, s, ot)
             maps = list(full)
@@ -191,8 +191,8 @@ class _Engine:
             dst["range"] += src
         if "abs" in dst:
             np.abs(src, out=dst["abs"])
-        if k:  # into the contiguous buffer, then one copy into dest: the selection's bit operations on
-            # dest's strided view took 1.5x as long (measured: 37 -> 25 us at (9, 2, 16, 64))
+        if k:  # into the contiguous buffer, then one copy into dest: the selection's bit operations
+            # run slower on dest's strided view than the copy costs
             res, mx, mn = (ws[name][: nm * m * s * ot].reshape(nm, m, s, ot) for name in ("res", "mx", "mn"))
             _pool_phase_major(full.transpose(2, 0, 1, 3, 4), spec.pooling, res, mx, mn)
             res = self._pool_scales(res.swapaxes(0, 1))  # (m, map, S, ot)
@@ -218,4 +218,3 @@ class _Engine:
         if len(self.spec.scales) == self.spec.out_scales:
             return res
         return _pool_cells(res, self.s_edges, axis=-2, how=self.spec.pooling)
-
