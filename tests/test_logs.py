@@ -16,6 +16,7 @@ from hypothesis import strategies as st
 
 from canmon.bus import logs
 from canmon.bus.logs import BadLine, FrameBatch, iter_candump_batches, open_log, open_writer, read_log
+from canmon.bus.logs.candump import _iter_chunks
 from canmon.errors import CanmonError, LogFormatError
 
 FILES = Path(__file__).parent / "files" / "logs"
@@ -109,8 +110,8 @@ def test_candump_agrees_with_python_can(tmp_path: Path) -> None:
 def test_numpy_path_matches_line_parser(tmp_path: Path) -> None:
     path = write(tmp_path / "frames.log", random_messages(800, seed=3) + uniform_messages(800))
     data = path.read_bytes() + (FILES / "quirks.log").read_bytes() + (FILES / "garbage.log").read_bytes()
-    fast = FrameBatch.concatenate(list(logs._iter_chunks(io.BytesIO(data), 500)))
-    slow = FrameBatch.concatenate(list(logs._iter_chunks(io.BytesIO(data), 500, fast=False)))
+    fast = FrameBatch.concatenate(list(_iter_chunks(io.BytesIO(data), 500)))
+    slow = FrameBatch.concatenate(list(_iter_chunks(io.BytesIO(data), 500, fast=False)))
     same_batches(fast, slow)
 
 
@@ -413,7 +414,7 @@ def test_random_lines_never_raise_and_are_accounted_for(
     data = text.encode("utf-8")
     n_lines = data.count(b"\n") + (1 if data and not data.endswith(b"\n") else 0)
 
-    batches = list(logs._iter_chunks(io.BytesIO(data), chunk_lines))
+    batches = list(_iter_chunks(io.BytesIO(data), chunk_lines))
     frames = FrameBatch.concatenate(batches)
     bad: list[BadLine] = frames.malformed
     assert sum(b.lines for b in batches) == n_lines
@@ -424,5 +425,5 @@ def test_random_lines_never_raise_and_are_accounted_for(
     if not final_newline:  # the file was cut in its last line: reported, its frame not used
         good_at.discard(len(all_lines))
     assert good_at <= set(frames.line_number.tolist())
-    slow = FrameBatch.concatenate(list(logs._iter_chunks(io.BytesIO(data), chunk_lines, fast=False)))
+    slow = FrameBatch.concatenate(list(_iter_chunks(io.BytesIO(data), chunk_lines, fast=False)))
     same_batches(frames, slow)
