@@ -22,10 +22,10 @@ __all__ = [
     "LogStats",
 ]
 
-CLASSIC_MAX_LEN: Final = 8
-DEFAULT_CHUNK_LINES: Final = 65536
+CLASSIC_MAX_LEN: Final = 8  # data bytes of a classic frame: the narrowest a batch's ``data`` is
+DEFAULT_CHUNK_LINES: Final = 65536  # lines (or frames, where there are no lines) per batch
 TEXT_LIMIT: Final = 80  # characters of a bad line kept in its record
-CUT_LINE: Final = "last line has no newline: the file was cut here (truncated?)"
+CUT_LINE: Final = "last line has no newline: the file was cut here (truncated?)"  # the reason, for every format
 
 Float64Array = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]

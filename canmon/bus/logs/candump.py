@@ -1,9 +1,13 @@
 """The ``candump -L`` reader (``.log``, ``.log.gz``): whole chunks of lines parsed with numpy.
 
-Lines of one length that share a fixed-width layout (the common classic and CAN FD lines) are
-parsed together as rows of bytes; every other line goes through the per-line parser
-(`canmon.bus.logs.candump_line`). canmon has its own reader because python-can's is about 35x
-slower per line (tools/bench_logs.py) and rejects lines can-utils accepts.
+canmon parses candump itself because python-can's reader is about 35x slower per line
+(tools/bench_logs.py) and rejects lines can-utils accepts (dotted data, raw DLC, ``DROPCOUNT``).
+
+A chunk of lines is grouped by line length. A group of at least `_MIN_FAST_GROUP` lines is parsed
+at once as rows of bytes against the fixed-width layout of its first line (the common classic and
+CAN FD lines), trying up to `_MAX_LAYOUTS` layouts; every other line, and every row that breaks its
+layout, goes through the per-line parser (`canmon.bus.logs.candump_line`). The frames are put back
+in line order.
 
 Timestamps are parsed as integers (seconds and fraction digits) and divided once, so each is the
 float64 nearest to the logged decimal, identical to ``float("sec.usec")``. float64 resolves about

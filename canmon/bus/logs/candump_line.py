@@ -1,7 +1,14 @@
 """One ``candump -L`` line, parsed the way can-utils' ``parse_canframe`` (lib.c) reads it.
 
-This is the reference grammar: the numpy fast path in `canmon.bus.logs.candump` sends every line it
-cannot parse as a fixed-width row here, and its tests check it against this parser.
+A frame line is ``(sec.usec) iface ID#DATA`` with an optional ``R`` or ``T`` (received, sent): 3 hex
+digits of ID are a standard frame, 8 an extended one, and an extended ID with 0x20000000 set an error
+frame. ``ID#R``, ``ID#R5``, ``ID#R8_X`` are remote frames, ``ID##<flags><data>`` CAN FD (flags nibble:
+BRS=1, ESI=2), ``ID#<8 bytes>_X`` a classic frame with a raw DLC. Data bytes may be separated by
+``.``. Blank lines, and lines not starting with ``(`` that hold nothing frame-like (comments,
+``DROPCOUNT``), are skipped.
+
+This is the reference grammar: `canmon.bus.logs.candump` parses the common fixed-width lines with
+numpy and every other line here, and its tests check that both give the same frames.
 """
 
 from __future__ import annotations
@@ -33,7 +40,6 @@ CANFD_BRS: Final = 0x01
 CANFD_ESI: Final = 0x02
 FD_MAX_LEN: Final = 64
 
-
 _SPACES: Final = re.compile(r"[ \t]+")
 _CONTROL: Final = re.compile(r"[\x00-\x08\x0a-\x1f\x7f\ufffd]")
 _TIMESTAMP: Final = re.compile(r"\(([0-9]{1,20})\.([0-9]{1,20})\)")
@@ -51,6 +57,8 @@ class MalformedLine(Exception):
 
 
 class Frame(NamedTuple):
+    """One parsed frame; ``line`` is the 0-based index of its line in the chunk."""
+
     line: int
     timestamp: float
     can_id: int
@@ -153,6 +161,7 @@ def parse_line(text: str, line: int) -> Frame | None:
 
 
 def frames_to_batch(frames: list[Frame]) -> FrameBatch:
+    """Pack parsed frames into a batch (line numbers as parsed: 0-based within the chunk)."""
     n = len(frames)
     width = max([CLASSIC_MAX_LEN, *(len(f.data) for f in frames)])
     data = np.zeros((n, width), dtype=np.uint8)

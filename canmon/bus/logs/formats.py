@@ -10,8 +10,7 @@ from canmon.errors import LogFormatError
 
 __all__ = ["READ_SUFFIXES", "WRITE_SUFFIXES", "format_of"]
 
-
-#: Suffixes `open_log` reads: ``.log`` with our candump reader, the rest with python-can's readers.
+#: Suffixes `open_log` reads: ``.log`` with canmon's candump reader, the rest with python-can's readers.
 READ_SUFFIXES: Final = (
     ".log", ".asc", ".blf", ".trc", ".csv", ".mf4", ".db",
     ".log.gz", ".asc.gz", ".blf.gz", ".trc.gz", ".csv.gz",
@@ -23,6 +22,11 @@ WRITE_SUFFIXES: Final = (
 
 
 def format_of(path: Path, accepted: Sequence[str], action: str) -> str:
+    """The format of ``path``: its last suffix in lower case, the last two for ``.gz``.
+
+    Raises `LogFormatError` quoting it and the ``accepted`` ones when it is not one of them; ``action``
+    ("read", "write") says what was tried.
+    """
     suffixes = [s.lower() for s in path.suffixes]
     key = suffixes[-1] if suffixes else ""
     if key == ".gz" and len(suffixes) >= 2:

@@ -1,7 +1,8 @@
 """python-can's readers (ASC, BLF, TRC, CSV, MF4, SQLite) as sources of batches that never raise.
 
-When such a reader raises mid-file the frames read so far are kept and the error recorded; a text
-reader is restarted after the bad line, a binary one ends the file there.
+A text reader reads through `CountingLines`, so each frame and each error has its line number. When
+a reader raises mid-file the frames read so far are kept and the error recorded; a text reader is
+restarted after the bad line, a binary one ends the file there.
 """
 
 from __future__ import annotations
@@ -18,7 +19,7 @@ from canmon.bus.logs.batch import CUT_LINE, TEXT_LIMIT, BadLine, FrameBatch
 
 __all__ = ["PYCAN_READERS", "BinaryFrames", "CountingLines", "TextFrames", "batches_of"]
 
-
+#: python-can's reader for each suffix (a ``.gz`` is read through the one for the suffix before it).
 PYCAN_READERS: Final[dict[str, type[MessageReader]]] = {
     ".asc": can.ASCReader,
     ".blf": can.BLFReader,
@@ -68,7 +69,7 @@ class CountingLines:
         """python-can's reader calls this at its end; the stream's owner closes it."""
 
 
-_MAX_CONSECUTIVE_ERRORS = 1000
+_MAX_CONSECUTIVE_ERRORS = 1000  # errors without a frame between them before a text reader is given up
 _BLF_OPEN_HEADER_SIZE: Final = 144  # python-can's BLFWriter puts this file size in the header until it closes
 
 
