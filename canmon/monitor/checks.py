@@ -64,9 +64,8 @@ def line_ratio(x: np.ndarray) -> np.ndarray:
 
 
 # Paeth's median-of-9 network (N. Devillard, "Fast median search", 1998): 19 compare-exchanges, the
-# median lands in lane 4. np.median over a sliding window view partitions each run of 9 on its own
-# (measured: 208 ms for a replay batch of 2,934 windows, 399 us for one hop's 9); 19 element-wise
-# min/max pairs give the same values in 31 ms and 49 us.
+# median lands in lane 4. np.median over a sliding window view partitions each run of 9 on its own;
+# 19 element-wise min/max pairs over whole lanes give the same values several times faster.
 _MEDIAN9 = ((1, 2), (4, 5), (7, 8), (0, 1), (3, 4), (6, 7), (1, 2), (4, 5), (7, 8), (0, 3), (5, 8), (4, 7),
             (3, 6), (1, 4), (2, 5), (4, 7), (4, 2), (6, 4), (4, 2))
 
@@ -107,11 +106,9 @@ def window_checks(x: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.nd
     n_off = np.count_nonzero(is_off, axis=1)
     runs = np.count_nonzero(is_off[:, 1:] & ~is_off[:, :-1], axis=1) + is_off[:, 0]
     # a spike is a few short pulses and quiet after them; a periodic disturbance just begun makes
-    # a few crests too, but keeps making them (measured: 2 of 120 onsets at 6-20 Hz passed for
-    # spikes on the old rule, 1 to 6 samples off anywhere in the window)
-    # quiet after a pulse, any of them: a train's later pulses may still be coming (quiet after the
-    # last one held a train's confirmation back while its pulses kept coming: seed-11 campaign, 20
-    # of 168 spikes over 0.5 s; after the first only, two pulses within 8 samples never were)
+    # a few crests too, but keeps making them (a count of samples off alone lets its onset pass)
+    # quiet after a pulse, any of them: not only after the last (a train's later pulses may still be
+    # coming), nor only after the first (two pulses within PULSE_QUIET samples never would be)
     m = is_off.shape[1]
     next_off = np.minimum.accumulate(np.where(is_off, np.arange(m), m)[:, ::-1], axis=1)[:, ::-1]
     quiet_for = next_off - np.arange(m)  # quiet samples from each one on
@@ -120,9 +117,9 @@ def window_checks(x: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.nd
     few_runs = (runs >= 1) & (runs <= PULSE_RUNS)
     sparse = few_runs & (n_off <= PULSE_WIDTH * PULSE_RUNS)
     # ... and a pulse rises from its baseline within a sample: the samples beside it sit near their
-    # running median, where a slow oscillation's crest has shoulders (measured on the campaign's
-    # 3-10 Hz crests that passed for pulses: 3.3-5.8 sigmas, a third to two thirds of the crest;
-    # spikes: 0.1-2.8 sigmas, under a tenth of the pulse)
+    # running median, where a slow oscillation's crest has shoulders (in tools/campaign.py's flights a
+    # 3-10 Hz crest's are 3.3-5.8 sigmas, a third to two thirds of the crest; a spike's 0.1-2.8 sigmas,
+    # under a tenth of the pulse)
     beside = np.zeros_like(is_off)
     beside[:, 1:] |= is_off[:, :-1]
     beside[:, :-1] |= is_off[:, 1:]

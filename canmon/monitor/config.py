@@ -36,8 +36,8 @@ class MonitorConfig:
     transient_periodic_p: float = 0.9  # in an engine transient a periodic vote needs the CNN this sure
     periodic_latest_p: float = 0.9  # a periodic disturbance confirms on a vote this sure (else waits a hop)
     # ... in ``confirm`` hops where a spectral line shows (line_ratio at least this), else in
-    # ``confirm_periodic_unlined`` hops (the CNN's periodic calls in noise, 0.9-1.0 sure for up to 3 hops:
-    # line ratios of at most 24, where its real onsets had 33 or more when it confirmed them)
+    # ``confirm_periodic_unlined`` hops (the CNN's periodic calls in noise, 0.9-1.0 sure, last up to 3 hops
+    # at line ratios of at most 24; a real onset's ratio is 33 or more by the time the CNN confirms it)
     periodic_line_ratio: float = 40.0
     confirm_periodic_unlined: int = 6
     jump_sigmas: float = 6.0  # a one-sample jump this large (in sigmas of the differences) is no engine's
@@ -52,16 +52,16 @@ class MonitorConfig:
     residual_hops: int = 3  # hops whose mean residual is the channel's evidence (0.75 s)
     residual_wait_hops: int = 6  # bias/drift votes wait this many hops for the evidence (start, gap); then the gate
     residual_sigmas: float = 3.0  # a bias/drift vote counts when that mean is this many noise sigmas off
-    # ... while the engine is in a transient: no more, since the model's own error (residual_tail), measured
-    # on flights of aggressive manoeuvres, is part of the need (6 held back biases of 4-5 sigmas on a
-    # model good to 1 there: campaign seed 2026 detection 98.8 -> 99.4 %, bias p95 1.50 -> 1.38 s, 0 false alarms)
+    # ... while the engine is in a transient: no more, since the model's own error (residual_tail, its card's
+    # tails, measured on flights of aggressive manoeuvres) is part of the need already; a higher fixed floor
+    # would hold back biases of 4-5 sigmas on the channels whose model is good to 1 sigma in a transient
     residual_sigmas_transient: float = 3.0
     residual_alone_sigmas: float = 3.5  # the residual alone is a bias/drift vote from this many sigmas ...
-    residual_alone_sigmas_transient: float = 5.0  # ... or this many in a transient (10 before: seed 2026, one bias
-    # more of 1,008 found, 0 false alarms in 10 h either way)
+    residual_alone_sigmas_transient: float = 5.0  # ... or this many in a transient, where no CNN vote backs it
+    # and the engine's moves add to the model's error (tools/campaign.py; see docs/decisions/)
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
-    residual_noise_power: float = 0.0  # experiment (docs/lever.md section 11): the model's own error times
+    residual_noise_power: float = 0.0  # experimental: the model's own error times
     # (the other channels' median noise / this channel's) ** this, where > 1; 0: off
     lever_residual_sigmas: float = 3.0  # PLA's bias/drift vote out of a transient needs this residual
     lever_evidence: bool = True  # PLA's evidence is its own model's (redundancy.lever), as for the other channels

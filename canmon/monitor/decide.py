@@ -75,8 +75,8 @@ class Decider:
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
         lever = self.ev.lever  # the lever's evidence is its own model's (canmon.redundancy.lever)
         # never another channel's strongest: the learned model's lever residual is large in every
-        # transient, and the lever's own model's echoes NL's faults (an NL drift, 25 sigmas, was held
-        # back as weaker than the lever's 58, with T45 latched)
+        # transient, and the lever's own model's echoes NL's faults (an NL drift would be held back as
+        # weaker than the lever's echo of it)
         mag[PLA] = 0.0
 
         def strongest_other(ch: int) -> float:
@@ -112,7 +112,7 @@ class Decider:
             elif ((ch != PLA or lever) and self.ev.model is not None
                   and self._no_evidence[ch] <= cfg.residual_wait_hops):
                 # the residual's history (2.8 s) and its hops are not there yet: just after the
-                # start or a gap, when the transient gate alone once raised false drifts; wait for them
+                # start or a gap, where the transient gate alone raises false drifts; wait for them
                 doubtful = True
             else:
                 # ... and this channel's change is smooth like the engine's (the lever leads the
@@ -120,7 +120,7 @@ class Decider:
                 doubtful = transient and not (cls == FaultClass.bias and ch in abrupt)
                 if ch == PLA and not lever and not doubtful and np.isfinite(evidence[ch]):
                     # out of a transient the engine has answered the lever: an offset must show, and
-                    # be the lever's own (an NL drift moved the lever's prediction: a false lever drift)
+                    # be the lever's own (an NL drift moves the lever's prediction: a false lever drift)
                     need = cfg.lever_residual_sigmas
                     doubtful = abs(evidence[ch]) < need or (cls in SLOW and self.iso.leans_on_another(
                         ch, evidence, need, transient))
@@ -137,7 +137,7 @@ class Decider:
                     _, others = self.iso.strongest_without(ch)
                     if math.isinf(others):
                         # one channel is left out already and the model takes no second: the others
-                        # as they are (a latched bias elsewhere once kept a fast drift unseen for 12 s)
+                        # as they are (else a latched bias elsewhere keeps a fast drift unseen for seconds)
                         others = strongest_other(ch)
                     shape = self.ev.residual_shape(ch) if others < max(cfg.residual_sigmas, 0.5 * e) else None
                     if shape is not None:
@@ -154,9 +154,9 @@ class Decider:
                                                                 and cls == FaultClass.periodic_disturbance))):
                 # isolated pulses, quiet after, far beyond any noise, and a jump no engine makes: a spike
                 # vote whatever the CNN says (it is slow to see a lone small pulse, or the lever's); never
-                # a quick one. (At 6 robust sigmas a 4.6-sigma noise sample passed: 1 false spike in 10 h.)
-                # A periodic call without a spectral line too: the CNN called 5 of the seed-2026 campaign's
-                # lever pulses periodic (0.56-0.89) the hop after the first, which reset their streak
+                # a quick one. (pulse_vote_sigmas is well above 6 robust sigmas, where noise samples pass.)
+                # A periodic call without a spectral line too: the CNN can call a train of lever pulses
+                # periodic the hop after the first, which would reset their streak
                 cls, prob = int(FaultClass.spike), 0.5 * np.eye(len(FaultClass))[FaultClass.spike]
                 by_pulses, unsure = True, False
             if (cfg.hold_jumps and ch in abrupt and ch not in crowded and ch not in at_rail and (
@@ -184,12 +184,12 @@ class Decider:
             # the class must fit the latest window, which has seen most of the fault:
             if ch in crowded or (ch not in pulses and cls != FaultClass.spike):
                 # no spike where more samples are off than any spike makes (an earlier hop's spike
-                # vote was a periodic disturbance's first crests: 12 Hz on T5, 1 of 25 onset phases),
-                # nor where the CNN and the pulse check now both see none (a bias step at the very
-                # end of a window passed for a pulse's start: 7 biases called spikes in the campaign)
+                # vote may have been a periodic disturbance's first crests), nor where the CNN and the
+                # pulse check now both see none (a bias step at the very end of a window can pass for
+                # a pulse's start)
                 p[FaultClass.spike] = -1.0
             if ch not in at_rail:
-                # a short or open circuit sits on its rail (3 large biases called short circuits)
+                # a short or open circuit sits on its rail (the CNN can call a large bias one)
                 p[[FaultClass.short_circuit, FaultClass.open_circuit]] = -1.0
             if p.max() <= 0.0:
                 continue  # no class fits the latest window yet: keep the streak, decide next hop
@@ -200,8 +200,8 @@ class Decider:
             found = Health(int(np.argmax(p)))
             if found == cls == FaultClass.periodic_disturbance and prob[cls] < cfg.periodic_latest_p:
                 # the latest window has seen most of an oscillation: the CNN grows surer of a real one
-                # (noise it once took for one, in steady flight: p 0.94-0.99, then 0.62-0.64 a hop
-                # later, 2 false alarms in 10 h of the seed-7 campaign); keep the streak, decide next hop
+                # (of noise it takes for one in steady flight, it is less sure a hop later); keep the
+                # streak, decide next hop
                 continue
             # the lever's bias or drift waits for the engine to have had time to answer, unless the
             # reading jumped: a bias step, which no lever move through G(s) makes
@@ -210,8 +210,7 @@ class Decider:
             needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
             if found == FaultClass.periodic_disturbance and ch not in hop.lined:
                 # an oscillation the spectrum does not show yet (small, slow, or just begun) must last:
-                # the CNN's periodic calls in noise did not last (up to 3 hops; seed 11 campaign: 2 false
-                # alarms in 10 fault-free hours before this, 0 after, every other figure unchanged)
+                # the CNN's periodic calls in noise do not (up to 3 hops: MonitorConfig.confirm_periodic_unlined)
                 needed = max(needed, cfg.confirm_periodic_unlined)
             if found == cls and ((found in QUICK and ch in at_rail) or (
                     found == FaultClass.spike and ch in pulses and prob[cls] >= cfg.quick_spike_p)):
@@ -223,8 +222,9 @@ class Decider:
             if (found == FaultClass.spike and self._held[ch] and self._streak[ch] - 1 < needed
                     and not (by_pulses or ch in strong or sure)):
                 # a spike on the held jump and one CNN vote needs that vote as sure as a quick one (a
-                # periodic disturbance's first crests: the CNN 0.63-0.83 sure of a spike, then periodic),
-                # or the pulse check's strong pulses beside it (a lone pulse: the CNN 0.57 sure, a hop later)
+                # periodic disturbance's first crests: the CNN less sure than that of a spike, then periodic), or
+                # the pulse check's strong pulses beside it (a lone pulse, of which the CNN may be only
+                # half sure a hop later)
                 continue
             if self._streak[ch] >= needed:
                 self.latched[ch] = found

@@ -106,9 +106,9 @@ class ResidualEvidence:
         """
         short = HISTORY - 1 + self._hop_samples
         # the lever's longer history where a hop has it, else as much as it has (at least ``short``):
-        # the other channels' evidence needs only ``short``, 2.8 s after a start or a gap, where a
-        # full lever history held it back until HISTORY - 1 + W (7.67 s at W = 512; campaign seed
-        # 2026 at W = 512, biases begun before it: delay p50 0.93 s against 0.45 s after it)
+        # the other channels' evidence needs only ``short``, 2.8 s after a start or a gap, where
+        # waiting for a full lever history would hold it back until HISTORY - 1 + W (7.67 s at W = 512)
+        # and find a bias begun before then late
         hist = aligned_history(self.intake, hops, before_tick, max(short, self._lever_history), at_least=short)
         left_out = lost[hops] | latched[None, :]
         out = np.full((len(hops), N_CH), np.nan)
@@ -127,8 +127,8 @@ class ResidualEvidence:
 
         A window's points (every STEP-th sample back from its last) are the last hop's, shifted by
         the hop: each point's prediction is computed once, by the first hop that holds it, and kept
-        by its samples' absolute indices and the channels left out (measured, replay of a 600 s log:
-        130x real time, 111x with all 52 points of every window computed at every hop).
+        by its samples' absolute indices and the channels left out, rather than all of a window's
+        points at every hop.
         """
         assert self.model is not None
         W, n_points = self.window, int(self._points[0]) + 1
@@ -227,12 +227,11 @@ class ResidualEvidence:
         """:func:`canmon.redundancy.lever.lever_residuals` of ``hist`` (g, T, 9), each history's run once: a hop's
         window plane, its evidence and its evidence without another channel (``_evidence_without``) run
         the lever's model over the same readings. Kept by a digest of the readings it reads (PLA, NL,
-        T1), so no caller needs to know where its history came from. (``make bench``, when its per-sample
-        loop ran on arrays, ~5 ms a run: run twice a hop, it took live CPU from 5.0 to 9.8 % of a core; once, 7.3 %.)"""
+        T1), so that the model, whose per-sample loop is its cost, runs once per history however many
+        ask, and no caller needs to know where its history came from."""
         if missing is not None and (missing[NL] or missing[T1]):
             return np.full(hist.shape[:2], np.nan)
-        # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys; the 24 h soak's RSS
-        # was 200 MiB with them, 168 before the cache)
+        # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys)
         keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, _LEVER_INPUTS]]
         todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
         for i, r in zip(todo, lever_residuals(hist[todo]) if todo else ()):

@@ -32,12 +32,12 @@ class Isolation:
     def leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
         """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
         collapse (under ``need`` and under half of what it was) once the lever, or the channel with
-        the strongest other evidence, is left out too? (A drifting lever sensor moved the NL and P3
-        predictions; the CNN, given their residuals, called them drifts before the lever's own was
+        the strongest other evidence, is left out too? (A drifting lever sensor moves the NL and P3
+        predictions; the CNN, given their residuals, can call them drifts before the lever's own is
         confirmed.) A fault of ``ch`` stays in its reading whatever the others' predictions lean on,
-        give or take the model's error without that channel (a T45 bias at 6.2 sigmas in a
-        transient, 6 then needed, kept 5.6 without the lever: a plain 'under need' held it back 2.7 s).
-        Or is it that channel's echo (:meth:`_echoes`)?"""
+        give or take the model's error without that channel (so not a plain 'under need': a bias just
+        above its need may fall a little under it without the lever, and would be held back).
+        Or is it that channel's echo (:meth:`echoes`)?"""
         mag = np.abs(np.nan_to_num(evidence))
         mag[[ch, PLA]] = 0.0
         own = abs(float(evidence[ch]))
@@ -45,8 +45,8 @@ class Isolation:
             e = self.ev.evidence_without(k, lever=ch == PLA)[ch]
             if (np.isfinite(e) and abs(e) < min(need, 0.5 * own)
                     # ... where the model without k is not merely offset: k's evidence is ch's echo
-                    # by the changes since the baseline (a P3 bias: P3's 7.9 was 2.6 without P5,
-                    # -5.4 before the fault; P5's -18.3 was -18.6 without P3, -16.4 before)
+                    # by the changes since the baseline (a P3 bias: P3's evidence falls without P5 because
+                    # P3's model is offset without P5, before the fault as well; P5's change is P3's echo)
                     and not (self.config.echo_check and self.echoes_by_change(k, ch, evidence, transient))):
                 return True
         # (a P3 bias moves the NL and the P5 predictions: P5's strongest other is NL's echo, not P3)
@@ -77,11 +77,11 @@ class Isolation:
         round: with ``ch`` left out, ``k``'s falls under half of what it was (in its own
         direction), while ``ch``'s, with ``k`` left out, keeps its need and half of itself, with its
         sign? Where one model is poor without the other, its
-        evidence does not collapse to nothing: a P3 bias drags the P5 prediction, which leans on it, and
-        P5's evidence (10 sigmas) outgrew P3's own (6.5) while staying at 3.7 without P3, P5's model's
-        own offset there before the fault (4.1): P5's drift was confirmed, P3's bias missed (6 of the
-        three campaigns' 21 misses: seeds 2026, 7, 11). Judged on each evidence's change since before
-        the onset (:meth:`_echoes_by_change`), or else on the levels, unless the changes say the reverse.
+        evidence does not collapse to nothing: a P3 bias drags the P5 prediction, which leans on it,
+        until P5's evidence outgrows P3's own, while without P3 it stays at P5's model's own offset
+        there, above its need: without this check P5 is taken for the faulty channel and P3's bias
+        missed. Judged on each evidence's change since before the onset (:meth:`echoes_by_change`),
+        or else on the levels, unless the changes say the reverse.
         Never the lever's (its evidence is its own model's)."""
         if PLA in (k, ch) or k == ch or not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])):
             return False
@@ -93,10 +93,10 @@ class Isolation:
                 and not self.echoes_by_change(ch, k, evidence, transient))
 
     def echoes_by_change(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
-        """:meth:`_echoes` on each evidence's change since ``BASELINE_LAG`` hops before: where the
-        model without the other channel is offset (P5's without P3: -16 sigmas in steady flight), its
-        level says nothing of the fault, its change does (seed-7 campaign: 2 P3 biases taken for P5's
-        fault, P3's own evidence also collapsing without P5, which offset it by -5)."""
+        """:meth:`echoes` on each evidence's change since ``BASELINE_LAG`` hops before: where the
+        model without the other channel is offset (P5's without P3 is off by many sigmas in steady
+        flight), its level says nothing of the fault, its change does (a P3 bias is otherwise taken for
+        P5's fault where P3's own evidence also collapses without P5, whose absence offsets it)."""
         if PLA in (k, ch) or k == ch or not self.config.echo_by_change:
             return False
         base = self.ev.baseline()
@@ -110,7 +110,8 @@ class Isolation:
         if not (np.isfinite(evidence[k]) and np.isfinite(evidence[ch])
                 and np.isfinite(k_without) and np.isfinite(ch_without)):
             return False
-        # signed: what is left of each in its own direction (P5's -6.7 became +4.6 without P3: no part of it)
+        # signed: what is left of each in its own direction (one that changes sign without the other keeps
+        # no part of itself)
         k_left = k_without * np.sign(evidence[k])
         ch_left = ch_without * np.sign(evidence[ch])
         return bool(k_left < 0.5 * abs(evidence[k])
@@ -122,7 +123,7 @@ class Isolation:
         (predicted without the lever) is off by ``residual_sigmas`` and, so converted, makes at least
         half of the lever's, with its sign, the lever's evidence is NL's (a small NL bias, 3-5 sigmas
         of NL's noise, is 10-20 of a quiet lever's; an NL drift reaches the lever's residual before
-        NL's own confirms: 3 and 5 false lever drifts in the campaign before this). T1 (the corrected
+        NL's own confirms). T1 (the corrected
         speed's temperature): its own evidence where it counts."""
         cfg = self.config
         without = self.ev.evidence_without(PLA)
