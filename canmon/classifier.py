@@ -219,7 +219,7 @@ class Classifier:
                 f"row {bad[0]}: unknown channel index {int(ch[bad[0]])}: expected 0..{len(NAMES) - 1} "
                 f"({', '.join(NAMES)})"
             )
-        if not np.isfinite(x).all():  # one reduction over the whole array (by rows: 15 us against 4 at (9, 512))
+        if not np.isfinite(x).all():  # one reduction over the whole array, cheaper than one by rows
             i = int(np.argmin(np.isfinite(x).all(axis=1)))
             raise InputError(f"row {i}: window contains NaN or inf: every sample must be finite")
         return x, ch.astype(np.intp)

@@ -161,7 +161,7 @@ def _crc_batch(data: np.ndarray, data_id: np.ndarray, length: int) -> np.ndarray
     """Profile 2 CRC of each row of ``data`` (n, >= length) uint8 over bytes 1..length-1 + data id."""
     crc = np.full(data.shape[0], 0xFF, dtype=np.uint8)
     tmp = np.empty_like(crc)
-    for b in (*range(1, length), None):  # in place: ~2x faster than crc = table[crc ^ byte]
+    for b in (*range(1, length), None):  # in place: no temporaries, faster than crc = table[crc ^ byte]
         np.bitwise_xor(crc, data_id if b is None else data[:, b], out=tmp)
         np.take(_CRC_TABLE, tmp, out=crc)
     crc ^= np.uint8(0xFF)
@@ -441,7 +441,7 @@ class Codec:
 
         The monitor sends one every 100 ms with states that rarely change: the payload of each
         state vector is encoded through cantools once and cached; counter and CRC are then set
-        directly (~25x faster than a cantools encode per frame).
+        directly (far faster than a cantools encode per frame).
         """
         key = tuple(int(x) for x in states)
         base = self._health_cache.get(key)

@@ -46,11 +46,12 @@ __all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OF
 PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
 ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
 # the limit sees the demand smoothed over this (s): the deconvolution's noise, clipped by the
-# limit's unequal up and down rates, would otherwise bias the model (measured: 14 rad/s without it,
-# p99.9 4.0 deg; 10 rad/s without it, 3.1; 14 rad/s with 30 ms, 2.4; with 60 ms, 2.6)
+# limit's unequal up and down rates, would otherwise bias the model (with ROLL_OFF, 30 ms gives the
+# smallest error, p99.9 2.4 deg against 4.0 unsmoothed: tools/lever_study.py)
 DEMAND_SMOOTHING_S = 0.03
 # the first samples of a history are the model's warm-up, where an observer pulls it to NL's reading
-# (started settled, it was off by up to 18 deg a window later; tools/lever_study.py); then it runs free
+# (started settled instead, in a history that begins mid-transient, it is off by up to 18 deg a window
+# later; tools/lever_study.py); then it runs free
 WARM = HISTORY - 1  # the samples a window's history has before it
 GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the speed error
 # p99.9 of a window's last-second mean residual on fault-free aggressive flights, units of R
@@ -127,7 +128,7 @@ def _run_row(demand: np.ndarray, measured: np.ndarray, x: float, z1: float, z2: 
              down: float) -> tuple[np.ndarray, float, float]:
     """lever_residuals' recurrence for one history on Python floats: the same IEEE operations in the
     same order as the array loop (so the same values), without ~8 numpy calls on 1-element arrays a
-    sample (measured: 12.0 -> 2.2 ms a 511-sample history; the array loop was half the live monitor's CPU).
+    sample, which cost several times the arithmetic (the live monitor runs one history a hop).
     -> (speed (T,), and G's state z1, z2 after it)."""
     (b, den) = _filters()[1]
     b0, b1, b2, d1, d2 = (float(v) for v in (b[0], b[1], b[2], den[1], den[2]))

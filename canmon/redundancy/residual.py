@@ -70,8 +70,8 @@ def normalised(history: np.ndarray, missing: np.ndarray | None) -> np.ndarray:
 
 def _gelu(x: np.ndarray) -> np.ndarray:
     """tanh-GELU, 0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3))), in place on one temporary: the
-    one-expression form made five (n, 160) temporaries and took 3.7x as long (measured: 0.36 s ->
-    0.10 s for 147k x 160), most of the dataset's residual time."""
+    one-expression form makes five (n, 160) temporaries and takes several times as long, and this is
+    most of the dataset's residual time."""
     t = x * x
     t *= 0.044715
     t += 1.0
@@ -185,9 +185,9 @@ class ResidualModel:
         """history (g, T, 9) -> (g, 9): mean reading minus mean prediction over the last ``last`` samples.
 
         The prediction is smooth in time (its inputs are bin means), so it is computed at every
-        ``stride``-th of those samples only, while every reading counts: measured in replay, the
-        network over every sample was 4/5 of the monitor's time; the mean moves by a small
-        fraction of a noise sigma.
+        ``stride``-th of those samples only, while every reading counts: the network over every
+        sample would be most of the monitor's time, and the mean moves by a small fraction of a
+        noise sigma.
         """
         u = normalised(history, missing)
         feats = bin_features(u, last)[:, stride // 2 :: stride]

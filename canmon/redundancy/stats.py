@@ -22,7 +22,7 @@ def noise_ratio(sigma: np.ndarray) -> np.ndarray:
     """Noise sigmas (..., 9) in units of each range -> (..., 9): the median of the other channels'
     over each channel's own; NaN where a sigma is not known (or 0), which the medians skip. Above 1
     a channel is quieter than the channels that predict it, and its residual is larger in its own
-    sigmas (docs/lever.md section 11)."""
+    sigmas."""
     s = np.asarray(sigma, np.float64)
     s = np.where(np.isfinite(s) & (s > 0), s, np.nan)
     others = np.empty_like(s)
@@ -37,9 +37,9 @@ def noise_ratio(sigma: np.ndarray) -> np.ndarray:
 
 def median(d: np.ndarray, axis: int, *, finite: bool = False, overwrite: bool = False) -> np.ndarray:
     """np.median(d, axis), the same values, by a partition of the middle element(s) (np.median's
-    own machinery costs ~6x as much on the classifier's (9, 255) differences: 99 -> 16 us).
+    own machinery costs several times as much on arrays as small as the classifier's differences).
     ``finite``: d is known to hold no NaN. ``overwrite``: d is the caller's scratch, partitioned in
-    place (a copy fewer: 18 -> 14 us on the classifier's (9, 511) differences)."""
+    place (a copy fewer)."""
     n = d.shape[axis]
     if n == 0 or (not finite and np.isnan(d).any()):  # np.median's NaN and empty cases
         return np.median(d, axis=axis)

@@ -145,7 +145,7 @@ def simulate_windows(
     channels and all manoeuvres. With ``residual_model``, each window's residual is recorded too.
     ``channels``: the channel indices whose windows are taken (a fault's channel is drawn from
     them, normal windows too; default all nine). The engine and every sensor are simulated alike.
-    ``onset_range``: where in the window a fault begins, as fractions of it (default the issue's
+    ``onset_range``: where in the window a fault begins, as fractions of it (default ``ONSET_RANGE``,
     10-75 %: some healthy signal before, the fault long enough after).
     ``leave_one_out``: the residual of a window whose run leaves no channel out is computed with
     another channel, drawn at random, left out, as the monitor computes it while that channel is
@@ -234,7 +234,7 @@ def _residuals(model: ResidualModel, readings: np.ndarray, window: int, faulty: 
     channel's in a run whose fault moves a level with the faulty one left out (the monitor latches it
     and leaves it out: its rail or offset would otherwise move the others' predictions, up to tens of
     sigmas for a short circuit). Only the channel taken is predicted (``channel_window_residuals``):
-    the other eight were 4/5 of the dataset's time."""
+    the other eight would be most of the dataset's time."""
     bad = faulty[runs]
     left_out = np.where((bad >= 0) & (bad != chans) & np.isin(cls[runs], LEVEL_FAULTS), bad, -1)
     if out_rng is not None:  # another channel than the window's own

@@ -29,8 +29,7 @@ PERIODIC_AMPLITUDE = (0.02, 0.15)
 PERIODIC_FREQUENCY = (1.0, 45.0)  # Hz, below Nyquist (50 Hz mains hum aliases to DC at 100 Hz)
 # A bias keeps the reading this far (fraction of R) from either rail. Closer, it is the fault table's
 # short or open circuit reading (a level within 5 % / 3 % of R of a rail, plus noise up to 1 % of R):
-# the same signal under two labels. On the shipped model's large test set, 26 of 2,000 biased P3, P5
-# and PLA windows ended within 8 % of R of the low rail, and 14 of them were called short circuits.
+# the same signal under two labels, which no classifier can tell apart.
 BIAS_RAIL_CLEARANCE = 0.10
 
 
