@@ -51,8 +51,8 @@ def stop_on_signals() -> Iterator[threading.Event]:
 
     def handler(signum: int, frame: object) -> None:
         # Event.set takes the event's lock, and the main thread holds it for a moment in each
-        # stop.wait(): a signal landing then made set() wait on its own thread's lock for good (the
-        # emulator once hung after SIGTERM). A thread of its own sets it once the wait lets go.
+        # stop.wait(): a signal landing then would make set() wait on its own thread's lock for good
+        # (a hang after SIGTERM). A thread of its own sets it once the wait lets go.
         threading.Thread(target=stop.set, name="canmon-stop", daemon=True).start()
 
     for s in old:

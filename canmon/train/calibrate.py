@@ -8,10 +8,8 @@ It is chosen on its own simulator seed (``CALIB_SEED``), never on the test set: 
 gives the best worst class on the target's windows, then the fewest errors, then the smallest
 offset. It goes into the network's last bias, so the exported model carries it.
 
-At W = 512 (docs/lever.md section 8) the net's normal errors are its least sure calls: the offset
-chosen there, 0.75, took normal on the large test set from 99.35 % to 99.70 % with every fault
-class at SNR >= 5 unchanged. At W = 256 normal's errors are surer: 99.20 -> 99.45 % on the
-calibration set, 99.35 % on the large test (the shipped model, without: 99.30 %).
+It helps most where the net's normal errors are its least sure calls. ``tools/build_model.py``
+records the offset chosen and every offset tried in the model card (``training.calibration``).
 """
 
 from __future__ import annotations

@@ -25,13 +25,11 @@ TEST_SEED = 3000  # the large test set
 LATE_SEED = 4000  # extra training faults that begin late in their windows (production_splits)
 LATE_ONSETS = (0.75, 0.95)  # ... there: the monitor's windows in the second after an onset
 # ... of every fault class but drift: a drift begun late has barely moved, so its late windows teach
-# the net to call normal ones drift (W = 512, 3,000 late a class: normal -> drift 16 of 2,000 normal
-# windows of the large test, 6 without them), and the monitor finds drifts as soon without them
-# (campaign seed 2026, 504 faults: drift delay p50 / p95 1.39 / 2.13 s either way)
+# the net to call normal ones drift, and the monitor finds drifts as soon without them (see docs/decisions/)
 LATE_CLASSES = tuple(c for c in FaultClass if c not in (FaultClass.normal, FaultClass.drift))
 LEVER_SEED = 5000  # extra training windows of the lever alone (production_splits)
 # ... of the classes whose lever windows the models confuse: a sensor drift or bias of the lever
-# and a pilot's lever move look alike until the engine fails to follow (docs/lever.md)
+# and a pilot's lever move look alike until the engine fails to follow
 LEVER_CLASSES = (FaultClass.normal, FaultClass.bias, FaultClass.drift)
 CALIB_SEED = 6000  # the normal class's threshold (canmon.train.calibrate), never the test set's
 LEFT_OUT_SEED = 7000  # extra normal windows whose residual leaves another channel out (production_splits)

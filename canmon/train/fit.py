@@ -74,10 +74,10 @@ class TrainConfig:
                 patience=8,
             ),
             "rbf": dict(model="rbf", features="paper", epochs=0),
-            # ours: the compact planes at 16 Morlet scales (3x16x64: measured -0.2 % against 32 scales
-            # for 40 % less feature time) + the window's residual from the other eight channels and
-            # where it is known (5x16x64: normal 88.2 -> 97.6 %, drift 91.9 -> 97.1 % in the same small
-            # run), stride-2 stem, 16-32-64-128 conv + BN, global pooling
+            # ours: the compact planes at 16 Morlet scales (3x16x64: about as accurate as 32 scales, for
+            # much less feature time) + the window's residual from the other eight channels and where it
+            # is known (5x16x64: what tells a drift, and a normal window, from an engine transient),
+            # stride-2 stem, 16-32-64-128 conv + BN, global pooling
             "production": dict(
                 model="production",
                 features="residual",
@@ -255,8 +255,8 @@ def dataset_info(ds: Dataset) -> dict[str, Any]:
 
 def dataset_digest(ds: Dataset) -> str:
     """A fingerprint of the windows and their labels: the same seed and size make other windows once
-    the simulator or the fault table changes (``faults.clear_of_rails`` turned 23 of the paper split's
-    500 biases), and a checkpoint trained on them is stale."""
+    the simulator or the fault table changes (``faults.clear_of_rails``, for one, turns some biases'
+    sign), and a checkpoint trained on them is stale."""
     h = hashlib.sha256(np.ascontiguousarray(ds.x, np.float32).tobytes())
     h.update(np.ascontiguousarray(ds.label, np.int64).tobytes())
     return h.hexdigest()[:16]

@@ -109,8 +109,8 @@ class ProductionCNN(nn.Module):
         x = self.features(x)
         mean, peak = x.mean(dim=(2, 3)), x.amax(dim=(2, 3))
         # = head(cat(mean, peak)), as two products: in the exported graph each input gets its own
-        # INT8 scale (the mean features are much smaller than the peaks; measured: one shared scale
-        # flipped 0.5 % of the test windows against fp32)
+        # INT8 scale (the mean features are much smaller than the peaks: one shared scale would leave
+        # them too few levels and flip test windows' classes against fp32)
         c = self.head.in_features // 2  # a constant (mean.shape[1] exports as Shape/Gather/Slice ops run every call)
         w = self.head.weight
         return F.linear(self.drop(mean), w[:, :c]) + F.linear(self.drop(peak), w[:, c:], self.head.bias)
