@@ -83,7 +83,7 @@ class Monitor:
         self.window = int(classifier.window)
         # the per-window checks (jumps, pulses, transients, rails, spectral lines) read the samples the
         # CNN's CWT spans: a model whose slow planes reach further back (FeatureSpec.tail) keeps them
-        # as they were tuned on 2.56 s windows
+        # on the 2.56 s windows their thresholds are set for
         self._check_window = min(self.window, int(getattr(classifier, "cwt_span", self.window)))
         self._hop_ticks = cfg.ticks(cfg.hop_s, "hop_s")
         self._hop_samples = self._hop_ticks * round(TICK_S / DT)
