@@ -34,7 +34,7 @@ test-slow: $(VENV)/.dev
 	$(PY) -m pytest -q -m slow
 
 model: $(VENV)/.dev
-	$(PY) tools/build_model.py
+	$(PY) tools/build/build_model.py
 
 campaign: $(VENV)/.dev
 	$(PY) tools/campaign.py
@@ -44,7 +44,7 @@ bench: $(VENV)/.dev
 
 # the analytical-redundancy model models/canmon-residual.npz and its card (needs torch; ~17 min + ~10 min validation)
 residual: $(VENV)/.dev
-	$(PY) tools/build_residual.py
+	$(PY) tools/build/build_residual.py
 
 # 24 simulated hours through the monitor core (15-30 min); writes the Soak section of docs/benchmarks.md
 soak: $(VENV)/.dev

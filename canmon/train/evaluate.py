@@ -4,7 +4,7 @@ The paper's setting (500 windows per class, 70/30 split by run) and a large test
 own seed (2,000 windows per class, enough to resolve 0.5 %) are scored for: the paper's LeNet,
 the RBF network, our production CNN (fp32 and the shipped INT8 ONNX, plus the same architecture
 trained on the paper's small split), and MiniRocket (aeon, run in its own environment by
-``tools/eval_minirocket.py``). ``docs/results.md`` is written here, never by hand.
+``tools/build/eval_minirocket.py``). ``docs/results.md`` is written here, never by hand.
 """
 
 from __future__ import annotations
@@ -27,11 +27,11 @@ from canmon.channels import HI, LO, NAMES
 from canmon.classifier import DEFAULT_MODEL, MODELS_DIR, Classifier, read_card
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
+from canmon.perf import machine, median_ms
 from canmon.report import with_sections_of
 from canmon.sim.dataset import Dataset
 from canmon.train import plots
 from canmon.train.data import PAPER_SEED, SPLIT_SEED, TEST_SEED, VAL_SEED, Splits, large_test, paper_splits
-from canmon.train.export import median_ms
 from canmon.train.fit import TrainConfig, dataset_digest, dataset_info, fit, load_checkpoint, save_checkpoint
 from canmon.train.metrics import SNR_LABELS, Scores
 from canmon.train.nets import n_params
@@ -67,18 +67,6 @@ class Entry:
     params: int | None = None
     size_bytes: int | None = None
     note: str = ""
-
-
-def machine() -> str:
-    model = platform.processor() or "unknown CPU"
-    try:
-        out = subprocess.run(["lscpu"], capture_output=True, text=True, check=False).stdout
-        for line in out.splitlines():
-            if line.lower().startswith("model name"):
-                model = line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return f"{model}, {os.cpu_count()} cores"
 
 
 # -- predictions
@@ -189,7 +177,7 @@ def minirocket(cfg: EvalConfig, splits: Splits, large: Dataset) -> tuple[dict[st
         large_x=rn(large),
     )
     t = time.perf_counter()
-    script = ROOT / "tools" / "eval_minirocket.py"
+    script = ROOT / "tools" / "build" / "eval_minirocket.py"
     env = {**os.environ, "NUMBA_NUM_THREADS": "2"}
     r = subprocess.run(
         [str(py), str(script), str(work / "in.npz"), str(work / "out.npz")],
@@ -380,7 +368,7 @@ def write_report(
     if q.get("candidates"):
         L += [
             "",
-            "## INT8 quantization choices (tools/build_model.py)",
+            "## INT8 quantization choices (tools/build/build_model.py)",
             "",
             "Static QDQ, per-channel signed INT8 weights, calibrated on training feature tensors. "
             "ONNX-only latency, one thread, median ms; agreement = same class as fp32 on the large test.",
@@ -401,7 +389,7 @@ def write_report(
             "",
             "## `make model`",
             "",
-            f"`tools/build_model.py` took {build.get('seconds', 0) / 60:.1f} min wall time on "
+            f"`tools/build/build_model.py` took {build.get('seconds', 0) / 60:.1f} min wall time on "
             f"{build.get('machine', '?')} (budget 30 min)"
             + (f", {build['cpu_seconds'] / 60:.1f} min of CPU time" if "cpu_seconds" in build else "")
             + (

@@ -11,7 +11,6 @@ from __future__ import annotations
 import hashlib
 import json
 import platform
-import time
 import warnings
 from collections.abc import Sequence
 from datetime import datetime, timezone
@@ -36,6 +35,7 @@ from canmon import __version__
 from canmon.channels import SAMPLE_RATE_HZ
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
+from canmon.perf import median_ms
 
 INPUT_NAME = "features"
 OUTPUT_NAME = "probabilities"
@@ -146,17 +146,6 @@ def session(path: str | Path, threads: int = 1) -> ort.InferenceSession:
 def run_onnx(sess: ort.InferenceSession, x: np.ndarray, batch: int = 1024) -> np.ndarray:
     out = [sess.run(None, {INPUT_NAME: x[i : i + batch]})[0] for i in range(0, len(x), batch)]
     return np.concatenate(out) if out else np.zeros((0, len(CLASS_NAMES)), np.float32)
-
-
-def median_ms(fn: Any, reps: int = 200, warmup: int = 20) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(reps):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts) * 1e3)
 
 
 def onnx_latency(

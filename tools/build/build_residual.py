@@ -6,9 +6,9 @@ channel's reading from the other channels' binned history; a share of the traini
 other input channel corrupted (offset, rail or ramp) so that one faulty sensor barely moves the
 other channels' predictions. Needs the train extra (torch); the monitor reads the npz with numpy.
 
-    python tools/build_residual.py    # the shipped model (make residual): ~17 min + ~10 min validation, 2 busy cores
-    python tools/build_residual.py --flights 60 --epochs 3 --out build/res   # a quick look
-    python tools/build_residual.py --revalidate   # only the card's validation, on 100 flights (~10 min)
+    python tools/build/build_residual.py  # the shipped model (make residual): ~17 + ~10 min validation, 2 busy cores
+    python tools/build/build_residual.py --flights 60 --epochs 3 --out build/res   # a quick look
+    python tools/build/build_residual.py --revalidate   # only the card's validation, on 100 flights (~10 min)
 """
 
 from __future__ import annotations
@@ -23,12 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from canmon.channels import LO, NAMES, RANGE  # noqa: E402
-from canmon.redundancy.residual import EDGES, HISTORY, ResidualModel, bin_features  # noqa: E402
-from canmon.sim.simulation import random_flights  # noqa: E402
+from canmon.channels import LO, NAMES, RANGE
+from canmon.paths import ROOT
+from canmon.redundancy.residual import EDGES, HISTORY, ResidualModel, bin_features
+from canmon.sim.simulation import random_flights
 
 N_CH = len(NAMES)
 NB = len(EDGES) - 1
@@ -170,7 +168,7 @@ def revalidate(out: Path, val_flights: int, seed: int, argv: list[str] | None) -
     vr, vs = flights(val_flights, seed + 50)
     card["validation"] = {"flights": val_flights, **validation(model, vr, vs)}
     card["revalidated"] = {"utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
-                           "command": "python tools/build_residual.py " + " ".join(argv if argv is not None
+                           "command": "python tools/build/build_residual.py " + " ".join(argv if argv is not None
                                                                                   else sys.argv[1:]),
                            "seconds": round(time.time() - t0, 1)}
     npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
@@ -212,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
                 training={"flights": a.flights, "flight_s": 120, "rows": len(X), "epochs": a.epochs,
                           "corrupt": a.corrupt, "missing": a.missing, "seed": a.seed, "seed_base": SEED_BASE},
                 validation={"flights": a.val_flights, **validation(model, vr, vs)},
-                command="python tools/build_residual.py " + " ".join(argv if argv is not None else sys.argv[1:]),
+                command="python tools/build/build_residual.py " + " ".join(argv if argv is not None else sys.argv[1:]),
                 build_s=round(time.time() - t0, 1))
     npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     print(json.dumps(card["validation"], indent=1))

@@ -5,7 +5,7 @@ Runs in its own environment, because aeon 1.6 pins numba < 0.64, which needs num
 project's .venv has numpy 2.4); it needs only numpy and aeon:
 
     python3 -m venv build/aeon-venv && build/aeon-venv/bin/pip install aeon==1.6.0
-    build/aeon-venv/bin/python tools/eval_minirocket.py IN.npz OUT.npz
+    build/aeon-venv/bin/python tools/build/eval_minirocket.py IN.npz OUT.npz
 
 IN.npz: train_x (n, W) range-normalised windows, train_y (n,), small_x, large_x.
 OUT.npz: small_pred, large_pred, fit_s, b1_ms, b9_ms, aeon_version.

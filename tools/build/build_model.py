@@ -6,13 +6,13 @@ Writes ``models/canmon-production-int8.onnx`` + ``.json`` and the fp32 model + c
 the checkpoint under ``build/models/`` and the training curves under ``docs/figures/`` (with
 ``--out``: both under its ``work/``).
 
-    python tools/build_model.py            # the shipped model (--recipe shipped)
-    python tools/build_model.py --quick    # smoke run into build/quick (a minute)
-    python tools/build_model.py --recipe w256    # the W = 256 release (every option at its base value)
-    python tools/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
+    python tools/build/build_model.py            # the shipped model (--recipe shipped)
+    python tools/build/build_model.py --quick    # smoke run into build/quick (a minute)
+    python tools/build/build_model.py --recipe w256    # the W = 256 release (every option at its base value)
+    python tools/build/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
         --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
-    python tools/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/lever.md section 10
-    python tools/build_model.py --out-time 32 --out build/t32    # half the time cells: section 11
+    python tools/build/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/lever.md section 10
+    python tools/build/build_model.py --out-time 32 --out build/t32    # half the time cells: section 11
 """
 
 from __future__ import annotations
@@ -28,18 +28,17 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.features import feature_spec  # noqa: E402
-from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
-from canmon.redundancy.lever import LEVER_RESIDUAL  # noqa: E402
-from canmon.redundancy.residual import STEP, ResidualModel  # noqa: E402
-from canmon.train import export as ex  # noqa: E402
-from canmon.train import plots  # noqa: E402
-from canmon.train.calibrate import add_to_class_logit, choose_normal_offset  # noqa: E402
-from canmon.train.data import (  # noqa: E402
+from canmon.classifier import Classifier
+from canmon.features import feature_spec
+from canmon.health import CLASS_NAMES, FaultClass
+from canmon.paths import ROOT
+from canmon.perf import machine, median_ms
+from canmon.redundancy.lever import LEVER_RESIDUAL
+from canmon.redundancy.residual import STEP, ResidualModel
+from canmon.train import export as ex
+from canmon.train import plots
+from canmon.train.calibrate import add_to_class_logit, choose_normal_offset
+from canmon.train.data import (
     CALIB_SEED,
     LATE_ONSETS,
     TEST_SEED,
@@ -51,8 +50,7 @@ from canmon.train.data import (  # noqa: E402
     large_test,
     production_splits,
 )
-from canmon.train.evaluate import machine  # noqa: E402
-from canmon.train.fit import (  # noqa: E402
+from canmon.train.fit import (
     FitResult,
     TrainConfig,
     dataset_info,
@@ -61,8 +59,8 @@ from canmon.train.fit import (  # noqa: E402
     predict_logits,
     save_checkpoint,
 )
-from canmon.train.metrics import Scores  # noqa: E402
-from canmon.train.nets import NetConfig, n_params  # noqa: E402
+from canmon.train.metrics import Scores
+from canmon.train.nets import NetConfig, n_params
 
 MIN_AGREEMENT = 0.995
 MAX_BYTES = 500 * 1024
@@ -336,7 +334,7 @@ def main(argv: list[str] | None = None) -> int:
         with Classifier.load(path, expected_window=args.window) as clf:
             prob = clf.classify(test.x, test.channel, residual=test.residual)[1]
             lat = {
-                f"b{b}_ms": ex.median_ms(
+                f"b{b}_ms": median_ms(
                     lambda b=b: clf.classify(test.x[:b], test.channel[:b], residual=test.residual[:b]), reps=200)
                 for b in (1, 9)
             }
@@ -357,7 +355,7 @@ def main(argv: list[str] | None = None) -> int:
             "machine": machine(),
             "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
             "load_average": [round(v, 2) for v in os.getloadavg()],
-            "command": " ".join(["tools/build_model.py", *(sys.argv[1:] if argv is None else argv)]),
+            "command": " ".join(["tools/build/build_model.py", *(sys.argv[1:] if argv is None else argv)]),
             "recipe": recipe,
         }
         ex.write_card(card, card_file)
