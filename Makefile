@@ -40,7 +40,7 @@ campaign: $(VENV)/.dev
 	$(PY) tools/campaign.py
 
 bench: $(VENV)/.dev
-	$(PY) tools/bench.py
+	$(PY) tools/bench/bench.py
 
 # the analytical-redundancy model models/canmon-residual.npz and its card (needs torch; ~17 min + ~10 min validation)
 residual: $(VENV)/.dev
@@ -48,7 +48,7 @@ residual: $(VENV)/.dev
 
 # 24 simulated hours through the monitor core (15-30 min); writes the Soak section of docs/benchmarks.md
 soak: $(VENV)/.dev
-	$(PY) tools/soak.py --hours 24 --write docs/benchmarks.md
+	$(PY) tools/bench/soak.py --hours 24 --write docs/benchmarks.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache

@@ -1,19 +1,16 @@
-"""A saturated bus (tools/saturated_bus.py, 10 s): the emulator plus cangen-style random traffic at
+"""A saturated bus (canmon.hil.saturated, 10 s): the emulator plus cangen-style random traffic at
 8,000 frames/s on a python-can virtual bus, the live monitor consuming. Nothing it must read is lost,
 the rest is counted, the flags are the injected fault's, and a replay of the recording agrees."""
 
 from __future__ import annotations
 
-import sys
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-
-import saturated_bus  # noqa: E402
+from canmon.hil import saturated
 
 
 def test_monitor_keeps_up_with_a_saturated_bus(tmp_path: Path) -> None:
-    res = saturated_bus.run(10.0, fps=8000.0, log_path=tmp_path / "saturated.log")
+    res = saturated.run(10.0, fps=8000.0, log_path=tmp_path / "saturated.log")
     c = res.counters
     assert res.sent_total > 0.9 * 8000 * 10  # the generator really loaded the bus
     assert res.frames_in == res.sent_total  # every frame on the bus reached the monitor

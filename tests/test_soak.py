@@ -1,19 +1,14 @@
-"""A short soak (tools/soak.py, 0.3 simulated hours at full speed): memory stays flat after warm-up,
+"""A short soak (canmon.hil.soak, 0.3 simulated hours at full speed): memory stays flat after warm-up,
 the injected faults are confirmed with their class, the 16-bit FramesReceived rolls over correctly
 and the 4-bit E2E counters never raise a counter error."""
 
 from __future__ import annotations
 
-import sys
-from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
-
-import soak  # noqa: E402
+from canmon.hil.soak import soak
 
 
 def test_short_soak_keeps_memory_flags_and_counters() -> None:
-    res = soak.soak(0.3, sample_h=0.05)
+    res = soak(0.3, sample_h=0.05)
     c = res.counters
     assert [(f.kind.name, found) for f, found, _ in res.faults] == [("open_circuit", "open_circuit"),
                                                                       ("short_circuit", "short_circuit")]

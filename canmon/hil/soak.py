@@ -1,6 +1,7 @@
 """Soak: many simulated hours through the monitor core at full speed; memory, flags and counters over time.
 
-    .venv/bin/python tools/soak.py [--hours 24] [--sample-h 1] [--write docs/benchmarks.md]
+``soak(hours)`` runs it and returns a :class:`SoakResult`; ``report(res)`` is its markdown table and
+``passed(res)`` its verdict. ``tools/bench/soak.py`` (``make soak``: 24 simulated hours) is the command.
 
 The simulator (engine, sensors, faults; a random lever profile) makes the nine channels chunk by
 chunk (10 s at a time: never more in memory), the codec turns them into the EngineSensors frames
@@ -9,7 +10,7 @@ replay fast path) with a clock starting at a 2023 epoch time, 1.7e9 s. Its outpu
 as they come:
 
 - faults: one abrupt fault (open/short circuit, spike, periodic disturbance, 20 s, channel and class
-  in turn) in the middle of each of ``--faults`` equal slices of the run. Correct: the channel is
+  in turn) in the middle of each of ``n_faults`` equal slices of the run. Correct: the channel is
   confirmed with the injected class within 5 s of the onset. 5 s after the fault ends a
   ``MonitorReset`` frame clears the channel's latch. Any other confirmed fault is a false alarm; it
   is counted, and reset at the next chunk (an operator acknowledging it), so that it cannot hide a
@@ -17,42 +18,29 @@ as they come:
 - counters: every ``MonitorStatus`` frame's ``FramesReceived`` (16 bits, rolling over by design)
   must be the previous one plus the frames fed in that second, modulo 2**16; the E2E counters of
   the sensor frames (4 bits) roll over every 16 frames: no counter error or duplicate may appear;
-- memory: resident set size (VmRSS) every ``--sample-h`` simulated hours.
-
-``--write FILE`` puts the result in FILE's marked "soak" section (replacing an older one; canmon.report);
-``make soak`` writes docs/benchmarks.md, whose other sections ``make bench`` rewrites while keeping this one.
+- memory: resident set size (VmRSS) every ``sample_h`` simulated hours.
 """
 
 from __future__ import annotations
 
-import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
 
-for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-    os.environ[_var] = "1"
+import can
+import numpy as np
 
-import argparse  # noqa: E402
-import platform  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field  # noqa: E402
-from pathlib import Path  # noqa: E402
+from canmon.bus.codec import MONITOR_RESET, STATUS_MESSAGE, Codec
+from canmon.channels import DT, INDEX, NAMES
+from canmon.classifier import Classifier
+from canmon.health import FaultClass
+from canmon.monitor import Monitor
+from canmon.sim.faults import Fault, Pulse
+from canmon.sim.scenario import parse_scenario
+from canmon.sim.simulation import Simulator
 
-import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench import cpu_model  # noqa: E402
-
-from canmon.bus.codec import MONITOR_RESET, STATUS_MESSAGE, Codec  # noqa: E402
-from canmon.channels import DT, INDEX, NAMES  # noqa: E402
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.health import FaultClass  # noqa: E402
-from canmon.monitor import Monitor  # noqa: E402
-from canmon.report import write_section  # noqa: E402
-from canmon.sim.faults import Fault, Pulse  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
-from canmon.sim.simulation import Simulator  # noqa: E402
+__all__ = ["SECTION", "START", "SoakResult", "fault_plan", "passed", "report", "rss_mib", "soak"]
 
 SECTION = "Soak: 24 simulated hours through the monitor core"
 START = 1.7e9  # frame time of sample 0 (2023-11-14): float64 microseconds hold at this size
@@ -111,6 +99,8 @@ class SoakResult:
 
 def soak(hours: float, *, n_faults: int | None = None, sample_h: float = 1.0, seed: int = 12,
          classifier: Classifier | None = None, progress: bool = False) -> SoakResult:
+    """``hours`` simulated hours through a fresh monitor (the shipped model unless ``classifier``), with
+    ``n_faults`` faults (default: one per hour, at least 2); ``progress``: a line on stderr per RSS sample."""
     res = SoakResult(hours, sample_h)
     n_faults = n_faults if n_faults is not None else max(2, round(hours))
     plan = fault_plan(hours, n_faults)
@@ -185,7 +175,7 @@ def soak(hours: float, *, n_faults: int | None = None, sample_h: float = 1.0, se
     return res
 
 
-def _check_status(res: SoakResult, out: list, status_id: int, codec: Codec, fed_times: list[np.ndarray],
+def _check_status(res: SoakResult, out: list[can.Message], status_id: int, codec: Codec, fed_times: list[np.ndarray],
                   prev: tuple[float, int] | None) -> tuple[float, int] | None:
     """Each MonitorStatus FramesReceived = previous + frames fed between their times, mod 2**16."""
     status = [m for m in out if m.arbitration_id == status_id]
@@ -262,30 +252,3 @@ def passed(res: SoakResult) -> bool:
     bad = sum(c.get(k, 0) for k in ("crc_errors", "dlc_errors", "range_errors", "counter_errors", "duplicates",
                                      "timestamps_backwards", "bad_timestamps"))
     return res.correct == len(res.faults) and res.status_bad == 0 and bad == 0
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--hours", type=float, default=24.0, help="simulated hours (default 24)")
-    p.add_argument("--sample-h", type=float, default=1.0, help="RSS sample every this many simulated hours")
-    p.add_argument("--faults", type=int, help="faults to inject (default: one per simulated hour, at least 2)")
-    p.add_argument("--write", type=Path, metavar="FILE", help="put the result in FILE's Soak section")
-    a = p.parse_args(argv)
-    try:
-        res = soak(a.hours, n_faults=a.faults, sample_h=a.sample_h, progress=True)
-    except KeyboardInterrupt:
-        return 130
-    body = report(res)
-    print(body)
-    if a.write:
-        cmd = " ".join(["python", "tools/soak.py", *(argv if argv is not None else sys.argv[1:])])
-        head = (f"Written by `make soak` on {time.strftime('%Y-%m-%d')}: {cpu_model()}, {os.cpu_count()} cores, "
-                f"Python {platform.python_version()}; kept by `make bench`.")
-        title = SECTION if a.hours == 24 else f"Soak: {a.hours:g} simulated hours through the monitor core"
-        write_section(a.write, "soak", f"## {title}\n\n{head}\n\n`{cmd}`\n\n{body}")
-        print(f"wrote the soak section of {a.write}")
-    return 0 if passed(res) else 1
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,11 +1,11 @@
 """Where a hop's classify call spends its time: cProfile of ``Classifier.classify`` on 9 windows.
 
-    .venv/bin/python tools/profile_classify.py [--model FILE] [--calls 3000]
+    .venv/bin/python tools/bench/profile_classify.py [--model FILE] [--calls 3000]
 
-The windows are one hop of the flight tools/bench_inference.py times (real emulator readings and
-their residuals), at the model's own window. Prints the functions with the most time of their own;
-the profiler's overhead inflates every figure, so read them as shares, and take times from
-tools/bench_inference.py.
+The windows are one hop of the flight tools/bench/bench_inference.py times (``canmon.perf.hop_windows``:
+real emulator readings and their residuals), at the model's own window. Prints the functions with the
+most time of their own; the profiler's overhead inflates every figure, so read them as shares, and
+take times from tools/bench/bench_inference.py.
 """
 
 from __future__ import annotations
@@ -18,17 +18,12 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
 import argparse  # noqa: E402
 import cProfile  # noqa: E402
 import pstats  # noqa: E402
-import sys  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_inference import hop_windows  # noqa: E402
-
 from canmon.classifier import DEFAULT_MODEL, Classifier  # noqa: E402
+from canmon.perf import hop_windows  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,6 +1,6 @@
 """Benchmark canmon.features against PyWavelets on one thread; prints a markdown table.
 
-    .venv/bin/python tools/bench_features.py [--min-time 1.0] [--json OUT]
+    .venv/bin/python tools/bench/bench_features.py [--min-time 1.0] [--json OUT]
 
 Times are medians (and minima) of repeated calls, wall clock and thread CPU time; the cases take
 turns so that load from other processes hits them alike. The last column is pywt.cwt(method='fft')
@@ -18,48 +18,17 @@ import argparse  # noqa: E402
 import dataclasses  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 import pywt  # noqa: E402
 import scipy.fft  # noqa: E402
 
 from canmon.features import FeatureSpec, MorletBank, feature_spec  # noqa: E402
+from canmon.paths import MODELS_DIR  # noqa: E402
+from canmon.perf import measure  # noqa: E402
 
-SHIPPED_CARD = Path(__file__).resolve().parents[1] / "models" / "canmon-production-int8.json"
-
-
-def measure(cases: dict[str, Callable[[], object]], min_time: float, rounds: int = 5) -> dict[str, dict[str, float]]:
-    """Median wall and thread-CPU seconds per call, and the wall minimum, for each case.
-
-    The cases take turns for ``rounds`` rounds of ``min_time / rounds`` seconds each (at least 4 calls),
-    so a change of machine load during the run affects them alike.
-    """
-    wall: dict[str, list[float]] = {k: [] for k in cases}
-    cpu: dict[str, list[float]] = {k: [] for k in cases}
-    for fn in cases.values():
-        fn()
-    for _ in range(rounds):
-        for name, fn in cases.items():
-            start = time.perf_counter()
-            done = 0
-            while done < 4 or time.perf_counter() - start < min_time / rounds:
-                c0, t0 = time.thread_time(), time.perf_counter()
-                fn()
-                wall[name].append(time.perf_counter() - t0)
-                cpu[name].append(time.thread_time() - c0)
-                done += 1
-    return {
-        k: {
-            "median_ms": float(np.median(wall[k])) * 1e3,
-            "min_ms": float(np.min(wall[k])) * 1e3,
-            "cpu_median_ms": float(np.median(cpu[k])) * 1e3,
-            "runs": len(wall[k]),
-        }
-        for k in cases
-    }
+SHIPPED_CARD = MODELS_DIR / "canmon-production-int8.json"
 
 
 def windows(n: int, w: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

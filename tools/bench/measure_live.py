@@ -4,7 +4,7 @@ The emulator runs in a thread in real time on a python-can virtual bus; the moni
 main thread (`canmon.bus.live.run_live`). The monitor's share is its own thread's CPU time (the
 Notifier thread that feeds it is counted too) over wall time.
 
-    python tools/measure_live.py --seconds 30
+    python tools/bench/measure_live.py --seconds 30
 """
 
 from __future__ import annotations
@@ -14,18 +14,15 @@ import resource
 import sys
 import threading
 import time
-from pathlib import Path
 
 import can
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from canmon.bus.live import run_live  # noqa: E402
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.monitor import Monitor  # noqa: E402
-from canmon.sim.emulator import Emulator  # noqa: E402
-from canmon.sim.emulator import run as run_emulator  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.bus.live import run_live
+from canmon.classifier import Classifier
+from canmon.monitor import Monitor
+from canmon.sim.emulator import Emulator
+from canmon.sim.emulator import run as run_emulator
+from canmon.sim.scenario import parse_scenario
 
 
 def main() -> int:

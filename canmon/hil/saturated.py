@@ -1,10 +1,11 @@
 """Saturated bus: the emulator's frames plus cangen-style random traffic at the 1 Mbit/s frame rate.
 
-    .venv/bin/python tools/saturated_bus.py [--seconds 30] [--fps 8000] [--dlc random|0..8] [--log OUT.log]
+``run(seconds)`` runs it and returns a :class:`Result`; ``report(res)`` is its markdown.
+``tools/bench/saturated_bus.py`` is the command (``make bench`` runs it for 30 s).
 
 Three nodes on one python-can ``virtual`` bus, in one process: the ECU emulator (real time, a fault
 scenario), a random-traffic generator (like can-utils ``cangen``: random standard IDs outside the
-DBC, a share of extended IDs, random DLC and data) topping the bus up to ``--fps`` frames/s in
+DBC, a share of extended IDs, random DLC and data) topping the bus up to ``fps`` frames/s in
 total, and the live monitor (``canmon.bus.live.run_live``, the production runner: Notifier, 50 ms
 batches, flags back on the bus) recording everything it hears and sends. Every sending node stamps
 its frames on send (the virtual bus's ``time.time()``), as a receiving controller would.
@@ -23,10 +24,8 @@ check; whether it keeps up shows in its lag behind the bus and its CPU share.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import os
-import sys
 import tempfile
 import threading
 import time
@@ -37,19 +36,19 @@ from typing import Any
 import can
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from canmon.bus.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec
+from canmon.bus.live import run_live
+from canmon.bus.logs import open_writer
+from canmon.bus.replay import replay
+from canmon.channels import DT, INDEX, NAMES
+from canmon.classifier import Classifier
+from canmon.health import Health
+from canmon.monitor import Monitor
+from canmon.sim.emulator import Emulator
+from canmon.sim.emulator import run as run_emulator
+from canmon.sim.scenario import parse_scenario
 
-from canmon.bus.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec  # noqa: E402
-from canmon.bus.live import run_live  # noqa: E402
-from canmon.bus.logs import open_writer  # noqa: E402
-from canmon.bus.replay import replay  # noqa: E402
-from canmon.channels import DT, INDEX, NAMES  # noqa: E402
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.health import Health  # noqa: E402
-from canmon.monitor import Monitor  # noqa: E402
-from canmon.sim.emulator import Emulator  # noqa: E402
-from canmon.sim.emulator import run as run_emulator  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
+__all__ = ["RandomTraffic", "Result", "TrafficStats", "faults_for", "report", "run"]
 
 EMULATOR_FPS = 300  # three sensor frames every 10 ms
 MONITOR_INFO = "saturated-bus monitor"  # the monitor bus's channel_info: names its Notifier thread
@@ -327,26 +326,3 @@ def report(res: Result) -> str:
         f"- replay of the recording: {res.replay_detail}: **{res.replay_identical}**",
     ]
     return "\n".join(lines)
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=30.0, help="run length (default 30)")
-    p.add_argument("--fps", type=float, default=8000.0, help="total frames/s on the bus (default 8000)")
-    p.add_argument("--dlc", default="random", help="random-traffic DLC: 'random' (0..8, default) or 0..8")
-    p.add_argument("--extended-share", type=float, default=0.1, help="share of extended IDs (default 0.1)")
-    p.add_argument("--log", type=Path, help="keep the monitor's recording here (.log)")
-    p.add_argument("--check", action="store_true", help="exit 1 unless no frame was lost and the flags are right")
-    a = p.parse_args(argv)
-    dlc = None if a.dlc == "random" else int(a.dlc)
-    try:
-        res = run(a.seconds, fps=a.fps, dlc=dlc, extended_share=a.extended_share, log_path=a.log)
-    except KeyboardInterrupt:
-        return 130
-    print(report(res))
-    ok = res.no_sensor_frame_lost and res.flags_correct and res.replay_identical
-    return 1 if a.check and not ok else 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,49 +1,45 @@
 """`make bench`: run the project's benchmarks and write their tables to docs/benchmarks.md.
 
+    .venv/bin/python tools/bench/bench.py        # every benchmark below; rewrites docs/benchmarks.md
+
 Each benchmark reports its figures as ratios to a baseline measured in the same run (python-can's
 reader, cantools' decoder, pywt's CWT, the fp32 model, real time, one core). Benchmarks are not
 tests: they assert nothing, they report. Single-threaded numpy/onnxruntime unless a script says
-otherwise. The soak (`make soak`, tools/soak.py, 24 simulated hours) writes its own section; a run
-of this script keeps the latest one (canmon.report: each script's marked section).
+otherwise. The soak (`make soak`, tools/bench/soak.py, 24 simulated hours) writes its own section; a
+run of this script keeps the latest one (canmon.report: each script's marked section).
 """
 
 from __future__ import annotations
 
+import argparse
 import os
 import platform
 import subprocess
 import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from canmon.report import with_sections_of  # noqa: E402
+from canmon.paths import ROOT
+from canmon.perf import cpu_model
+from canmon.report import with_sections_of
 
 BENCHES = [
-    ("Log parsing (candump) vs can.LogReader", ["tools/bench_logs.py"]),
-    ("Frame decoding vs cantools decode_message", ["tools/bench_codec.py"]),
-    ("Morlet CWT and features vs pywt.cwt", ["tools/bench_features.py"]),
-    ("Emulator timing", ["tools/measure_emulator.py", "--seconds", "20"]),
-    ("Inference: INT8 vs fp32, batch 1 and 9", ["tools/bench_inference.py"]),
-    ("Replay: x real time for a one-hour nine-channel log", ["tools/bench_replay.py", "--seconds", "3600"]),
-    ("Live: CPU share at 300 frames/s (nine channels), peak RSS", ["tools/measure_live.py", "--seconds", "30"]),
-    ("Scale: channels one core can monitor in real time", ["tools/bench_scale.py"]),
-    ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/saturated_bus.py", "--seconds", "30"]),
+    ("Log parsing (candump) vs can.LogReader", ["tools/bench/bench_logs.py"]),
+    ("Frame decoding vs cantools decode_message", ["tools/bench/bench_codec.py"]),
+    ("Morlet CWT and features vs pywt.cwt", ["tools/bench/bench_features.py"]),
+    ("Emulator timing", ["tools/bench/measure_emulator.py", "--seconds", "20"]),
+    ("Inference: INT8 vs fp32, batch 1 and 9", ["tools/bench/bench_inference.py"]),
+    ("Replay: x real time for a one-hour nine-channel log", ["tools/bench/bench_replay.py", "--seconds", "3600"]),
+    ("Live: CPU share at 300 frames/s (nine channels), peak RSS", ["tools/bench/measure_live.py", "--seconds", "30"]),
+    ("Scale: channels one core can monitor in real time", ["tools/bench/bench_scale.py"]),
+    ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/bench/saturated_bus.py", "--seconds", "30"]),
 ]
 
 
-def cpu_model() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines() if Path("/proc/cpuinfo").exists() else []:
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor() or platform.machine()
-
-
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.parse_args(argv)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    parts = ["# Benchmarks", "", f"Written by `make bench` (tools/bench.py) on {time.strftime('%Y-%m-%d')}: "
+    parts = ["# Benchmarks", "", f"Written by `make bench` (tools/bench/bench.py) on {time.strftime('%Y-%m-%d')}: "
              f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}. "
              "Absolute times drift between runs; the ratios hold.", ""]
     for title, cmd in BENCHES:

@@ -15,7 +15,6 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from canmon.bus.logs import open_writer  # noqa: E402
 from canmon.bus.replay import replay  # noqa: E402

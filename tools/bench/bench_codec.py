@@ -1,6 +1,6 @@
 """Time per-frame cantools decoding against canmon's numpy batch decoder (with the E2E CRC).
 
-    python tools/bench_codec.py [--frames 100000] [--repeat 5]
+    python tools/bench/bench_codec.py [--frames 100000] [--repeat 5]
 
 Prints a markdown table: total time, time per frame and speed-up over ``decode_message``.
 Single thread; the minimum over ``--repeat`` runs is reported.
@@ -13,18 +13,13 @@ import platform
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parent.parent
-if str(ROOT) not in sys.path:  # run as a script from a checkout
-    sys.path.insert(0, str(ROOT))
+import can
+import numpy as np
+from cantools.autosar.end_to_end import compute_profile2_crc
 
-import can  # noqa: E402
-import numpy as np  # noqa: E402
-from cantools.autosar.end_to_end import compute_profile2_crc  # noqa: E402
-
-from canmon.bus.codec import Codec, frames_to_arrays  # noqa: E402
-from canmon.channels import HI, LO  # noqa: E402
+from canmon.bus.codec import Codec, frames_to_arrays
+from canmon.channels import HI, LO
 
 
 def best(fn: Callable[[], object], repeat: int) -> float:

@@ -1,17 +1,18 @@
 """Inference: the shipped INT8 model vs its fp32 original, batch 1 and 9, features excluded and included.
 
-    .venv/bin/python tools/bench_inference.py [--min-time 1.0]
-    .venv/bin/python tools/bench_inference.py --other build/w512/canmon-production-int8.onnx   # + another file
+    .venv/bin/python tools/bench/bench_inference.py [--min-time 1.0]
+    .venv/bin/python tools/bench/bench_inference.py --other build/w512/canmon-production-int8.onnx   # + another file
 
-Windows are real emulator readings (a 120 s flight with a few faults, nine channels), so the ONNX
-sessions see the values the monitor feeds them. "features excluded" times one ONNX call on a ready
-feature tensor (``Classifier.predict_features``); "features included" times what the monitor calls
-per hop (``Classifier.classify``: input checks, the Morlet filter bank, ONNX). Batch 9 is one hop of
-the nine channels, batch 1 one channel. The ratio column is fp32 time / INT8 time (> 1: INT8 is
-faster). Both sessions run on one intra-op thread, and the cases take turns (tools/bench_features.py
-``measure``) so that load from other processes hits them alike. The last line is the agreement of
-the two models' classes over every window of the flight. ``--other`` times another model file (its
-own window, from the same flight) beside the shipped INT8 one, in the same turns (repeatable).
+Windows are real emulator readings (``canmon.perf.hop_windows``: a 120 s flight with a few faults,
+nine channels), so the ONNX sessions see the values the monitor feeds them. "features excluded"
+times one ONNX call on a ready feature tensor (``Classifier.predict_features``); "features included"
+times what the monitor calls per hop (``Classifier.classify``: input checks, the Morlet filter bank,
+ONNX). Batch 9 is one hop of the nine channels, batch 1 one channel. The ratio column is fp32 time /
+INT8 time (> 1: INT8 is faster). Both sessions run on one intra-op thread, and the cases take turns
+(``canmon.perf.measure``) so that load from other processes hits them alike. The last line is the
+agreement of the two models' classes over every window of the flight. ``--other`` times another
+model file (its own window, from the same flight) beside the shipped INT8 one, in the same turns
+(repeatable).
 """
 
 from __future__ import annotations
@@ -22,40 +23,16 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import sys  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_features import measure  # noqa: E402
-
 from canmon.classifier import MODELS_DIR, Classifier  # noqa: E402
 from canmon.features import engine_context  # noqa: E402
-from canmon.redundancy.planes import window_residuals  # noqa: E402
-from canmon.redundancy.residual import HISTORY, ResidualModel  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
-from canmon.sim.simulation import run_scenario  # noqa: E402
+from canmon.perf import hop_windows, measure  # noqa: E402
 
 MODELS = {"INT8": MODELS_DIR / "canmon-production-int8.onnx", "fp32": MODELS_DIR / "canmon-production-fp32.onnx"}
-FLIGHT = {"seed": 21, "manoeuvre": {"kind": "random"},
-          "faults": [{"channel": "T45", "class": "bias", "start_s": 30, "duration_s": 20},
-                     {"channel": "NH", "class": "spike", "start_s": 60, "duration_s": 5},
-                     {"channel": "P3", "class": "periodic_disturbance", "start_s": 80, "duration_s": 20}]}
-
-
-def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> tuple[np.ndarray, np.ndarray]:
-    """(hops, 9, window) readings of a simulated flight, one group of nine windows per monitor hop
-    from the first with the residual's whole history, and (hops, 9, window) their residuals."""
-    reading = run_scenario(parse_scenario(FLIGHT), seconds).reading  # (n, 9)
-    model = ResidualModel.load()
-    ends = np.arange(HISTORY - 1 + window, len(reading) + 1, hop)
-    hist = np.stack([reading[e - (HISTORY - 1 + window) : e] for e in ends])
-    residual = window_residuals(model, hist, window)  # (hops, window, 9)
-    return hist[:, -window:].transpose(0, 2, 1), residual.transpose(0, 2, 1)
 
 
 def weights_line() -> str:

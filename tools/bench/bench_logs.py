@@ -1,7 +1,7 @@
 """Benchmark canmon's candump reader against python-can's `can.LogReader` on a generated log.
 
 Writes a ``candump -L`` file (classic 8-byte frames, 3 IDs, 1 kHz) to a temporary directory, reads it
-with both, checks they agree, and prints a markdown table. Usage: ``python tools/bench_logs.py [--lines N]``.
+with both, checks they agree, and prints a markdown table. Usage: ``python tools/bench/bench_logs.py [--lines N]``.
 """
 
 from __future__ import annotations

@@ -1,6 +1,6 @@
 """Scale: how many channels one core can monitor in real time.
 
-    .venv/bin/python tools/bench_scale.py [--seconds 60] [--min-time 1.0]
+    .venv/bin/python tools/bench/bench_scale.py [--seconds 60] [--min-time 1.0]
 
 The monitor core serves the nine channels of the DBC, so more channels are synthetic. The cost of
 one monitor hop (every 0.25 s) with N channels is modelled from measured parts, on one thread:
@@ -32,23 +32,17 @@ for _var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
     os.environ[_var] = "1"
 
 import argparse  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import can  # noqa: E402
 import numpy as np  # noqa: E402
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from bench_features import measure  # noqa: E402
-
 from canmon.channels import DT  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.monitor import Monitor, MonitorConfig  # noqa: E402
+from canmon.perf import measure  # noqa: E402
 from canmon.sim.emulator import Emulator  # noqa: E402
 from canmon.sim.scenario import parse_scenario  # noqa: E402
 from canmon.sim.simulation import run_scenario  # noqa: E402

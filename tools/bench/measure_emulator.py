@@ -1,6 +1,6 @@
 """Emulator timing: per-message period and jitter in --realtime, CPU share, and --fast frames/s.
 
-    python tools/measure_emulator.py --seconds 60
+    python tools/bench/measure_emulator.py --seconds 60
 
 A receiver on the same python-can virtual bus stamps each frame on arrival (the virtual bus sets
 the receive timestamp with time.time() at send); period and jitter are computed per message ID.
@@ -14,15 +14,12 @@ import argparse
 import sys
 import threading
 import time
-from pathlib import Path
 
 import can
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-from canmon.sim.emulator import Emulator, run  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.sim.emulator import Emulator, run
+from canmon.sim.scenario import parse_scenario
 
 
 def main() -> int:
