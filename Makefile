@@ -36,8 +36,9 @@ test-slow: $(VENV)/.dev
 model: $(VENV)/.dev
 	$(PY) tools/build/build_model.py
 
+# 1,008 random faults and 10 fault-free hours through the monitor core; writes its section of docs/results.md
 campaign: $(VENV)/.dev
-	$(PY) tools/campaign.py
+	$(VENV)/bin/canmon campaign
 
 bench: $(VENV)/.dev
 	$(PY) tools/bench/bench.py

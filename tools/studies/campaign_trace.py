@@ -1,14 +1,15 @@
 """Replay one campaign flight and print what the monitor saw of one channel, hop by hop.
 
-    python tools/campaign_trace.py --flight 35 --channel P5 --faults 0 --from 15 --to 19 \\
+    python tools/studies/campaign_trace.py --flight 35 --channel P5 --faults 0 --from 15 --to 19 \\
         --model models/canmon-production-int8.onnx --model build/w512h/canmon-production-int8.onnx
 
-The flight is the one ``tools/campaign.py`` flies with the same ``--faults``, ``--hours`` and
+The flight is the one ``canmon campaign`` flies with the same ``--faults``, ``--hours`` and
 ``--seed`` (``--faults 0``: the other fault-free hours). For every hop between ``--from`` and
 ``--to`` (seconds into the flight): the channel's vote (class and probabilities), its hop residual
 (noise sigmas), the residual model's own error there (the evidence a bias or drift needs is the
-larger of that and ``residual_sigmas``), the channels moving and those latched; then each model's
-detections. A diagnostic: it reads the monitor's internals through a subclass.
+larger of that and ``residual_sigmas``), the channels moving and those latched (the model error
+and the latches as they stood when the hop began); then each model's detections. A diagnostic: it
+reads each hop's ``HopTrace`` (``Monitor(on_hop=...)``).
 """
 
 from __future__ import annotations
@@ -19,16 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-import campaign  # noqa: E402  (tools/, beside this script)
-
-from canmon.bus.codec import Codec  # noqa: E402
-from canmon.channels import DT, NAMES  # noqa: E402
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.monitor import HopView, Monitor, MonitorConfig  # noqa: E402
-from canmon.redundancy.residual import ResidualModel  # noqa: E402
+from canmon.bus.codec import Codec
+from canmon.channels import DT, NAMES
+from canmon.classifier import Classifier
+from canmon.health import Health
+from canmon.hil import campaign
+from canmon.monitor import HopTrace, Monitor, MonitorConfig
+from canmon.redundancy.residual import ResidualModel
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from", dest="t0", type=float, default=0.0)
     p.add_argument("--to", dest="t1", type=float, default=float("inf"))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="another MonitorConfig field, as in tools/campaign.py (repeatable)")
+                   help="another MonitorConfig field, as in canmon campaign (repeatable)")
     a = p.parse_args(argv)
     extra = campaign.config_overrides(a.set)
     cases = campaign.make_cases(a.faults, a.hours, a.seed)
@@ -51,7 +49,7 @@ def main(argv: list[str] | None = None) -> int:
     if i is None:
         p.error(f"flight {a.flight}: the campaign has flights 0..{len(cases) - 1}")
     batch = groups[i]
-    readings, _ = campaign._flights(batch, a.seed * 1000 + i)
+    readings, _ = campaign.flights(batch, a.seed * 1000 + i)
     case = next(c for c in batch if c.flight == a.flight)
     reading = readings[[c.flight for c in batch].index(a.flight)]
     print(f"flight {a.flight}: {case.duration_s:g} s, fault {case.fault}")
@@ -61,25 +59,35 @@ def main(argv: list[str] | None = None) -> int:
     ts = campaign.START + np.repeat(np.arange(reading.shape[0]), 3) * DT
     zeros = np.zeros(len(ids), bool)
 
-    class Traced(Monitor):
-        def _decide(self, b: float, hop: HopView) -> bool:
-            t = b - campaign.START
-            if a.t0 <= t <= a.t1 and ch in hop.votes:
-                cls, prob = hop.votes[ch]
-                res = None if hop.residual is None else round(float(hop.residual[0][ch]), 1)
-                print(f"  t {t:6.2f}  vote {cls} p {np.round(prob, 2)}  hop residual {res}  "
-                      f"model error {self._model_error[ch]:.2f}  moving {sorted(NAMES[k] for k in hop.moving)}  "
-                      f"latched {[NAMES[k] for k, v in enumerate(self.latched) if v is not None]}")
-            return super()._decide(b, hop)
-
     for m in a.model or [None]:
         with Classifier.load(m) as clf:
             print(f"{m or 'shipped model'} (window {clf.window}):")
-            mon = Traced(clf, codec, MonitorConfig(**extra), residual)
+            mon = Monitor(clf, codec, MonitorConfig(**extra), residual, on_hop=_Printer(ch, a.t0, a.t1))
             mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), zeros, zeros)
             print("  detections:", [(round(d.time - campaign.START, 2), d.channel, d.health.name)
                                     for d in mon.detections])
     return 0
+
+
+class _Printer:
+    """An ``on_hop`` that prints channel ``ch``'s line for each hop from ``t0`` to ``t1`` s into the flight.
+    The model error and the latches it prints are the previous hop's, after its decision: what this hop
+    began with (a fresh monitor's before the first)."""
+
+    def __init__(self, ch: int, t0: float, t1: float) -> None:
+        self.ch, self.t0, self.t1 = ch, t0, t1
+        self.model_error = np.zeros(len(NAMES))
+        self.latched: tuple[Health | None, ...] = (None,) * len(NAMES)
+
+    def __call__(self, trace: HopTrace) -> None:
+        hop, t, ch = trace.view, trace.time - campaign.START, self.ch
+        if self.t0 <= t <= self.t1 and ch in hop.votes:
+            cls, prob = hop.votes[ch]
+            res = None if hop.residual is None else round(float(hop.residual[0][ch]), 1)
+            print(f"  t {t:6.2f}  vote {cls} p {np.round(prob, 2)}  hop residual {res}  "
+                  f"model error {self.model_error[ch]:.2f}  moving {sorted(NAMES[k] for k in hop.moving)}  "
+                  f"latched {[NAMES[k] for k, v in enumerate(self.latched) if v is not None]}")
+        self.model_error, self.latched = trace.model_error, trace.latched
 
 
 if __name__ == "__main__":

@@ -5,40 +5,38 @@ model) over flights made by the project's engine, sensor and fault models and en
 the project's codec, in fast simulated time on all cores. Reports what a test rig reports:
 detection rate, isolation accuracy (confusion matrix), detection delay p50/p95 per class, false
 alarms per hour, and detection rate and delay against fault size in noise sigmas. A fault too small
-to be seen counts as missed, never excluded.
+to be seen counts as missed, never excluded. ``canmon campaign`` is the command:
 
-    python tools/campaign.py                       # 1,008 faults + 10 fault-free hours -> docs/results.md
-    python tools/campaign.py --faults 84 --hours 0.5 --no-write   # a quick look
+    canmon campaign                       # 1,008 faults + 10 fault-free hours -> docs/results.md
+    canmon campaign --faults 84 --hours 0.5 --no-write   # a quick look
 
-Flights are generated in batches through the vectorised engine (``canmon.sim.engine.Engine``), then each
-flight's readings go through ``Codec.encode_sensor_batch`` to frames and ``Monitor.feed_arrays``.
+``make_cases`` draws the flights, ``batches`` groups equally long ones (batch i is seeded
+seed * 1000 + i), ``flights`` simulates one batch through the vectorised engine
+(``canmon.sim.engine.Engine``), ``run_batch`` sends each flight's readings through
+``Codec.encode_sensor_batch`` to frames and ``Monitor.feed_arrays``, ``fly`` runs every batch on a
+process pool, ``summarise`` and ``markdown`` make the report.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
-import os
-import platform
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
+from canmon.channels import DT, NAMES
+from canmon.health import CLASS_NAMES, FAULTS, FaultClass
+from canmon.sim.faults import Fault, random_fault
+from canmon.sim.simulation import random_flights
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
+__all__ = ["CLEAN_FLIGHT_S", "FAULT_FLIGHT_S", "SECTION", "SNR_BINS", "START", "Case", "batches", "config_overrides",
+           "flights", "fly", "make_cases", "markdown", "run_batch", "summarise"]
 
-from canmon.channels import DT, NAMES  # noqa: E402
-from canmon.health import CLASS_NAMES, FAULTS, FaultClass  # noqa: E402
-from canmon.report import write_section  # noqa: E402
-from canmon.sim.faults import Fault, random_fault  # noqa: E402
-from canmon.sim.simulation import random_flights  # noqa: E402
-
+SECTION = "campaign"  # its marked section of docs/results.md (canmon.report)
 SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
 FAULT_FLIGHT_S = 20.0
 CLEAN_FLIGHT_S = 120.0
@@ -47,13 +45,15 @@ START = 1_000_000.0
 
 @dataclass(frozen=True)
 class Case:
+    """One flight of the campaign: its number, simulator seed, length and fault (None: fault-free)."""
+
     flight: int
     seed: int
     duration_s: float
     fault: Fault | None
 
 
-def _flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]:
+def flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Readings (n, T, 9) and sigmas (n, 9) of a batch of equally long flights, faults applied."""
     return random_flights([c.seed for c in cases], cases[0].duration_s, batch_seed, [c.fault for c in cases])
 
@@ -67,7 +67,9 @@ def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
     return fault.size(at, before) / float(sigma[ch])
 
 
-def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> list[dict]:
+def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One batch through the monitor: (cases, batch seed, model file or None, hop, confirm, other
+    MonitorConfig fields with ``residual_model``: a residual model file) -> a record per flight."""
     cases, batch_seed, model, hop_s, confirm, extra = args
     extra = dict(extra)
     residual_path = extra.pop("residual_model", None)
@@ -77,7 +79,7 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> lis
     from canmon.redundancy.residual import ResidualModel
 
     codec = Codec()
-    readings, sigmas = _flights(cases, batch_seed)
+    readings, sigmas = flights(cases, batch_seed)
     out = []
     config = MonitorConfig(hop_s=hop_s, confirm=confirm, **extra)
     residual = ResidualModel.load(residual_path) if config.residual else None
@@ -105,6 +107,7 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict]) -> lis
 
 
 def make_cases(n_faults: int, hours: float, seed: int) -> list[Case]:
+    """``n_faults`` fault flights of 20 s (the classes in turn) and fault-free flights of 120 s for ``hours``."""
     rng = np.random.default_rng(seed)
     cases = []
     for i in range(n_faults):
@@ -127,7 +130,27 @@ def batches(cases: list[Case], size: int = 48) -> list[list[Case]]:
     return groups
 
 
+def fly(cases: list[Case], seed: int, *, workers: int, model: str | None = None, hop_s: float = 0.25,
+        confirm: int = 2, batch: int = 48, extra: dict[str, Any] | None = None,
+        progress: bool = False) -> list[dict[str, Any]]:
+    """Every case through the monitor on ``workers`` processes, in ``batches`` of ``batch`` (batch i
+    seeded seed * 1000 + i); the records batch by batch. ``extra``: see ``run_batch``; ``progress``:
+    a count of the batches done on stderr."""
+    groups = batches(cases, batch)
+    jobs = [(g, seed * 1000 + i, model, hop_s, confirm, dict(extra or {})) for i, g in enumerate(groups)]
+    records: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(workers) as pool:
+        for i, res in enumerate(pool.map(run_batch, jobs)):
+            records += res
+            if progress:
+                print(f"\r{i + 1}/{len(jobs)} batches", end="", file=sys.stderr, flush=True)
+    if progress:
+        print(file=sys.stderr)
+    return records
+
+
 def summarise(records: list[dict]) -> dict:
+    """The campaign's figures from its records (``fly``): detection, isolation, delays, false alarms, SNR bins."""
     faults = [r for r in records if "fault" in r]
     clean = [r for r in records if "fault" not in r]
     k = len(CLASS_NAMES)
@@ -136,7 +159,7 @@ def summarise(records: list[dict]) -> dict:
     false_alarms_fault_flights = 0
     delays: dict[str, list[float]] = {c.name: [] for c in FAULTS}
     detected_any = 0
-    snr_table = {c.name: [[0, 0, []] for _ in SNR_BINS] for c in FAULTS}
+    snr_table: dict[str, list[list[Any]]] = {c.name: [[0, 0, []] for _ in SNR_BINS] for c in FAULTS}  # n, found, delays
     for r in faults:
         truth = CLASS_NAMES.index(r["fault"])
         on_ch = [d for d in r["detections"] if d[1] == r["channel"] and d[0] >= r["onset_s"]]
@@ -185,7 +208,8 @@ def summarise(records: list[dict]) -> dict:
 
 
 def markdown(s: dict, meta: dict) -> str:
-    L = ["## Detection campaign (tools/campaign.py)", "",
+    """The docs/results.md section: ``summarise``'s figures; ``meta``: config, machine, wall_s, workers, command."""
+    L = ["## Detection campaign (canmon campaign)", "",
          f"{s['faults']} random faults (one per 20 s flight, onset 6-10 s, channel, size, slope and frequency "
          f"drawn from the fault table; random flight condition 0-6 km / Mach 0-0.6, noise 0.2-1 % of range, "
          f"aggressive lever steps and ramps) and {s['fault_free_hours']:.1f} fault-free flight hours (nine channels). "
@@ -223,83 +247,7 @@ def markdown(s: dict, meta: dict) -> str:
     return "\n".join(L)
 
 
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
-def _figures_args(argv: list[str]) -> list[str]:
-    """The arguments that make the figures: without ``--records PATH`` (a side output)."""
-    out, skip = [], False
-    for arg in argv:
-        if skip or arg.startswith("--records="):
-            skip = False
-            continue
-        skip = arg == "--records"
-        if not skip:
-            out.append(arg)
-    return out
-
-
-def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--faults", type=int, default=1008)
-    p.add_argument("--hours", type=float, default=10.0)
-    p.add_argument("--seed", type=int, default=2026)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--model", help="model file (default: the shipped one)")
-    p.add_argument("--residual", help="residual model file (default: the shipped one; --set residual=0: none)")
-    p.add_argument("--hop", type=float, default=0.25)
-    p.add_argument("--confirm", type=int, default=2)
-    p.add_argument("--batch", type=int, default=48, help="flights simulated together")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
-    p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
-    p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
-    p.add_argument("--records", type=Path, help="also write each flight's record (fault, SNR, detections), JSON lines")
-    p.add_argument("--render", action="store_true", help="rewrite the docs/results.md section from --json only")
-    a = p.parse_args(argv)
-    if a.render:
-        saved = json.loads(a.json.read_text())
-        write_section(ROOT / "docs" / "results.md", "campaign", markdown(saved["summary"], saved["meta"]))
-        return 0
-    cases = make_cases(a.faults, a.hours, a.seed)
-    groups = batches(cases, a.batch)
-    extra = config_overrides(a.set)
-    if a.residual:
-        extra["residual_model"] = a.residual
-    jobs = [(g, a.seed * 1000 + i, a.model, a.hop, a.confirm, extra) for i, g in enumerate(groups)]
-    t0 = time.perf_counter()
-    records: list[dict] = []
-    with ProcessPoolExecutor(a.workers) as pool:
-        for i, res in enumerate(pool.map(run_batch, jobs)):
-            records += res
-            print(f"\r{i + 1}/{len(jobs)} batches", end="", file=sys.stderr, flush=True)
-    wall = time.perf_counter() - t0
-    print(file=sys.stderr)
-    s = summarise(records)
-    if a.records:
-        a.records.write_text("".join(json.dumps(r) + "\n" for r in records))
-    meta = {"machine": f"{cpu_model()}, {os.cpu_count()} cores", "workers": a.workers, "wall_s": wall,
-            "command": " ".join(["python tools/campaign.py", *_figures_args(sys.argv[1:] if argv is None else argv)]),
-            "config": f"hop {a.hop} s, confirm {a.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())}
-    text = markdown(s, meta)
-    print(text)
-    if not a.no_write:
-        a.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
-        write_section(ROOT / "docs" / "results.md", "campaign", text)
-    return 0
-
-
 def config_overrides(pairs: list[str]) -> dict[str, object]:
     """--set KEY=VALUE pairs -> MonitorConfig fields (a value with a '.' a float, else an int)."""
     return {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in pairs)}
 
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,7 +1,7 @@
 """The spectral line a periodic disturbance makes, against noise and against the CNN's periodic calls.
 
-    python tools/periodic_line.py                      # white noise and sinusoids (a minute)
-    python tools/periodic_line.py --campaign-seed 11   # + the campaign's flights (about 10 min on 2 cores)
+    python tools/studies/periodic_line.py                      # white noise and sinusoids (a minute)
+    python tools/studies/periodic_line.py --campaign-seed 11   # + the campaign's flights (~10 min on 2 cores)
 
 ``canmon.monitor.line_ratio`` is the periodogram peak of a window's last 0.5 s or 1 s, less a
 quadratic trend, over the periodogram's median. The monitor confirms a periodic disturbance in
@@ -19,21 +19,15 @@ import os
 import sys
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tools"))
-
-import campaign  # noqa: E402
-
 from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.health import FaultClass  # noqa: E402
-from canmon.monitor import MonitorConfig, line_ratio  # noqa: E402
+from canmon.hil import campaign  # noqa: E402
+from canmon.monitor import HopTrace, MonitorConfig, line_ratio  # noqa: E402
 
 PERIODIC = int(FaultClass.periodic_disturbance)
 
@@ -56,7 +50,7 @@ def synthetic(threshold: float, n_noise: int = 400_000, seed: int = 1) -> None:
         print(f"  for the last {span * DT:g} s: " + ", ".join(cells))
 
 
-def _flights(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
+def _periodic_calls(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
     """Per flight: the hops where the CNN called a periodic disturbance, and the monitor's detections."""
     from canmon.bus.codec import Codec
     from canmon.classifier import Classifier
@@ -65,7 +59,7 @@ def _flights(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
 
     cases, batch_seed, periodic_only = args
     codec = Codec()
-    readings, _ = campaign._flights(cases, batch_seed)
+    readings, _ = campaign.flights(cases, batch_seed)
     residual = ResidualModel.load()
     out = []
     with Classifier.load() as clf:
@@ -75,21 +69,19 @@ def _flights(args: tuple[list[campaign.Case], int, bool]) -> list[dict]:
                 continue
             ids, data = codec.encode_sensor_batch(reading)
             ts = campaign.START + np.repeat(np.arange(reading.shape[0]), 3) * DT
-            mon = Monitor(clf, codec, MonitorConfig(), residual)
             hops: list[tuple[float, int, float, float]] = []  # time, channel, p(periodic), line ratio
-            decide = mon._decide
 
-            def hooked(b, hop, decide=decide, hops=hops, reading=reading):  # noqa: ANN001, ANN202
-                votes = {ch: v for ch, v in hop.votes.items() if v[0] == PERIODIC}
+            def on_hop(trace: HopTrace, hops: list = hops, reading: np.ndarray = reading) -> None:
+                votes = {ch: v for ch, v in trace.view.votes.items() if v[0] == PERIODIC}
                 if votes:
+                    b = trace.time
                     k0 = int(np.ceil((b - campaign.START) / DT - 1e-9))
                     chans = sorted(votes)
                     ratio = line_ratio(reading[k0 - 256 : k0, chans].T)
                     hops += [(b - campaign.START, ch, float(votes[ch][1][PERIODIC]), float(r))
                              for ch, r in zip(chans, ratio)]
-                return decide(b, hop)
 
-            mon._decide = hooked
+            mon = Monitor(clf, codec, MonitorConfig(), residual, on_hop=on_hop)
             z = np.zeros(len(ids), bool)
             mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), z, z)
             out.append({"fault": f, "hops": hops,
@@ -102,7 +94,7 @@ def from_campaign(seed: int, threshold: float, workers: int) -> None:
     jobs = [(g, seed * 1000 + i, g[0].fault is not None) for i, g in enumerate(campaign.batches(cases))]
     flights = []
     with ProcessPoolExecutor(workers) as pool:
-        for res in pool.map(_flights, jobs):
+        for res in pool.map(_periodic_calls, jobs):
             flights += res
     clean = [f for f in flights if f["fault"] is None]
     sure = [(h, f) for f in clean for h in f["hops"] if h[2] >= 0.9]

@@ -1,0 +1,106 @@
+"""``canmon campaign``: the detection campaign (``canmon.hil.campaign``) -> its section of docs/results.md.
+
+Many simulated flights with random faults and fault-free flight hours through the monitor core, on
+all cores; prints the section (detection, isolation, delays, false alarms, SNR bins) and, unless
+``--no-write``, writes it and ``--json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any
+
+from canmon.paths import ROOT
+
+RESULTS = ROOT / "docs" / "results.md"
+# the flags that make the figures, in --help order: the command written into the section
+_FIGURE_FLAGS = ("faults", "hours", "seed", "workers", "model", "residual", "hop", "confirm", "batch", "set", "json",
+                 "no_write")
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("--faults", type=int, default=1008)
+    p.add_argument("--hours", type=float, default=10.0)
+    p.add_argument("--seed", type=int, default=2026)
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--model", help="model file (default: the shipped one)")
+    p.add_argument("--residual", help="residual model file (default: the shipped one; --set residual=0: none)")
+    p.add_argument("--hop", type=float, default=0.25)
+    p.add_argument("--confirm", type=int, default=2)
+    p.add_argument("--batch", type=int, default=48, help="flights simulated together")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
+    p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
+    p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
+    p.add_argument("--records", type=Path, help="also write each flight's record (fault, SNR, detections), JSON lines")
+    p.add_argument("--render", action="store_true", help="rewrite the docs/results.md section from --json only")
+    return p
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help="detection campaign: random faults and fault-free hours through the monitor -> docs/results.md",
+        description="Detection campaign: many simulated flights with random faults, and fault-free flight hours.",
+    )
+    _add_arguments(p)
+    p.set_defaults(func=_do_campaign)
+
+
+def command_line(args: argparse.Namespace) -> str:
+    """``canmon campaign`` with the figure-making flags that differ from their defaults (--records, a
+    side output, and --render left out)."""
+    defaults = vars(_add_arguments(argparse.ArgumentParser()).parse_args([]))
+    words = ["canmon", "campaign"]
+    for dest in _FIGURE_FLAGS:
+        value: Any = getattr(args, dest)
+        if value == defaults[dest]:
+            continue
+        flag = "--" + dest.replace("_", "-")
+        if dest == "set":
+            for pair in value:
+                words += [flag, pair]
+        elif value is True:
+            words.append(flag)
+        else:
+            words += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
+    return " ".join(words)
+
+
+def _do_campaign(args: argparse.Namespace) -> int:
+    import json
+    import time
+
+    # the worker processes fill the cores: one OpenMP thread each in the libraries they load
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+    from canmon.hil import campaign
+    from canmon.perf import machine
+    from canmon.report import write_section
+
+    if args.render:
+        saved = json.loads(args.json.read_text())
+        write_section(RESULTS, campaign.SECTION, campaign.markdown(saved["summary"], saved["meta"]))
+        return 0
+    cases = campaign.make_cases(args.faults, args.hours, args.seed)
+    extra: dict[str, Any] = dict(campaign.config_overrides(args.set))
+    if args.residual:
+        extra["residual_model"] = args.residual
+    t0 = time.perf_counter()
+    records = campaign.fly(cases, args.seed, workers=args.workers, model=args.model, hop_s=args.hop,
+                           confirm=args.confirm, batch=args.batch, extra=extra, progress=True)
+    wall = time.perf_counter() - t0
+    s = campaign.summarise(records)
+    if args.records:
+        args.records.write_text("".join(json.dumps(r) + "\n" for r in records))
+    config = f"hop {args.hop} s, confirm {args.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())
+    meta = {"machine": machine(), "workers": args.workers, "wall_s": wall, "command": command_line(args),
+            "config": config}
+    text = campaign.markdown(s, meta)
+    print(text)
+    if not args.no_write:
+        args.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
+        write_section(RESULTS, campaign.SECTION, text)
+    return 0
