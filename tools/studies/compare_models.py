@@ -7,7 +7,7 @@ windows in the campaign's 10 fault-free hours, so a model's rate of errors on no
 how sure it is when it errs, decide its false alarms. Used to choose whether a rebuilt model
 (``make model``) replaces the shipped one.
 
-    python tools/compare_models.py models/canmon-production-int8.onnx build/quick/canmon-production-int8.onnx
+    python tools/studies/compare_models.py models/canmon-production-int8.onnx build/quick/canmon-production-int8.onnx
 
 Each model is given windows of its own length (its card's ``window``), from the same seeds.
 """
@@ -18,15 +18,11 @@ import argparse
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from model_errors import predict  # noqa: E402  (tools/, beside this script)
-
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
-from canmon.redundancy.residual import ResidualModel  # noqa: E402
-from canmon.sim.dataset import Dataset, flight_windows, simulate_windows  # noqa: E402
+from canmon.classifier import Classifier
+from canmon.health import CLASS_NAMES, FaultClass
+from canmon.redundancy.residual import ResidualModel
+from canmon.sim.dataset import Dataset, flight_windows, simulate_windows
+from canmon.studies import predict
 
 NORMAL_SEED, FAULT_SEED, FLIGHT_CHECK_SEED = 7777, 8888, 9999
 

@@ -1,7 +1,7 @@
 """Which channel the monitor blames for a bias on one channel: echo check (by changes and levels), by levels, none.
 
-    python tools/culprit_study.py                          # P3 biases of 6 noise sigmas, seeds 0-29, both signs
-    python tools/culprit_study.py --channel T45 --sigmas 4 --seeds 10
+    python tools/studies/culprit_study.py                          # P3 biases of 6 noise sigmas, seeds 0-29, both signs
+    python tools/studies/culprit_study.py --channel T45 --sigmas 4 --seeds 10
 
 Each flight is a random flight (``canmon.sim.simulation.random_flights``: flight condition, noise, aggressive
 lever steps and ramps) of 16 s with the bias from 8 s. For each it prints what the monitor confirmed in each
@@ -15,13 +15,10 @@ import argparse
 import os
 import sys
 from collections import Counter
-from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from canmon.bus.codec import Codec  # noqa: E402
 from canmon.channels import DT, INDEX, NAMES, RANGE  # noqa: E402

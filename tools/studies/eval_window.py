@@ -3,7 +3,7 @@ and 512 on the same kind of data, score it on a test set of its own seed, time f
 for a batch of 9 on one thread. Writes docs/figures/window_study.json (``canmon evaluate`` puts
 it into docs/results.md).
 
-    python tools/eval_window.py [--per-class 2000] [--epochs 12]
+    python tools/studies/eval_window.py [--per-class 2000] [--epochs 12]
 """
 
 from __future__ import annotations
@@ -16,15 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from canmon.health import CLASS_NAMES  # noqa: E402
-from canmon.sim.dataset import simulate_windows  # noqa: E402
-from canmon.train import export as ex  # noqa: E402
-from canmon.train.data import Splits, features  # noqa: E402
-from canmon.train.fit import TrainConfig, fit, predict_logits  # noqa: E402
-from canmon.train.metrics import Scores  # noqa: E402
+from canmon.health import CLASS_NAMES
+from canmon.paths import ROOT
+from canmon.perf import median_ms
+from canmon.sim.dataset import simulate_windows
+from canmon.train import export as ex
+from canmon.train.data import Splits, features
+from canmon.train.fit import TrainConfig, fit, predict_logits
+from canmon.train.metrics import Scores
 
 SEEDS = {"train": 11, "val": 12, "test": 13}
 
@@ -78,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
             def call(sess=sess, spec=r.spec, x=te.x[:9], lo=lo[:9], hi=hi[:9]) -> None:
                 sess.run(None, {ex.INPUT_NAME: spec.transform(x, lo, hi)})
 
-            b9 = ex.median_ms(call, reps=300)
+            b9 = median_ms(call, reps=300)
         pc = s.per_class()
         rows.append(
             {

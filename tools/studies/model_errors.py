@@ -6,8 +6,8 @@ and a sensor drift look alike until the engine fails to follow; and biases that 
 onto a rail, where a bias and a short or open circuit are the same reading (the fault table: short
 circuit = reading close to the low rail). Writes its section of docs/results.md.
 
-    python tools/model_errors.py            # ~2 min: simulates the large test set (seed 3000)
-    python tools/model_errors.py --no-write
+    python tools/studies/model_errors.py            # ~2 min: simulates the large test set (seed 3000)
+    python tools/studies/model_errors.py --no-write
 """
 
 from __future__ import annotations
@@ -21,17 +21,14 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
-
-from lever_study import LAST, lever_moving  # noqa: E402
-
 from canmon.channels import DT, NAMES  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.health import CLASS_NAMES, FaultClass  # noqa: E402
 from canmon.monitor import MonitorConfig, rail_band  # noqa: E402
+from canmon.paths import ROOT  # noqa: E402
 from canmon.report import write_section  # noqa: E402
 from canmon.sim.dataset import Dataset  # noqa: E402
+from canmon.studies import LAST, lever_moving, predict  # noqa: E402
 from canmon.train.data import TEST_SEED, large_test  # noqa: E402
 
 PLA = NAMES.index("PLA")
@@ -44,19 +41,6 @@ def on_rail(ds: Dataset) -> np.ndarray:
     return rail_band(ds.x[:, -hop:], ds.channel.astype(int), cfg) >= 0
 
 
-def predict(ds: Dataset, model: Path | None) -> tuple[np.ndarray, np.ndarray]:
-    """Classes (n,) and probabilities (n, 7) of every window, in batches of 1,024."""
-    pred, prob = [], []
-    with Classifier.load(model) as clf:
-        for a in range(0, len(ds), 1024):
-            sl = slice(a, a + 1024)
-            res = ds.residual[sl] if clf.needs_residual and ds.residual is not None else None
-            c, p = clf.classify(ds.x[sl], ds.channel[sl], residual=res)
-            pred.append(c)
-            prob.append(p)
-    return np.concatenate(pred), np.concatenate(prob)
-
-
 def classify(ds: Dataset, model: Path | None) -> np.ndarray:
     return predict(ds, model)[0]
 
@@ -65,7 +49,7 @@ def markdown(ds: Dataset, pred: np.ndarray, model: str) -> str:
     sel = (ds.label == FaultClass.normal) | (ds.snr >= 5)
     lever = ds.channel == PLA
     rail = on_rail(ds)
-    L = ["## Where the model errs (tools/model_errors.py)", "",
+    L = ["## Where the model errs (tools/studies/model_errors.py)", "",
          f"Production model `{model}` on the large test set ({len(ds)} windows, seed {ds.seed}), "
          "fault windows with SNR >= 5 and all normal windows, as in the target. 'On a rail': the window's "
          "last 0.25 s sits in the monitor's short/open-circuit band (below 6.5 % or above 95.5 % of the "

@@ -1,6 +1,6 @@
 """How far off the residual model is on fault-free flights as the campaign flies them, per channel.
 
-    python tools/flight_residuals.py [--flights 100] [--seconds 40] [--seed 123]
+    python tools/studies/flight_residuals.py [--flights 100] [--seconds 40] [--seed 123]
 
 For every channel, the share of samples where the mean residual over the last 0.75 s (the monitor's
 evidence: 3 hops) is at least 2, 2.5 or 3 noise sigmas from zero. Those are the windows where the
@@ -17,17 +17,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from canmon.channels import NAMES, RANGE  # noqa: E402
-from canmon.redundancy.residual import ResidualModel  # noqa: E402
-from canmon.redundancy.stats import noise_ratio  # noqa: E402
-from canmon.sim.dataset import RESIDUAL_TAIL_S, flight_evidence  # noqa: E402
-from canmon.sim.simulation import random_flights  # noqa: E402
+from canmon.channels import NAMES, RANGE
+from canmon.redundancy.residual import ResidualModel
+from canmon.redundancy.stats import noise_ratio
+from canmon.sim.dataset import RESIDUAL_TAIL_S, flight_evidence
+from canmon.sim.simulation import random_flights
 
 LEVELS = (2.0, 2.5, 3.0)
 

@@ -1,8 +1,8 @@
 """How well is the lever's reading explained: the learned residual (canmon.redundancy.residual) against the
 forward model of the control law (canmon.redundancy.lever), on fault-free aggressive flights and on lever faults.
 
-    python tools/lever_study.py                 # 40 flights of 60 s, seed 5
-    python tools/lever_study.py --flights 100
+    python tools/studies/lever_study.py                 # 40 flights of 60 s, seed 5
+    python tools/studies/lever_study.py --flights 100
 
 Every window is judged as the monitor sees it: the window's residual from its own history (the 2.55 s
 before it and the window, 5.1 s), at windows ending every 0.25 s. Printed: on fault-free flights,
@@ -14,29 +14,16 @@ fraction of the offset the fault has reached by then (median, and the 5th percen
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from canmon.channels import DT, RANGE  # noqa: E402
-from canmon.health import FaultClass  # noqa: E402
-from canmon.redundancy.lever import lever_residuals  # noqa: E402
-from canmon.redundancy.residual import HISTORY, ResidualModel  # noqa: E402
-from canmon.sim.faults import Fault  # noqa: E402
-from canmon.sim.simulation import random_flights  # noqa: E402
-
-PLA_R = float(RANGE[0])
-LAST = 64  # samples: the window's last 0.64 s (the CNN's last 16 time cells), over which the lever residual is meant
-MOVING = 0.02  # a lever "moving": its window's last and first 0.32 s means differ by 2 % of R
-
-
-def lever_moving(pla: np.ndarray) -> np.ndarray:
-    """pla (n, W) windows of the lever's reading -> (n,) whether the lever moves in each."""
-    return np.abs(pla[:, -32:].mean(axis=1) - pla[:, :32].mean(axis=1)) / PLA_R >= MOVING
+from canmon.channels import DT
+from canmon.health import FaultClass
+from canmon.redundancy.lever import lever_residuals
+from canmon.redundancy.residual import HISTORY, ResidualModel
+from canmon.sim.faults import Fault
+from canmon.sim.simulation import random_flights
+from canmon.studies import LAST, PLA_R, lever_moving
 
 
 def learned_window(model: ResidualModel, hist: np.ndarray) -> np.ndarray:
