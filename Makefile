@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test test-slow lint bench soak model residual campaign clean venv dev
+.PHONY: demo test test-slow lint fuzz bench soak model residual campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,12 @@ test: lint
 
 test-slow: $(VENV)/.dev
 	$(PY) -m pytest -q -m slow
+
+# the frame-intake properties of tests/test_fuzz.py with FUZZ_EXAMPLES examples per target (the two slow
+# targets a fiftieth of them), a fixed seed and no per-test timeout; prints how every frame was accounted for
+FUZZ_EXAMPLES ?= 20000
+fuzz: $(VENV)/.dev
+	CANMON_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q -s tests/test_fuzz.py --hypothesis-seed=0 --timeout=0
 
 model: $(VENV)/.dev
 	$(PY) tools/build/build_model.py

@@ -4,22 +4,25 @@ reject what is invalid, and account for every frame fed exactly once in ``Monito
 Inputs are real frames from the emulator (a healthy cruise), mutated: bit flips, wrong DLCs, random
 IDs, extended / remote / error / FD flags, CRC-valid random payloads, duplicates, timestamps going
 backwards, NaN / inf / absurd timestamps, gaps of hours to centuries. Each property is a plain
-``check_*`` function over one drawn case, so ``tools/fuzz.py`` runs the same properties with many
-more examples; ``TALLY`` counts what they saw (inputs per target, frames per rejection reason).
+``check_*`` function over one drawn case; ``TALLY`` counts what they saw (inputs per target, frames per
+rejection reason). ``make fuzz`` runs the same properties with many more examples
+(``CANMON_FUZZ_EXAMPLES``, see ``examples``) and prints the tally at the end.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import os
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, fields
 from typing import Any
 from unittest import mock
 
 import can
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
@@ -44,8 +47,22 @@ from canmon.monitor import MAX_TIME_S, Counters, Monitor
 from canmon.sim.emulator import Emulator
 from canmon.sim.scenario import parse_scenario
 
-# examples per target in the unmarked run (~20 s in all on one core); tools/fuzz.py sets its own
-EXAMPLES = {"decoder": 300, "intake": 150, "arrays": 150, "healthy": 30, "ticks": 40}
+SLOW_TARGETS = ("healthy", "ticks")  # ~50x (a 5 s flight through the classifier) and ~10x (fed twice) as costly
+
+
+def examples() -> dict[str, int]:
+    """Examples per target: these in the unmarked run (~20 s in all on one core); with
+    ``CANMON_FUZZ_EXAMPLES=N`` (``make fuzz``), N for each of the others and N / 50 for the slow
+    targets, or ``CANMON_FUZZ_SLOW_EXAMPLES``."""
+    counts = {"decoder": 300, "intake": 150, "arrays": 150, "healthy": 30, "ticks": 40}
+    n = os.environ.get("CANMON_FUZZ_EXAMPLES")
+    if n:
+        slow = int(os.environ.get("CANMON_FUZZ_SLOW_EXAMPLES") or max(1, int(n) // 50))
+        counts = {k: slow if k in SLOW_TARGETS else int(n) for k in counts}
+    return counts
+
+
+EXAMPLES = examples()
 START = 1000.0
 CRUISE = {"seed": 5, "flight": {"altitude_m": 3000, "mach": 0.3}, "manoeuvre": {"kind": "hold", "start": "cruise"}}
 REASONS = ("sensor_frames", "duplicates", "crc_errors", "dlc_errors", "range_errors", "unknown_ids", "commands",
@@ -417,7 +434,7 @@ def gappy_flights(draw: st.DrawFn) -> Case:
     return Case(out, len(out), 0, "messages", chunk)
 
 
-# target -> (the strategy of one case, the property); the tests below and tools/fuzz.py run these
+# target -> (the strategy of one case, the property); the tests below run these
 TARGETS: dict[str, tuple[st.SearchStrategy, Callable[[Any], None]]] = {
     "decoder": (decoder_inputs(), check_decoder),
     "intake": (flights(2.0, rejectable=False), check_intake),
@@ -425,6 +442,30 @@ TARGETS: dict[str, tuple[st.SearchStrategy, Callable[[Any], None]]] = {
     "healthy": (flights(5.0, rejectable=True, max_ops=60, max_gaps=1), check_healthy),
     "ticks": (gappy_flights(), check_sparse_ticks),
 }
+
+
+def tally_report() -> str:
+    """Per target: the inputs tried, the frames in them, and how each frame was accounted for."""
+    lines = []
+    for name in TARGETS:
+        t = TALLY[name]
+        lines.append(f"{name}: {t['inputs']} inputs tried (max_examples {EXAMPLES[name]})")
+        reasons = DECODER_REASONS if name == "decoder" else REASONS
+        lines.append(f"  {'frames' if name == 'decoder' else 'frames fed':24s} {t['frames']:>12,d}")
+        for title, keys in (("each frame is one of" + ("" if name == "decoder" else " (echoes aside)"), reasons),
+                            ("also counted", NOTES if name != "decoder" else ())):
+            if keys:
+                lines.append(f"  {title}:")
+            lines += [f"    {key:22s} {t[key]:>12,d}" for key in keys]
+    return "\n".join(lines)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _print_tally() -> Iterator[None]:
+    """``make fuzz`` (CANMON_FUZZ_EXAMPLES set): the tally of every target after the module's tests."""
+    yield
+    if os.environ.get("CANMON_FUZZ_EXAMPLES"):
+        print("\n" + tally_report())
 
 
 # --- the tests -----------------------------------------------------------------------------------
