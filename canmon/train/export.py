@@ -3,7 +3,7 @@
 The exported graph takes the feature tensor ``features`` (batch, P, H, W) float32 and returns
 ``probabilities`` (batch, 7) (softmax inside the graph). Quantization is static QDQ with
 per-channel weights, calibrated on training feature tensors; which op types are quantized is a
-parameter, chosen by measurement in ``tools/build_model.py``.
+parameter, chosen by measurement in ``tools/build/build_model.py``.
 """
 
 from __future__ import annotations
