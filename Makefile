@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test test-slow lint bench soak model residual campaign clean venv dev
+.PHONY: demo test test-slow lint fuzz bench soak model residual campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -33,22 +33,29 @@ test: lint
 test-slow: $(VENV)/.dev
 	$(PY) -m pytest -q -m slow
 
-model: $(VENV)/.dev
-	$(PY) tools/build_model.py
+# the frame-intake properties of tests/test_fuzz.py with FUZZ_EXAMPLES examples per target (the two slow
+# targets a fiftieth of them), a fixed seed and no per-test timeout; prints how every frame was accounted for
+FUZZ_EXAMPLES ?= 20000
+fuzz: $(VENV)/.dev
+	CANMON_FUZZ_EXAMPLES=$(FUZZ_EXAMPLES) $(PY) -m pytest -q -s tests/test_fuzz.py --hypothesis-seed=0 --timeout=0
 
+model: $(VENV)/.dev
+	$(PY) tools/build/build_model.py
+
+# 1,008 random faults and 10 fault-free hours through the monitor core; writes its section of docs/results.md
 campaign: $(VENV)/.dev
-	$(PY) tools/campaign.py
+	$(VENV)/bin/canmon campaign
 
 bench: $(VENV)/.dev
-	$(PY) tools/bench.py
+	$(PY) tools/bench/bench.py
 
 # the analytical-redundancy model models/canmon-residual.npz and its card (needs torch; ~17 min + ~10 min validation)
 residual: $(VENV)/.dev
-	$(PY) tools/build_residual.py
+	$(PY) tools/build/build_residual.py
 
 # 24 simulated hours through the monitor core (15-30 min); writes the Soak section of docs/benchmarks.md
 soak: $(VENV)/.dev
-	$(PY) tools/soak.py --hours 24 --write docs/benchmarks.md
+	$(PY) tools/bench/soak.py --hours 24 --write docs/benchmarks.md
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache .mypy_cache .ruff_cache
