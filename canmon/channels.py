@@ -1,6 +1,6 @@
 """The nine engine sensor channels: the one source of truth for names, units, ranges and messages.
 
-The DBC (``dbc/engine.dbc``) is generated from this table by ``tools/make_dbc.py`` and checked
+The DBC (``dbc/engine.dbc``) is generated from this table by ``tools/build/make_dbc.py`` and checked
 against it by ``tests/test_dbc.py``.
 """
 

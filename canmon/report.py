@@ -1,7 +1,7 @@
 """Sections of a generated document that different scripts write.
 
-``docs/results.md`` is written by ``canmon evaluate`` as a whole, and by ``tools/campaign.py`` and
-``tools/model_errors.py`` one marked section each (``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``).
+``docs/results.md`` is written by ``canmon evaluate`` as a whole, and by ``canmon campaign`` and
+``tools/studies/model_errors.py`` one marked section each (``<!-- NAME:begin -->`` ... ``<!-- NAME:end -->``).
 Each script rewrites only its own part; ``canmon evaluate`` keeps the others' sections.
 """
 

@@ -28,9 +28,6 @@ CARD = ROOT / "models" / "canmon-production-int8.json"
 RESIDUAL_CARD = ROOT / "models" / "canmon-residual.json"
 # written by scripts (canmon evaluate, tools/studies/model_errors.py, make bench, make soak): not edited by hand
 GENERATED = {DOCS / "results.md", DOCS / "benchmarks.md"}
-# The tools/ reorganisation (tools/build, tools/bench, tools/studies) lands in parallel: until a folder
-# exists, a path under it is looked for at its flat place, tools/<name>
-PENDING_TOOL_DIRS = ("build", "bench", "studies")
 
 
 def all_pages() -> list[Path]:
@@ -239,12 +236,7 @@ def test_the_link_check_can_fail(tmp_path: Path) -> None:
     assert broken_links(tmp_path / "a.md") == ["#nowhere", "c.md"]
 
 
-@pytest.mark.parametrize("page", [
-    *(p for p in all_pages() if p != DOCS / "results.md"),
-    pytest.param(DOCS / "results.md", marks=pytest.mark.xfail(
-        strict=True, reason="results.md is written by canmon evaluate, whose note on the window still links "
-        "lever.md (canmon/train/evaluate.py): fix the generator and rerun it, then drop this mark")),
-], ids=rel)
+@pytest.mark.parametrize("page", all_pages(), ids=rel)
 def test_links_point_at_files_that_exist(page: Path) -> None:
     assert not broken_links(page), f"{rel(page)}: broken links {broken_links(page)}"
 
@@ -253,13 +245,7 @@ REPO_PATH = re.compile(r"(?<![\w./-])((?:canmon|tools|tests|models|docs|dbc)/[\w
 
 
 def path_exists(p: str) -> bool:
-    parts = p.rstrip("/").split("/")
-    pending = len(parts) > 1 and parts[0] == "tools" and parts[1] in PENDING_TOOL_DIRS
-    if pending and not (ROOT / "tools" / parts[1]).is_dir():
-        if len(parts) == 2:
-            return True  # the folder itself, not made yet
-        parts = ["tools", *parts[2:]]  # not moved yet: its flat place
-    q = ROOT.joinpath(*parts)
+    q = ROOT.joinpath(*p.rstrip("/").split("/"))
     return q.exists() or q.with_name(q.name + ".py").exists()  # a module, or a package that was one
 
 
@@ -268,7 +254,7 @@ def named_paths(text: str) -> set[str]:
     return set(REPO_PATH.findall(text))
 
 
-@pytest.mark.parametrize("page", hand_written_pages(), ids=rel)
+@pytest.mark.parametrize("page", all_pages(), ids=rel)
 def test_paths_named_in_the_docs_exist(page: Path) -> None:
     missing = sorted(p for p in named_paths(page.read_text()) if not path_exists(p))
     assert not missing, f"{rel(page)} names paths that do not exist: {missing}"

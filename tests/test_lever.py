@@ -34,7 +34,7 @@ def test_fault_free_lever_moves_are_explained_where_the_learned_model_cannot(cle
     r = lever_residuals(reading)
     assert np.isnan(r[:, :WARM]).all() and np.isfinite(r[:, WARM:]).all()
     ours = np.abs(_mean_1s(r[:, WARM:])) * R  # deg
-    # tools/lever_study.py, 60 flights: p99.9 2.4 deg; the learned model's 35 deg
+    # tools/studies/lever_study.py, 60 flights: p99.9 2.4 deg; the learned model's 35 deg
     assert np.percentile(ours, 99.9) < 4.0, np.percentile(ours, [50, 99, 99.9])
     learned = ResidualModel.load().window_residuals(reading, reading.shape[1] - HISTORY + 1)
     theirs = np.abs(_mean_1s(learned[:, WARM:, PLA].astype(float))) * R
@@ -92,7 +92,7 @@ def test_windows_anywhere_in_a_flight_are_explained_thanks_to_the_warm_up_observ
     def worst() -> float:
         return float(np.abs(lever_window(hist, 256)[:, -100:].mean(axis=1)).max() * R)
 
-    assert worst() < 4.0  # tools/lever_study.py, 40 flights: max 2.5 deg
+    assert worst() < 4.0  # tools/studies/lever_study.py, 40 flights: max 2.5 deg
     import canmon.redundancy.lever
 
     monkeypatch.setattr(canmon.redundancy.lever, "GAIN_SPEED", 0.0)

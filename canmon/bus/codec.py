@@ -5,7 +5,7 @@ The sensor and health messages carry the E2E profile 2 header: byte 0 is a CRC-8
 (mod 16) with every transmission of that message. :class:`Codec` encodes every message of the
 layout through cantools; :meth:`Codec.decode_sensor_batch` decodes the three sensor messages with
 numpy, CRC included, ~40x faster than cantools' ``decode_message`` without one
-(``tools/bench_codec.py``); it is the monitor's hot path.
+(``tools/bench/bench_codec.py``); it is the monitor's hot path.
 """
 
 from __future__ import annotations

@@ -165,7 +165,7 @@ class _Engine:
         if k:  # uniform cells: (map, m, k, S, ot), phase-major within each row, so that pooling runs on
             # contiguous blocks and each map is one block. numpy copies one operand of a ufunc between
             # two maps whose bounds overlap, as interleaved maps, (k, m, map, S, ot), do: the map-major
-            # layout avoids that copy (tools/bench_features.py times the transform)
+            # layout avoids that copy (tools/bench/bench_features.py times the transform)
             src = c.reshape(m, s, ot, k).transpose(0, 3, 1, 2)
             full = ws["full"][: nm * m * k * s * ot].reshape(nm, m, k, s, ot)
             maps = list(full)

@@ -24,6 +24,7 @@ check; whether it keeps up shows in its lag behind the bus and its CPU share.
 
 from __future__ import annotations
 
+import bisect
 import itertools
 import os
 import tempfile
@@ -36,11 +37,11 @@ from typing import Any
 import can
 import numpy as np
 
-from canmon.bus.codec import HEALTH_MESSAGE, STATUS_MESSAGE, Codec
+from canmon.bus.codec import HEALTH_MESSAGE, SENSOR_MESSAGES, STATUS_MESSAGE, Codec
 from canmon.bus.live import run_live
 from canmon.bus.logs import open_writer
 from canmon.bus.replay import replay
-from canmon.channels import DT, INDEX, NAMES
+from canmon.channels import BY_NAME, DT, INDEX, NAMES
 from canmon.classifier import Classifier
 from canmon.health import Health
 from canmon.monitor import Monitor
@@ -61,6 +62,8 @@ def frame_bits(dlc: np.ndarray, extended: np.ndarray) -> np.ndarray:
     """Bits on the wire per classic frame without stuffing, 3-bit interframe space included."""
     return np.where(extended, 67, 47) + 8 * dlc
 
+
+DRAIN_S = 30.0  # at most this long for the monitor to take the last frames off the bus after the run
 
 def faults_for(seconds: float) -> list[dict[str, Any]]:
     """The injected faults: an open circuit at 40 % of the run, a short circuit at 70 % when there is time."""
@@ -192,20 +195,35 @@ def run(seconds: float = 30.0, *, fps: float = 8000.0, dlc: int | None = None, e
         monitor = Monitor(clf)
         emulator = Emulator(parse_scenario({"seed": seed, "manoeuvre": {"kind": "steps"}, "faults": faults}))
         live_out: list[can.Message] = []
+        # when each sample of each sensor message went out: a fault's onset is the sending of its first
+        # faulty sample, later than its place on the emulator's schedule when the emulator runs behind
+        # (a loaded machine), and a silence of the emulator longer than the timeout is a lost signal
+        watched: dict[int, list[float]] = {codec.frame_ids[m]: [] for m in SENSOR_MESSAGES}
         stop, stop_load = threading.Event(), threading.Event()
         emu_stats: list[Any] = []
         mon_threads: dict[str, float] = {}
         with can.Bus(**kw) as ecu, can.Bus(**kw) as load, open_writer(path) as writer:
             gen = RandomTraffic(set(codec.frame_ids.values()), seed=seed, extended_share=extended_share, dlc=dlc)
 
+            heard = [0]  # frames the monitor has taken off the bus (its own output not counted)
+
             def ecu_thread() -> None:
                 emu_stats.append(run_emulator(emulator, ecu, duration_s=seconds, realtime=True))
                 stop_load.set()
-                stop.wait(0.3)  # the monitor drains, then stops
+                threads[1].join()  # the generator has sent its last frame
+                total = emu_stats[0].frames_sent + res.traffic.standard + res.traffic.extended
+                deadline = time.monotonic() + DRAIN_S
+                while heard[0] < total and time.monotonic() < deadline:  # the monitor drains the bus
+                    time.sleep(0.02)
+                stop.wait(0.3)  # its last hops and flags, then it stops
                 stop.set()
 
             def log(m: can.Message) -> None:
                 writer.write(m)
+                if m.arbitration_id not in out_ids or m.is_extended_id:
+                    heard[0] += 1
+                if m.arbitration_id in watched and not m.is_extended_id:
+                    watched[m.arbitration_id].append(m.timestamp)
                 if m.arbitration_id in out_ids and not m.is_extended_id:
                     live_out.append(m)
 
@@ -238,7 +256,7 @@ def run(seconds: float = 30.0, *, fps: float = 8000.0, dlc: int | None = None, e
         res.notifier_cpu_s = mon_threads.get("notifier_cpu")
         res.monitor_cpu_s = main_cpu + (res.notifier_cpu_s or 0.0)
         res.counters = dict(vars(monitor.counters))
-        _check_flags(res, monitor, emulator, live_out, codec)
+        _check_flags(res, monitor, emulator, live_out, codec, watched)
         rep_out: list[can.Message] = []
         replay(Monitor(clf), path, on_output=rep_out.extend)
         live, rep = _outputs(live_out, out_ids), _outputs(rep_out, out_ids)
@@ -257,11 +275,27 @@ def run(seconds: float = 30.0, *, fps: float = 8000.0, dlc: int | None = None, e
     return res
 
 
-def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: list[can.Message], codec: Codec) -> None:
-    """Detections against the injected faults; any other non-normal SensorHealth state up to the last
-    sensor frame is unexplained. Sample 0 went out at ``emulator.start_time`` (the wall clock)."""
+def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: list[can.Message], codec: Codec,
+                 sent: dict[int, list[float]]) -> None:
+    """Detections against the injected faults, their delays from the sending of the first faulty sample
+    (``sent``: per watched message id, when each of its samples went out); any other non-normal
+    SensorHealth state up to the last sensor frame is unexplained, but ``signal_lost`` where the
+    channel's message really went unsent for longer than the timeout. Sample 0 went out at
+    ``emulator.start_time`` (the wall clock)."""
     start = emulator.start_time
-    onset = {f["channel"]: start + f["start_s"] for f in res.faults}
+    timeout = monitor.config.timeout_s
+
+    def silent(ch: str, t: float) -> bool:
+        times = sent[codec.frame_ids[BY_NAME[ch].message]]
+        i = bisect.bisect_left(times, t)
+        return i > 0 and t - times[i - 1] > timeout
+
+    def onset_of(f: dict[str, Any]) -> float:
+        times = sent[codec.frame_ids[BY_NAME[f["channel"]].message]]
+        k = int(round(f["start_s"] / DT))
+        return times[k] if k < len(times) else start + f["start_s"]
+
+    onset = {f["channel"]: onset_of(f) for f in res.faults}
     kind = {f["channel"]: f["class"] for f in res.faults}
     res.detections = [(d.channel, d.health.name, d.time - onset.get(d.channel, np.inf)) for d in monitor.detections]
     last_sensor = start + emulator.sim.sample * DT
@@ -275,7 +309,8 @@ def _check_flags(res: Result, monitor: Monitor, emulator: Emulator, live_out: li
             s = Health(int(sig[f"{ch}_Health"]))
             i = INDEX[ch]
             ok = s in (Health.normal, Health.not_available) or (
-                ch in kind and s.name == kind[ch] and m.timestamp >= onset[ch])
+                ch in kind and s.name == kind[ch] and m.timestamp >= onset[ch]) or (
+                s == Health.signal_lost and silent(ch, m.timestamp))
             if not ok and s != prev[i]:
                 res.unexplained_flags.append(f"{ch} {s.name} at t={m.timestamp - start:.2f} s")
             prev[i] = s

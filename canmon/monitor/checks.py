@@ -48,7 +48,7 @@ def line_ratio(x: np.ndarray) -> np.ndarray:
 
     Each span loses its quadratic trend first (an engine's move through G(s) is smooth), and the
     median of the periodogram is the noise's level, whatever one line adds to it. Measured
-    (``python tools/periodic_line.py``): white noise, 13 of 400,000 windows at 40 or more, the largest
+    (``python tools/studies/periodic_line.py``): white noise, 13 of 400,000 windows at 40 or more, the largest
     61; a sinusoid of 2 noise sigmas (the fault table's smallest) over the last 1 s, from 2 to 45 Hz, 43 or
     more (at 1-1.5 Hz a quadratic takes most of a period: 3-29); over the last 0.5 s only, 6-88 % of them
     are still under 40.
@@ -117,7 +117,7 @@ def window_checks(x: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.nd
     few_runs = (runs >= 1) & (runs <= PULSE_RUNS)
     sparse = few_runs & (n_off <= PULSE_WIDTH * PULSE_RUNS)
     # ... and a pulse rises from its baseline within a sample: the samples beside it sit near their
-    # running median, where a slow oscillation's crest has shoulders (in tools/campaign.py's flights a
+    # running median, where a slow oscillation's crest has shoulders (in canmon campaign's flights a
     # 3-10 Hz crest's are 3.3-5.8 sigmas, a third to two thirds of the crest; a spike's 0.1-2.8 sigmas,
     # under a tenth of the pulse)
     beside = np.zeros_like(is_off)

@@ -58,7 +58,7 @@ class MonitorConfig:
     residual_sigmas_transient: float = 3.0
     residual_alone_sigmas: float = 3.5  # the residual alone is a bias/drift vote from this many sigmas ...
     residual_alone_sigmas_transient: float = 5.0  # ... or this many in a transient, where no CNN vote backs it
-    # and the engine's moves add to the model's error (tools/campaign.py; see docs/decisions/)
+    # and the engine's moves add to the model's error (canmon campaign; see docs/decisions/)
     residual_tail: float = 1.0  # ... and this many times the model's own error now (its card's tails, units of R)
     residual_alone_tail: float = 1.5  # ... and this many times the model's own error now
     residual_noise_power: float = 0.0  # experimental: the model's own error times

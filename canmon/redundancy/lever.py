@@ -4,7 +4,7 @@ The other channels follow the engine, and :mod:`canmon.redundancy.residual` pred
 rest. The lever (PLA) leads the engine: a pilot's step reaches NL through the ECU's speed-demand
 schedule, its acceleration limits and the spool's lag, over up to ~4 s, so NL at t cannot tell the
 lever at t (the learned model's PLA residual, over a window's last second: p99.9 32 deg on
-fault-free flights, ``tools/lever_study.py``; this module's: 2.0 deg).
+fault-free flights, ``tools/studies/lever_study.py``; this module's: 2.0 deg).
 Run the other way, the lever's reading predicts NL: this module drives a model of the ECU's control
 law (``canmon.sim.engine``'s schedule and limits, which the ECU's own monitor knows) and of the spool's
 lag with the lever's reading, and compares the NL it predicts with NL's reading. A lever sensor's
@@ -15,7 +15,7 @@ a 6 deg bias: 18 % of it in the last second's mean 1 s after its onset, 65 % at 
 Both readings come through the sensors' G(s) (``canmon.sim.sensor``); the rate limit does not commute
 with it, so the lever's reading is first deconvolved (G's second-order part inverted, rolled off by
 a critically damped low-pass of ``ROLL_OFF`` rad/s), the model's NL is filtered by G's second-order
-part again and NL's reading by the same low-pass (measured in ``tools/lever_study.py``: without the
+part again and NL's reading by the same low-pass (measured in ``tools/studies/lever_study.py``: without the
 deconvolution, p99.9 of the 1 s mean error 4.5 deg; with it, 2.4 deg, over whole flights).
 
 Stateless over a history, like :meth:`ResidualModel.window_residuals`: the model starts at the
@@ -47,15 +47,15 @@ PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
 ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
 # the limit sees the demand smoothed over this (s): the deconvolution's noise, clipped by the
 # limit's unequal up and down rates, would otherwise bias the model (with ROLL_OFF, 30 ms gives the
-# smallest error, p99.9 2.4 deg against 4.0 unsmoothed: tools/lever_study.py)
+# smallest error, p99.9 2.4 deg against 4.0 unsmoothed: tools/studies/lever_study.py)
 DEMAND_SMOOTHING_S = 0.03
 # the first samples of a history are the model's warm-up, where an observer pulls it to NL's reading
 # (started settled instead, in a history that begins mid-transient, it is off by up to 18 deg a window
-# later; tools/lever_study.py); then it runs free
+# later; tools/studies/lever_study.py); then it runs free
 WARM = HISTORY - 1  # the samples a window's history has before it
 GAIN_SPEED, GAIN_DEMAND = 0.03, 0.03  # the observer's gains, per sample, on the speed error
 # p99.9 of a window's last-second mean residual on fault-free aggressive flights, units of R
-# (tools/lever_study.py, 40 flights, 8,000 windows: 1.99 deg; the largest 2.50): what the model
+# (tools/studies/lever_study.py, 40 flights, 8,000 windows: 1.99 deg; the largest 2.50): what the model
 # itself can be off by, as a residual card's tails say
 TAIL_R = 0.0166
 _SETTLE = 10  # samples of NL's reading averaged for the model's starting speed

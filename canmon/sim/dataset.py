@@ -261,7 +261,7 @@ def flight_windows(n: int, window: int = 256, seed: int = 0, residual_model: Res
     ``RESIDUAL_TAIL_S`` (the monitor's evidence: 3 hops) is off by at least this many noise sigmas,
     the residual model's own error as large as a small bias (at 2.5 sigmas: 13 % of T1's flight
     samples, 4 % of P5's and of the lever's, 1.5 % of P3's; NH's, T25's and T5's almost never:
-    ``tools/flight_residuals.py``)."""
+    ``tools/studies/flight_residuals.py``)."""
     from canmon.sim.simulation import random_flights
 
     if min_residual_sigmas > 0 and residual_model is None:

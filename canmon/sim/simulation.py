@@ -92,8 +92,8 @@ def random_flights(seeds: list[int], duration_s: float, batch_seed: int,
     Each flight draws its altitude (0-6 km), Mach number (0-0.6), noise and an aggressive lever
     profile (steps, ramps or random levels; holds of 1-8 s, ramps of 0.5-6 s); ``faults[i]``, if
     given, is applied to flight i (a bias with the sign that keeps it clear of the rails:
-    ``faults.clear_of_rails``). The campaign (tools/campaign.py) and the residual model's training
-    (tools/build_residual.py) fly these.
+    ``faults.clear_of_rails``). The campaign (canmon campaign) and the residual model's training
+    (tools/build/build_residual.py) fly these.
     """
     from canmon.sim.engine import FlightCondition
     from canmon.sim.scenario import Manoeuvre

@@ -8,7 +8,7 @@ It is chosen on its own simulator seed (``CALIB_SEED``), never on the test set: 
 gives the best worst class on the target's windows, then the fewest errors, then the smallest
 offset. It goes into the network's last bias, so the exported model carries it.
 
-It helps most where the net's normal errors are its least sure calls. ``tools/build_model.py``
+It helps most where the net's normal errors are its least sure calls. ``tools/build/build_model.py``
 records the offset chosen and every offset tried in the model card (``training.calibration``).
 """
 

@@ -424,8 +424,8 @@ def write_report(
             tail = card.get("feature_spec", {}).get("tail")
             L += ["", f"The shipped model reads W = {shipped}"
                   + (f", its CWT planes of the last {tail} samples" if tail else "")
-                  + ": in 2.56 s the engine has not yet answered about one lever drift in nine, and the builds of "
-                  "[lever.md](lever.md) (sections 5-10) fit the longer window into the budget."]
+                  + ": in 2.56 s the engine has not yet answered about one lever drift in nine "
+                  "([decisions/window.md](decisions/window.md))."]
     L += ["", "## Figures", "", "![scalograms per class (paper Figure 4)](figures/scalograms.png)", ""]
     for tag in ("paper", "production-paperdata", "production"):
         if (cfg.figures / f"training-{tag}.png").exists():

@@ -131,7 +131,7 @@ def fit(
     """Train ``cfg.model`` on ``splits.train``, early-stopping on ``splits.val``'s accuracy.
 
     ``on_epoch(epoch, net)``: called after each epoch's validation (a study's record of the net at
-    every epoch, ``tools/epoch_curve.py``); it must leave the net as it found it."""
+    every epoch); it must leave the net as it found it."""
     t0 = time.perf_counter()
     # -- setup and seeds
     torch.manual_seed(cfg.seed)

@@ -1,7 +1,7 @@
 """The ``candump -L`` reader (``.log``, ``.log.gz``): whole chunks of lines parsed with numpy.
 
 canmon parses candump itself because python-can's reader is about 35x slower per line
-(tools/bench_logs.py) and rejects lines can-utils accepts (dotted data, raw DLC, ``DROPCOUNT``).
+(tools/bench/bench_logs.py) and rejects lines can-utils accepts (dotted data, raw DLC, ``DROPCOUNT``).
 
 A chunk of lines is grouped by line length. A group of at least `_MIN_FAST_GROUP` lines is parsed
 at once as rows of bytes against the fixed-width layout of its first line (the common classic and
