@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
+from canmon.sim.scenario import ENGINES
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -17,6 +18,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                                    "every 10 ms. Obeys FaultInject / FaultClear frames from the bus.")
     add_bus_arguments(p)
     p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
+    p.add_argument("--engine", choices=ENGINES,
+                   help="engine model, overriding the scenario's 'engine' (default: the scenario's, else turboshaft)")
     p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's; forever if none)")
     p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
     pace = p.add_mutually_exclusive_group()
@@ -34,7 +37,10 @@ def _do_emulate(args: argparse.Namespace) -> int:
     from canmon.sim.emulator import Emulator, run
     from canmon.sim.scenario import Scenario, load_scenario
 
-    scenario = load_scenario(args.scenario) if args.scenario else Scenario(duration_s=None)
+    if args.scenario:
+        scenario = load_scenario(args.scenario, engine=args.engine)
+    else:
+        scenario = Scenario(duration_s=None, engine=args.engine or "turboshaft")
     duration = args.duration if args.duration is not None else scenario.duration_s
     if args.duration is None and args.scenario is None:
         duration = None  # the built-in scenario runs until stopped
@@ -45,7 +51,7 @@ def _do_emulate(args: argparse.Namespace) -> int:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
         bus = stack.enter_context(open_bus(args))
         stop = stack.enter_context(stop_on_signals())
-        say(f"emulating '{scenario.name}' (seed {emulator.sim.seed}) on {bus.channel_info}, "
+        say(f"emulating '{scenario.name}' ({scenario.engine}, seed {emulator.sim.seed}) on {bus.channel_info}, "
             f"{'realtime' if args.realtime else 'fast'}, "
             f"{'until stopped' if duration is None else f'{duration:g} s'}")
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,

@@ -5,6 +5,7 @@ A scenario file looks like::
     name = "climb with a T45 bias"
     duration_s = 60
     seed = 7
+    engine = "turboshaft"     # or "turbofan" (canmon.sim.turbofan); the default is the turboshaft
 
     [flight]
     altitude_m = 3000
@@ -12,7 +13,7 @@ A scenario file looks like::
 
     [manoeuvre]
     kind = "steps"            # hold | steps | ramps | random | profile
-    levels = ["idle", "cruise", "max"]
+    levels = ["idle", "cruise", "max"]   # named levels are the chosen engine's
     hold_s = [3, 8]
 
     [[faults]]
@@ -21,7 +22,9 @@ A scenario file looks like::
     start_s = 20
     magnitude = 0.08          # parameters left out are drawn from the fault table with the seed
 
-Every mistake is a :class:`ScenarioError` naming the file, the key and the problem.
+The flight condition must lie in the chosen engine's envelope (turboshaft: 0-6 km, Mach 0-0.6;
+turbofan: 0-8 km, Mach 0 to :func:`canmon.sim.turbofan.mach_limit`). Every mistake is a
+:class:`ScenarioError` naming the file, the key and the problem.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ import numpy as np
 from canmon.channels import NAMES
 from canmon.errors import ScenarioError
 from canmon.health import CLASS_NAMES, FaultClass
+from canmon.sim import turbofan
 from canmon.sim.engine import IDLE_PLA, MAX_PLA, PLA_LEVELS, FlightCondition
 from canmon.sim.faults import Fault, Pulse, random_fault
 
@@ -46,6 +50,22 @@ else:  # pragma: no cover
     import tomli as tomllib
 
 MANOEUVRES = ("hold", "steps", "ramps", "random", "profile")
+ENGINES = ("turboshaft", "turbofan")  # canmon.sim.engine, canmon.sim.turbofan
+
+
+def pla_levels(engine: str) -> dict[str, float]:
+    """The named lever positions (idle, cruise, max) of an engine, degrees."""
+    return turbofan.PLA_LEVELS if engine == "turbofan" else PLA_LEVELS
+
+
+def lever_defaults(engine: str) -> dict[str, Any]:
+    """The :class:`Manoeuvre` fields that depend on the engine: its levels, its idle start and the
+    range random levels are drawn from. Empty for the turboshaft, whose values are the defaults."""
+    if engine == "turboshaft":
+        return {}
+    lv = pla_levels(engine)
+    return {"levels": (lv["idle"], lv["cruise"], lv["max"]), "start": lv["idle"],
+            "lever_range": (lv["idle"], lv["max"])}
 
 
 @dataclass
@@ -59,6 +79,7 @@ class Manoeuvre:
     start: float = IDLE_PLA
     points: tuple[tuple[float, float], ...] = ()
     seed: int = 0
+    lever_range: tuple[float, float] = (IDLE_PLA, MAX_PLA)  # where "random" draws its levels
     _t: list[float] = field(default_factory=list, repr=False)
     _v: list[float] = field(default_factory=list, repr=False)
 
@@ -72,7 +93,7 @@ class Manoeuvre:
 
     def _level(self, current: float) -> float:
         if self.kind == "random":
-            return float(self._rng.uniform(IDLE_PLA, MAX_PLA))
+            return float(self._rng.uniform(*self.lever_range))
         choices = [lv for lv in self.levels if abs(lv - current) > 1e-6] or list(self.levels)
         return float(self._rng.choice(choices))
 
@@ -108,14 +129,17 @@ class Scenario:
     noise_fraction: float | None = None  # fixed sigma / R for every channel; None draws per run
     faults: list[Fault] = field(default_factory=list)
     source: str = "<built-in>"
+    engine: str = "turboshaft"  # one of ENGINES
 
     def make_manoeuvre(self, seed: int | None = None) -> Manoeuvre:
-        return Manoeuvre(seed=self.seed if seed is None else seed, **self.manoeuvre)
+        """The lever profile; what the scenario leaves out is the engine's (levels, idle start)."""
+        fields = {**lever_defaults(self.engine), **self.manoeuvre}
+        return Manoeuvre(seed=self.seed if seed is None else seed, **fields)
 
 
 # --- loading -----------------------------------------------------------------------------------
 
-_TOP_KEYS = {"name", "duration_s", "seed", "flight", "manoeuvre", "noise", "faults"}
+_TOP_KEYS = {"name", "duration_s", "seed", "engine", "flight", "manoeuvre", "noise", "faults"}
 _FAULT_KEYS = {"channel", "class", "start_s", "duration_s", "level", "magnitude", "rate", "frequency_hz",
                "phase", "pulses"}
 
@@ -141,11 +165,11 @@ def _pair(src: str, key: str, value: Any, lo: float = 0.0) -> tuple[float, float
     return a, b
 
 
-def _level(src: str, key: str, value: Any) -> float:
+def _level(src: str, key: str, value: Any, levels: dict[str, float] = PLA_LEVELS) -> float:
     if isinstance(value, str):
-        if value not in PLA_LEVELS:
-            raise _fail(src, key, f"unknown level {value!r}: expected a number or one of {sorted(PLA_LEVELS)}")
-        return PLA_LEVELS[value]
+        if value not in levels:
+            raise _fail(src, key, f"unknown level {value!r}: expected a number or one of {sorted(levels)}")
+        return levels[value]
     return _number(src, key, value, 0.0, 110.0)
 
 
@@ -155,7 +179,7 @@ def _check_keys(src: str, prefix: str, table: dict[str, Any], allowed: set[str])
             raise _fail(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
 
-def _manoeuvre(src: str, m: Any) -> dict[str, Any]:
+def _manoeuvre(src: str, m: Any, levels: dict[str, float] = PLA_LEVELS) -> dict[str, Any]:
     if not isinstance(m, dict):
         raise _fail(src, "manoeuvre", "expected a table")
     _check_keys(src, "manoeuvre.", m, {"kind", "levels", "hold_s", "ramp_s", "start", "points"})
@@ -167,12 +191,12 @@ def _manoeuvre(src: str, m: Any) -> dict[str, Any]:
     if "levels" in m:
         if not isinstance(m["levels"], list) or not m["levels"]:
             raise _fail(src, "manoeuvre.levels", "expected a non-empty list")
-        out["levels"] = tuple(_level(src, "manoeuvre.levels", v) for v in m["levels"])
+        out["levels"] = tuple(_level(src, "manoeuvre.levels", v, levels) for v in m["levels"])
     for k in ("hold_s", "ramp_s"):
         if k in m:
             out[k] = _pair(src, f"manoeuvre.{k}", m[k], lo=0.01)
     if "start" in m:
-        out["start"] = _level(src, "manoeuvre.start", m["start"])
+        out["start"] = _level(src, "manoeuvre.start", m["start"], levels)
     if kind == "profile":
         pts = m.get("points")
         if not isinstance(pts, list) or len(pts) < 1:
@@ -182,7 +206,7 @@ def _manoeuvre(src: str, m: Any) -> dict[str, Any]:
             if not (isinstance(p, list) and len(p) == 2):
                 raise _fail(src, f"manoeuvre.points[{i}]", f"expected [time_s, pla], got {p!r}")
             parsed.append((_number(src, f"manoeuvre.points[{i}]", p[0], 0.0),
-                           _level(src, f"manoeuvre.points[{i}]", p[1])))
+                           _level(src, f"manoeuvre.points[{i}]", p[1], levels)))
         if any(b[0] < a[0] for a, b in zip(parsed, parsed[1:])):
             raise _fail(src, "manoeuvre.points", "times must not decrease")
         out["points"] = tuple(parsed)
@@ -232,9 +256,37 @@ def _fault(src: str, i: int, f: Any, rng: np.random.Generator) -> Fault:
     return replace(drawn, **params)
 
 
-def parse_scenario(data: dict[str, Any], source: str = "<string>") -> Scenario:
+def _engine(src: str, value: Any) -> str:
+    if not isinstance(value, str) or value not in ENGINES:
+        raise _fail(src, "engine", f"unknown engine {value!r}: expected one of {', '.join(ENGINES)}")
+    return value
+
+
+def _flight(src: str, fl: Any, engine: str) -> FlightCondition:
+    if not isinstance(fl, dict):
+        raise _fail(src, "flight", "expected a table")
+    _check_keys(src, "flight.", fl, {"altitude_m", "mach"})
+    if engine != "turbofan":
+        return FlightCondition(
+            _number(src, "flight.altitude_m", fl.get("altitude_m", 0.0), 0.0, 6000.0),
+            _number(src, "flight.mach", fl.get("mach", 0.0), 0.0, 0.6),
+        )
+    alt = _number(src, "flight.altitude_m", fl.get("altitude_m", 0.0), 0.0, turbofan.ALTITUDE_MAX_M)
+    mach = _number(src, "flight.mach", fl.get("mach", 0.0), 0.0)
+    if not turbofan.in_envelope(FlightCondition(alt, mach)):
+        raise _fail(src, "flight.mach", f"{mach!r} is outside the turbofan's envelope at {alt:g} m: Mach 0 to "
+                                        f"{turbofan.mach_limit(alt):.3g} (0.35 on the ground, +0.05 per km, "
+                                        "0.75 at most)")
+    return FlightCondition(alt, mach)
+
+
+def parse_scenario(data: dict[str, Any], source: str = "<string>", engine: str | None = None) -> Scenario:
+    """A parsed TOML document -> Scenario. ``engine``, if given, overrides the document's ``engine``
+    key (``canmon emulate --engine``): the flight and named levels are then checked against it."""
     _check_keys(source, "", data, _TOP_KEYS)
     sc = Scenario(source=source)
+    if engine is not None or "engine" in data:
+        sc.engine = _engine(source, engine if engine is not None else data["engine"])
     if "name" in data:
         sc.name = str(data["name"])
     if "duration_s" in data:
@@ -244,16 +296,9 @@ def parse_scenario(data: dict[str, Any], source: str = "<string>") -> Scenario:
             raise _fail(source, "seed", f"expected a non-negative integer, got {data['seed']!r}")
         sc.seed = data["seed"]
     if "flight" in data:
-        fl = data["flight"]
-        if not isinstance(fl, dict):
-            raise _fail(source, "flight", "expected a table")
-        _check_keys(source, "flight.", fl, {"altitude_m", "mach"})
-        sc.flight = FlightCondition(
-            _number(source, "flight.altitude_m", fl.get("altitude_m", 0.0), 0.0, 6000.0),
-            _number(source, "flight.mach", fl.get("mach", 0.0), 0.0, 0.6),
-        )
+        sc.flight = _flight(source, data["flight"], sc.engine)
     if "manoeuvre" in data:
-        sc.manoeuvre = _manoeuvre(source, data["manoeuvre"])
+        sc.manoeuvre = _manoeuvre(source, data["manoeuvre"], pla_levels(sc.engine))
     if "noise" in data:
         nz = data["noise"]
         if not isinstance(nz, dict):
@@ -282,5 +327,6 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ScenarioError(f"{path}: not valid TOML: {e}") from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    return parse_scenario(read_toml(path), str(path))
+def load_scenario(path: str | Path, engine: str | None = None) -> Scenario:
+    """A scenario file; ``engine`` overrides its ``engine`` key (see :func:`parse_scenario`)."""
+    return parse_scenario(read_toml(path), str(path), engine)
