@@ -76,7 +76,7 @@ def nl_demand(pla: np.ndarray, altitude_m: np.ndarray | float) -> np.ndarray:
 
 def accel_limit(nh_corr: np.ndarray) -> np.ndarray:
     """Largest fuel-flow rise (fraction of max per s) at a core speed: small near idle (surge margin)."""
-    return 0.10 + 0.55 * np.clip((nh_corr - 62.0) / 38.0, 0.0, 1.0)
+    return 0.10 + 0.40 * np.clip((nh_corr - 62.0) / 38.0, 0.0, 1.0)
 
 
 def decel_limit(nh_corr: np.ndarray) -> np.ndarray:
@@ -141,12 +141,11 @@ def gas_path(nl_corr: np.ndarray, nh_corr: np.ndarray, fuel: np.ndarray, offtake
     airflow = (np.maximum(nh_corr - 20.0, 1.0) / 80.0) ** 2  # corrected core airflow, 1 at max
     far = fuel / airflow  # fuel-air ratio, 1 at max: leads the core in a transient
     t45 = t1 * (1.9 + 1.7 * np.maximum(far, 0.0) ** 0.9)
-    off = np.clip(offtake, -OFFTAKE_CLIP, OFFTAKE_CLIP)
     return {
         "T25": t1 * (1.0 + 1.6 * lf**2) ** (0.2857 / 0.88),  # booster, pressure ratio 2.6 at max, 88 % efficient
-        "P3": p1 * opr * (1.0 - OFFTAKE_P3 * off),
+        "P3": p1 * opr * (1.0 - OFFTAKE_P3 * np.asarray(offtake, float)),
         "T45": t45,
-        "T5": t45 * (1.0 - 0.26 * np.maximum(lf, 0.0) ** 1.2),  # LP turbine expansion grows with fan work
+        "T5": t45 * (0.88 - 0.14 * np.maximum(lf, 0.0) ** 1.2),  # LP turbine expansion grows with fan work
         "P5": p1 * (1.02 + 0.55 * lf**2),
     }
 
@@ -201,7 +200,7 @@ class TurbofanEngine:
         for i in range(n):
             self.lever = self.lever + np.clip(pla[:, i] - self.lever, -LEVER_RATE * DT, LEVER_RATE * DT)
             self.ou = a_ou * self.ou + kicks[i]
-            offtake = sig_off * self.ou[3]
+            offtake = sig_off * np.clip(self.ou[3], -OFFTAKE_CLIP, OFFTAKE_CLIP)
             # FADEC: feed-forward + PI on the fan-speed error, within the core-speed fuel-rate limits
             demand = nl_demand(self.lever, self.altitude)
             err = demand - self.nl_corr
@@ -301,7 +300,7 @@ class TurbofanSensors:
         draws = self.rng.standard_normal((n, 2, batch, ch))
         white = draws[:, 0].transpose(1, 0, 2)
         kicks = draws[:, 1].transpose(1, 0, 2) * np.sqrt(1.0 - self.phi**2)
-        colour, zf = lfilter([1.0], [1.0, -self.phi], kicks, axis=1, zi=(self.phi * self.colour)[:, None, :])
+        colour, _ = lfilter([1.0], [1.0, -self.phi], kicks, axis=1, zi=(self.phi * self.colour)[:, None, :])
         self.colour = colour[:, -1] if n else self.colour
         noise = (white + COLOURED_RATIO * colour) * self.sigma[:, None, :]
         reading = LO + np.round((y + noise - LO) / QUANTUM) * QUANTUM
