@@ -115,11 +115,22 @@ def test_classify_missing_model(tmp_path: Path, capsys, windows) -> None:
     assert "gone.onnx: not found" in capsys.readouterr().err
 
 
-def test_info_prints_the_card_as_json(capsys) -> None:
-    assert main(["info"]) == 0
-    card = json.loads(capsys.readouterr().out)
+def test_info_json_prints_the_bundle_and_the_card(capsys) -> None:
+    assert main(["info", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    card = out["card"]
     assert card == json.loads(card_path_for(DEFAULT_MODEL).read_text())
     assert card["classes"] == list(CLASS_NAMES) and card["window"] == SHIPPED_WINDOW
+    assert out["bundle"] == json.loads((DEFAULT_MODEL.parent / "bundle.json").read_text())
+
+
+def test_info_summarises_the_shipped_bundle(capsys) -> None:
+    assert main(["info"]) == 0
+    text = capsys.readouterr().out
+    rate = 100
+    assert f"window      {SHIPPED_WINDOW} samples ({SHIPPED_WINDOW / rate:g} s at {rate} Hz)" in text
+    assert "classes (" + ", ".join(CLASS_NAMES) + ")" in text
+    assert "canmon-residual.npz" in text and "all nine monitored" in text
 
 
 def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:

@@ -260,7 +260,7 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
     # third hop; this test allowed 2 of these 25 over 0.5 s before that)
     assert max(now) <= 0.5, now
     # the case this guards: the 2.56 s model confirmed 3 or more of these 25 after 0.5 s without the
-    # two rules; the 5.12 s one (docs/lever.md section 8: a full-rate CWT of the last 2.56 s beside
+    # two rules; the 5.12 s one (docs/decisions/window.md: a full-rate CWT of the last 2.56 s beside
     # the pulse plane) confirms them all by itself. The rules must never hold one back.
     assert all(n <= b + 1e-9 for n, b in zip(now, before, strict=True)), (now, before)
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
+from canmon.cli._model import add_model_argument
 from canmon.errors import InputError
 
 
@@ -17,9 +18,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "optionally residual (n, W): each window's residual in units of its channel's range (NaN: not known), "
         "which the shipped model classifies better with (canmon.redundancy.planes.window_residuals)"
     )
-    p.add_argument(
-        "--model", type=Path, help="ONNX model (default: the shipped one); its card is the same stem + .json"
-    )
+    add_model_argument(p)
     p.add_argument(
         "--probabilities", action="store_true", help="print the class probabilities after the name"
     )
@@ -60,9 +59,10 @@ def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]
 
 def _do_classify(args: argparse.Namespace) -> int:
     from canmon.classifier import Classifier
+    from canmon.cli._model import resolve_model
 
     x, ch, residual = read_windows(args.input)
-    with Classifier.load(args.model) as clf:
+    with Classifier.load(resolve_model(args.model).cnn) as clf:
         cls, prob = clf.classify(x, ch, residual=residual if clf.needs_residual else None)
         for k, p in zip(cls, prob):
             line = clf.classes[int(k)]

@@ -9,6 +9,8 @@ import sys
 import threading
 from pathlib import Path
 
+from canmon.cli._model import add_model_argument
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -22,7 +24,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", type=Path, default=Path("out/hil"),
                    help="folder for each scenario's logs and the result (default: out/hil)")
     p.add_argument("--json", type=Path, help="write the JSON result here (default: OUT/result.json)")
-    p.add_argument("--model", type=Path, help="ONNX model for the monitor (default: the shipped one)")
+    add_model_argument(p)
     p.add_argument("--dbc", type=Path, help="DBC file for the monitor (default: the packaged one)")
     p.add_argument("--monitor-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG on to 'canmon monitor' (repeatable), e.g. --monitor-arg=--confirm=3")

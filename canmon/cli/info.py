@@ -1,23 +1,79 @@
-"""``canmon info``: print the model card (JSON) of the shipped or another model, after checking it."""
+"""``canmon info``: what the shipped (or another) model bundle is, after checking it."""
 
 from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
+from typing import Any
+
+from canmon.cli._model import add_model_argument
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("info", help="print the model card of the shipped (or another) model as JSON")
-    p.add_argument(
-        "--model", type=Path, help="ONNX model (default: the shipped one); card = same stem + .json"
-    )
+    p = sub.add_parser("info", help="what the shipped (or another) model bundle holds, after checking it",
+                       description="Check a model bundle (every part's sha256, the parts against each other, "
+                                   "the CNN against its card) and print a short summary; --json prints the "
+                                   "bundle's manifest and the CNN's full card.")
+    add_model_argument(p)
+    p.add_argument("--json", action="store_true", help="print the manifest and the full model card as JSON")
     p.set_defaults(func=_do_info)
+
+
+def _percent(x: Any) -> str:
+    return f"{100 * float(x):.2f} %" if isinstance(x, (int, float)) else "-"
+
+
+def summary(choice: Any, card: dict[str, Any]) -> list[str]:
+    """The human summary of a bundle (or a bare CNN) and its CNN's card."""
+    spec = card.get("feature_spec", {})
+    rate = float(card.get("sample_rate_hz", 100.0))
+    window = int(card["window"])
+    q = card.get("quantization") or {}
+    quant = (f"{q.get('format', '?')}, {q.get('weights', '?')} weights, quantized ops "
+             f"{', '.join(q.get('op_types') or []) or 'none'}" if q else "float32")
+    b = choice.bundle
+    lines = []
+    if b is not None:
+        lines += [f"bundle      {b.path} ({b.name}, format {b.manifest.get('format_version')})",
+                  f"engine      {b.engine}"]
+    else:
+        lines += [f"model       {choice.cnn} (a bare CNN, not a bundle)"]
+    tail = spec.get("tail")
+    lines += [f"cnn         {choice.cnn.name}: {len(card['classes'])} classes ({', '.join(card['classes'])})",
+              f"window      {window} samples ({window / rate:g} s at {rate:g} Hz)"
+              + (f", CWT planes of the last {tail} ({tail / rate:g} s)" if tail else ""),
+              f"input       {' x '.join(str(d) for d in card.get('input', {}).get('shape', [])[1:])} "
+              f"({', '.join(spec.get('planes', []))})",
+              f"quantized   {quant}"]
+    if b is not None:
+        res = b.residual.name if b.residual is not None else "none (bias and drift by the transient gate)"
+        lines += [f"residual    {res}", f"lever       {b.lever.get('kind')}"]
+        off = b.not_available
+        lines += ["channels    " + ("all nine monitored" if not off else f"not available: {', '.join(off)}")]
+        fit = b.fit
+        if fit:
+            lines += [f"fit         {fit.get('on', '?')}; by {fit.get('by', '?')}"]
+        v = b.validation or {}
+        camp = v.get("campaign") if isinstance(v.get("campaign"), dict) else None
+        if camp:
+            lines += [f"validation  {camp.get('faults')} faults: detection {_percent(camp.get('detection_rate'))}, "
+                      f"isolation {_percent(camp.get('isolation_accuracy'))}; {camp.get('false_alarms_fault_free')} "
+                      f"false alarms in {camp.get('fault_free_hours')} fault-free hours"]
+    return lines
 
 
 def _do_info(args: argparse.Namespace) -> int:
     from canmon.classifier import Classifier
+    from canmon.cli._model import resolve_model
 
-    with Classifier.load(args.model) as clf:
-        print(json.dumps(clf.card, indent=2))
+    choice = resolve_model(args.model)
+    with Classifier.load(choice.cnn) as clf:
+        card = clf.card
+    if args.json:
+        out: dict[str, Any] = {"card": card}
+        if choice.bundle is not None:
+            out = {"bundle": choice.bundle.manifest, **out}
+        print(json.dumps(out, indent=2))
+    else:
+        print("\n".join(summary(choice, card)))
     return 0

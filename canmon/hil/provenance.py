@@ -22,13 +22,21 @@ def code_fingerprint() -> str:
 
 
 def model_card(monitor_args: Sequence[str]) -> dict[str, Any]:
-    """Which model the monitor ran: path, sha256 and creation time from its card."""
-    from canmon.classifier import DEFAULT_MODEL, card_path_for  # imports onnxruntime: only when asked
+    """Which model the monitor ran: the bundle (or bare ONNX file), the CNN's sha256 and creation time
+    from its card."""
+    from canmon.bundle import DEFAULT_BUNDLE, MANIFEST
 
     args = list(monitor_args)
-    path = Path(args[args.index("--model") + 1]) if "--model" in args else DEFAULT_MODEL
+    path = Path(args[args.index("--model") + 1]) if "--model" in args else DEFAULT_BUNDLE
     try:
-        card = json.loads(card_path_for(path).read_text())
-        return {"path": str(path), "sha256": card["onnx"]["sha256"], "created_utc": card.get("created_utc")}
-    except (OSError, ValueError, KeyError) as e:
+        out: dict[str, Any] = {"path": str(path)}
+        card_path = path.with_suffix(".json")
+        if path.is_dir():
+            manifest = json.loads((path / MANIFEST).read_text())
+            out["bundle"] = manifest.get("name")
+            cnn = manifest["parts"]["cnn"]
+            card_path = path / cnn.get("card", Path(cnn["file"]).with_suffix(".json").name)
+        card = json.loads(card_path.read_text())
+        return {**out, "sha256": card["onnx"]["sha256"], "created_utc": card.get("created_utc")}
+    except (OSError, ValueError, KeyError, TypeError) as e:
         return {"path": str(path), "error": str(e)}

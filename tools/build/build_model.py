@@ -10,9 +10,9 @@ the checkpoint under ``build/models/`` and the training curves under ``docs/figu
     python tools/build/build_model.py --quick    # smoke run into build/quick (a minute)
     python tools/build/build_model.py --recipe w256    # the W = 256 release (every option at its base value)
     python tools/build/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
-        --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/lever.md section 7
-    python tools/build/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/lever.md section 10
-    python tools/build/build_model.py --out-time 32 --out build/t32    # half the time cells: section 11
+        --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/decisions/window.md
+    python tools/build/build_model.py --widths 8,16,32,128 --out build/w512n    # docs/decisions/cnn-size.md
+    python tools/build/build_model.py --out-time 32 --out build/t32    # half the time cells: cnn-size.md
 """
 
 from __future__ import annotations
@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from canmon.bundle import refresh_manifest
 from canmon.classifier import Classifier
 from canmon.features import feature_spec
 from canmon.health import CLASS_NAMES, FaultClass
@@ -74,7 +75,7 @@ CANDIDATES: tuple[tuple[str, ...], ...] = (
     ("Conv", "Gemm", "MatMul"),
 )
 TIE = 0.05  # latencies within 5 % of the fastest are a tie, broken by agreement with fp32
-# What `make model` builds (docs/lever.md sections 8-10): 5.12 s windows whose CWT reads their last
+# What `make model` builds (docs/decisions/window.md, training-data.md): 5.12 s windows whose CWT reads their last
 # 2.56 s, the pulse plane, the late, lever, left-out and flight training sets, the normal class's
 # logit offset. "w256" is the release before (every option at its base value).
 RECIPES: dict[str, dict[str, object]] = {
@@ -364,6 +365,8 @@ def main(argv: list[str] | None = None) -> int:
             f"{np.nanmin(s.per_class()):.4f}, batch 9 {lat['b9_ms']:.3f} ms",
             flush=True,
         )
+    if refresh_manifest(out):  # the bundle the model went into (models/: the shipped one)
+        print(f"updated {out / 'bundle.json'}")
     print(json.dumps(card["metrics"], indent=1))
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min")
     return 0

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from canmon.bundle import refresh_manifest
 from canmon.channels import LO, NAMES, RANGE
 from canmon.paths import ROOT
 from canmon.redundancy.residual import EDGES, HISTORY, ResidualModel, bin_features
@@ -215,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
     npz.with_suffix(".json").write_text(json.dumps(card, indent=2) + "\n")
     print(json.dumps(card["validation"], indent=1))
     print(f"wrote {npz} ({npz.stat().st_size / 1024:.0f} KB) in {time.time() - t0:.0f} s")
+    if refresh_manifest(a.out):  # the bundle the model went into (models/: the shipped one)
+        print(f"updated {a.out / 'bundle.json'}")
     return 0
 
 

@@ -5,12 +5,12 @@
 For every channel, the share of samples where the mean residual over the last 0.75 s (the monitor's
 evidence: 3 hops) is at least 2, 2.5 or 3 noise sigmas from zero. Those are the windows where the
 residual alone reads like a small bias, and what ``dataset.flight_windows(min_residual_sigmas=)``
-draws from (docs/lever.md, section 9). The residuals are the whole flights'
+draws from (docs/decisions/training-data.md). The residuals are the whole flights'
 (``dataset.flight_evidence``; the lever's from its own model, run over each whole flight).
 
 ``--by-noise``: the same share at 3 sigmas split by how noisy each channel is against the channels
 that predict it (its noise sigma over the median of the other eight's, in units of each range), and
-the correlation of that ratio's log with each flight's largest evidence (docs/lever.md, section 11).
+the correlation of that ratio's log with each flight's largest evidence (docs/decisions/residual.md).
 """
 
 from __future__ import annotations
