@@ -576,19 +576,20 @@ def test_the_levers_model_runs_once_per_history_and_flags_the_same(classifier: C
     # a hop's window plane and its evidence (and a lever vote's evidence without another channel)
     # read the same history: its model's run is kept, not repeated
     import canmon.monitor.evidence as monitor_module
+    import canmon.redundancy.lever as lever_module
 
     codec = Codec()
     readings, _ = random_flights([40], 16.0, batch_seed=3, faults=[Fault("PLA", FaultClass.drift, 8.0, rate=0.04)])
     ids, data = codec.encode_sensor_batch(readings[0])
     ts = START + np.repeat(np.arange(readings.shape[1]), 3) * DT
     flags = np.zeros(len(ids), bool)
-    real, rows = monitor_module.lever_residuals, []
+    real, rows = lever_module.lever_residuals, []
 
     def counted(history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
         rows.extend(h.tobytes() for h in history)
         return real(history, missing)
 
-    monkeypatch.setattr(monitor_module, "lever_residuals", counted)
+    monkeypatch.setattr(lever_module, "lever_residuals", counted)
     found, runs = {}, {}
     for keep in (1024, 0):
         monkeypatch.setattr(monitor_module, "_LEVER_CACHE", keep)

@@ -42,7 +42,7 @@ from canmon.monitor.evidence import HopView, ResidualEvidence
 from canmon.monitor.intake import Counters, Intake
 from canmon.monitor.status import Detection, monitor_state, status_frame, summary
 from canmon.monitor.windows import latest_windows
-from canmon.redundancy.lever import LEVER_RESIDUAL
+from canmon.redundancy.lever import CONTROL_LAW, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel
 
 
@@ -73,8 +73,9 @@ class Monitor:
 
     def __init__(self, classifier: WindowClassifier, codec: Codec | None = None,
                  config: MonitorConfig | None = None, residual: ResidualModel | None = None,
-                 on_hop: Callable[[HopTrace], None] | None = None) -> None:
+                 on_hop: Callable[[HopTrace], None] | None = None, lever: LeverModel = CONTROL_LAW) -> None:
         self.classifier = classifier
+        self.lever = lever  # the lever's own model
         self.on_hop = on_hop  # called with each hop's HopTrace, after its decision
         self.codec = codec or Codec()
         self.config = config or MonitorConfig()
@@ -100,7 +101,7 @@ class Monitor:
         self.intake = Intake(self.codec, cfg)
         self.counters: Counters = self.intake.counters
         self.evidence = ResidualEvidence(self.residual, cfg, self.intake, self.window, self._hop_samples,
-                                         lever_history)
+                                         lever_history, lever)
         self.decider = Decider(cfg, self.evidence, self.counters)
         self.clock = -math.inf  # latest frame time seen
         self._tick: int | None = None  # index of the last processed tick
@@ -141,10 +142,10 @@ class Monitor:
                 f"model {where} was trained on the residuals of residual model sha256 "
                 f"{str(want.get('sha256'))[:12]}... (step {want.get('step')}), the monitor loaded "
                 f"{self.residual.path} (sha256 {str(got)[:12]}..., step {STEP}): rebuild one to match (make model)")
-        if want.get("lever") != LEVER_RESIDUAL:
+        if want.get("lever") != self.lever.kind:
             raise ModelError(
                 f"model {where} was trained on lever residuals {want.get('lever') or 'of the learned model'}, "
-                f"this canmon gives the CNN {LEVER_RESIDUAL}'s: rebuild it (make model)")
+                f"the monitor gives the CNN {self.lever.kind}'s: rebuild it (make model), or use its bundle")
 
     def feed(self, frames: Sequence[can.Message] | can.Message) -> list[can.Message]:
         """Feed ``can.Message``s (one or many, in arrival order); returns the frames to send."""

@@ -20,12 +20,10 @@ from canmon.health import FaultClass
 from canmon.monitor.config import N_CH, NL, PLA, T1, MonitorConfig
 from canmon.monitor.intake import Intake
 from canmon.monitor.windows import aligned_history, unbroken_length
-from canmon.redundancy.lever import TAIL_R as LEVER_TAIL_R
-from canmon.redundancy.lever import lever_residuals
+from canmon.redundancy.lever import CONTROL_LAW, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel, bin_features, normalised, window_points
 from canmon.redundancy.stats import noise_ratio, noise_sigma
 
-_LEVER_INPUTS = [PLA, NL, T1]  # the readings canmon.redundancy.lever's model reads
 _LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch fed at once (4 MiB)
 # The echo check also weighs each evidence's change since BASELINE_LAG hops before (1.5 s: before the
 # onset of a bias found within that time), which a model's own offset without a channel does not move
@@ -61,13 +59,15 @@ class ResidualEvidence:
     evidence is NaN."""
 
     def __init__(self, model: ResidualModel | None, config: MonitorConfig, intake: Intake, window: int,
-                 hop_samples: int, lever_history: int) -> None:
+                 hop_samples: int, lever_history: int, lever_model: LeverModel = CONTROL_LAW) -> None:
         self.model = model
         self.config = config
         self.intake = intake
         self.window = window
         self._hop_samples = hop_samples
         self._lever_history = lever_history  # samples the lever's own model reads (0: not used)
+        self.lever_model = lever_model
+        self._lever_inputs = list(lever_model.inputs)  # the readings the lever's model reads
         self.tail = model.tail if model is not None else np.zeros(N_CH)
         self.tail_r = model.tail_r if model is not None else np.zeros((N_CH + 1, N_CH))
         self.has_tail_r = bool(self.tail_r.any())  # a card from before the tails: sigma-based tails
@@ -215,7 +215,7 @@ class ResidualEvidence:
                 # the lever's: its own model's, over the longer history, or as much of it as the hop
                 # has after a start or a gap (as the window plane runs it: _window_residuals)
                 hf = hist[full]
-                have = np.isfinite(hf[:, :, _LEVER_INPUTS]).all(axis=2).sum(axis=1)  # NaN lead only
+                have = np.isfinite(hf[:, :, self._lever_inputs]).all(axis=2).sum(axis=1)  # NaN lead only
                 own = np.full(len(full), np.nan)
                 for n in np.unique(have[have >= short.shape[1]]).tolist():
                     sel = np.flatnonzero(have == n)
@@ -232,9 +232,9 @@ class ResidualEvidence:
         if missing is not None and (missing[NL] or missing[T1]):
             return np.full(hist.shape[:2], np.nan)
         # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys)
-        keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, _LEVER_INPUTS]]
+        keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, self._lever_inputs]]
         todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
-        for i, r in zip(todo, lever_residuals(hist[todo]) if todo else ()):
+        for i, r in zip(todo, self.lever_model.residuals(hist[todo]) if todo else ()):
             self._lever_cache[keys[i]] = r
         out = np.stack([self._lever_cache[k] for k in keys])
         for old in list(self._lever_cache)[: max(0, len(self._lever_cache) - _LEVER_CACHE)]:
@@ -273,7 +273,7 @@ class ResidualEvidence:
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
         tail = self.tail_r[row].copy()
         if self._lever_history:
-            tail[PLA] = LEVER_TAIL_R
+            tail[PLA] = self.lever_model.tail_r
         if cfg.residual_noise_power:  # a channel quieter than those that predict it
             ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)
             tail = tail * ratio**cfg.residual_noise_power

@@ -12,7 +12,6 @@ import numpy as np
 from canmon.channels import RANGE
 from canmon.monitor.config import N_CH, NL, PLA, T1, MonitorConfig
 from canmon.monitor.evidence import ResidualEvidence
-from canmon.redundancy.lever import PER_NL as LEVER_PER_NL
 
 
 class Isolation:
@@ -132,7 +131,7 @@ class Isolation:
         nl = without[NL] if np.isfinite(without[NL]) else evidence[NL]
         if np.isfinite(nl) and abs(nl) >= cfg.residual_sigmas:
             nl_pct = nl * self.ev.sigma_r[NL] * RANGE[NL]
-            expected = LEVER_PER_NL * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas
+            expected = self.ev.lever_model.per_nl * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas
             if np.isfinite(expected) and expected * own > 0 and abs(expected) >= 0.5 * abs(own):
                 return True
         return bool(np.isfinite(without[T1]) and abs(without[T1]) >= self.need(T1, transient))

@@ -29,7 +29,9 @@ given; then it runs free, so the window's residual is the lever's alone.
 from __future__ import annotations
 
 from bisect import bisect_right
+from dataclasses import dataclass
 from functools import cache
+from typing import Protocol
 
 import numpy as np
 from scipy.signal import cont2discrete, lfilter, lfilter_zi
@@ -40,8 +42,8 @@ from canmon.redundancy.stats import median
 from canmon.sim.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
 from canmon.sim.sensor import WN, XI, discrete_filter
 
-__all__ = ["DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "PER_NL", "ROLL_OFF", "TAIL_R", "WARM", "deconvolve",
-           "lever_residuals"]
+__all__ = ["CONTROL_LAW", "DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "LEVER_RESIDUAL", "PER_NL", "ROLL_OFF",
+           "TAIL_R", "WARM", "ControlLawLever", "LeverModel", "deconvolve", "lever_residuals", "lever_window"]
 
 PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
 ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
@@ -221,9 +223,57 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None,
     return out
 
 
-def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None) -> np.ndarray:
-    """(g, window) the lever's residual (:func:`lever_residuals`, units of R) over the last ``window``
-    samples, its model run over the last ``HISTORY - 1 + window`` samples of ``history`` (g, T, 9)
-    (all of them if fewer): what a window's residual plane gets for PLA."""
+class LeverModel(Protocol):
+    """What the monitor needs of a model of the lever: the lever's residual over a history (the lever's
+    reading against the lever its engine's answer implies), what the model itself can be off by, and
+    how NL's own error moves it (an NL fault seen through the lever's model is NL's, not the lever's)."""
+
+    @property
+    def kind(self) -> str:
+        """Recorded in a CNN's card and a bundle: a CNN trained on another kind of lever residual is refused."""
+        ...
+
+    @property
+    def tail_r(self) -> float:
+        """p99.9 of a window's last-second mean residual on fault-free data, units of PLA's range."""
+        ...
+
+    @property
+    def per_nl(self) -> float:
+        """Deg of lever residual per % of NL reading high."""
+        ...
+
+    @property
+    def inputs(self) -> tuple[int, ...]:
+        """The channels the model reads (PLA and those it compares with)."""
+        ...
+
+    def residuals(self, history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        """history (g, T, 9) physical units -> (g, T) lever residual, units of PLA's range (NaN: unknown)."""
+        ...
+
+
+@dataclass(frozen=True)
+class ControlLawLever:
+    """canmon's simulated ECU's control law and spool written down (:func:`lever_residuals`): the shipped
+    bundle's lever model, fit to canmon's own engine."""
+
+    kind: str = LEVER_RESIDUAL
+    tail_r: float = TAIL_R
+    per_nl: float = PER_NL
+    inputs: tuple[int, ...] = (PLA, NL, T1)
+
+    def residuals(self, history: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
+        return lever_residuals(history, missing)
+
+
+CONTROL_LAW = ControlLawLever()
+
+
+def lever_window(history: np.ndarray, window: int, missing: np.ndarray | None = None,
+                 model: LeverModel = CONTROL_LAW) -> np.ndarray:
+    """(g, window) the lever's residual (``model``'s, units of R) over the last ``window`` samples, its
+    model run over the last ``HISTORY - 1 + window`` samples of ``history`` (g, T, 9) (all of them if
+    fewer): what a window's residual plane gets for PLA."""
     h = history[:, -min(history.shape[1], HISTORY - 1 + window) :]
-    return lever_residuals(h, missing)[:, -window:].astype(np.float32)
+    return model.residuals(h, missing)[:, -window:].astype(np.float32)

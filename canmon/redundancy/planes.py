@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.redundancy.lever import lever_window
+from canmon.redundancy.lever import CONTROL_LAW, LeverModel, lever_window
 from canmon.redundancy.residual import STEP, ResidualModel
 
 __all__ = ["channel_window_residuals", "window_residuals"]
@@ -17,16 +17,17 @@ PLA = NAMES.index("PLA")
 
 
 def window_residuals(model: ResidualModel, history: np.ndarray, window: int, missing: np.ndarray | None = None,
-                     step: int = STEP, chunk: int = 16) -> np.ndarray:
+                     step: int = STEP, chunk: int = 16, lever: LeverModel = CONTROL_LAW) -> np.ndarray:
     """history (g, T, 9) physical units -> (g, window, 9) float32: what the classifier's residual plane
-    sees (:meth:`ResidualModel.window_residuals`, PLA's column from :func:`lever_window`)."""
+    sees (:meth:`ResidualModel.window_residuals`, PLA's column from :func:`lever_window` of ``lever``)."""
     out = model.window_residuals(history, window, missing, step, chunk)
-    out[:, :, PLA] = lever_window(history, window, missing)
+    out[:, :, PLA] = lever_window(history, window, missing, lever)
     return out
 
 
 def channel_window_residuals(model: ResidualModel, history: np.ndarray, window: int, channel: np.ndarray,
-                             missing: np.ndarray | None = None, step: int = STEP, chunk: int = 256) -> np.ndarray:
+                             missing: np.ndarray | None = None, step: int = STEP, chunk: int = 256,
+                             lever: LeverModel = CONTROL_LAW) -> np.ndarray:
     """history (g, T, 9), channel (g,) int -> (g, window) float32: of each history, one channel's column
     of :func:`window_residuals`, computed alone."""
     channel = np.asarray(channel, np.intp)
@@ -36,7 +37,7 @@ def channel_window_residuals(model: ResidualModel, history: np.ndarray, window: 
     learned = np.flatnonzero(channel != PLA)
     if len(learned):
         out[learned] = model.channel_window_residuals(history[learned], window, channel[learned], missing, step, chunk)
-    lever = np.flatnonzero(channel == PLA)
-    if len(lever):
-        out[lever] = lever_window(history[lever], window, missing)
+    lever_rows = np.flatnonzero(channel == PLA)
+    if len(lever_rows):
+        out[lever_rows] = lever_window(history[lever_rows], window, missing, lever)
     return out
