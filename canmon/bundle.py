@@ -26,11 +26,15 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from canmon.channels import NAMES
 from canmon.errors import ModelError
 from canmon.paths import MODELS_DIR
+from canmon.redundancy.kinds import LEVER_KINDS, LEVER_RESIDUAL
+
+if TYPE_CHECKING:
+    from canmon.redundancy.lever import LeverModel
 
 __all__ = ["CHANNEL_STATES", "DEFAULT_BUNDLE", "FORMAT", "FORMAT_VERSION", "MANIFEST", "Bundle", "is_bundle",
            "load_bundle", "refresh_manifest", "sha256_of", "write_manifest"]
@@ -42,7 +46,6 @@ DEFAULT_BUNDLE = MODELS_DIR
 CHANNEL_STATES = ("monitored", "not_available")
 REQUIRED_PARTS = ("cnn",)
 FILE_PARTS = ("cnn", "residual", "lever", "thresholds", "validation")  # the parts that may have a file
-LEVER_KINDS = ("canmon.lever/1",)  # the lever models this canmon runs (the card's "lever" names the one it needs)
 
 
 def sha256_of(path: Path) -> str:
@@ -84,6 +87,12 @@ class Bundle:
     def not_available(self) -> tuple[str, ...]:
         """The channels the bundle was fit without: never monitored."""
         return tuple(ch for ch in NAMES if self.channels.get(ch) == "not_available")
+
+    def lever_model(self) -> LeverModel | None:
+        """The lever's model the monitor runs (None: PLA predicted by the residual model like any channel)."""
+        from canmon.redundancy.lever import CONTROL_LAW
+
+        return CONTROL_LAW if self.lever.get("kind") == LEVER_RESIDUAL else None
 
     @property
     def fit(self) -> dict[str, Any]:
@@ -165,7 +174,7 @@ def load_bundle(path: str | Path | None = None) -> Bundle:
     if not isinstance(card, dict):
         raise _fail(bundle, f"part 'cnn': card {cnn_card.name} must be a JSON object")
     residual = files["residual"]
-    lever = parts.get("lever", {"kind": "canmon.lever/1"})  # a bundle without one runs canmon's control law
+    lever = parts.get("lever", {"kind": LEVER_RESIDUAL})  # a bundle without one runs canmon's control law
     if lever.get("kind") not in LEVER_KINDS:
         raise _fail(bundle, f"part 'lever': kind {lever.get('kind')!r} (this canmon runs {', '.join(LEVER_KINDS)})")
     # the parts must fit each other: the CNN takes the residuals of the residual model it was trained on
@@ -179,7 +188,7 @@ def load_bundle(path: str | Path | None = None) -> Bundle:
             raise _fail(bundle, f"part 'cnn' ({cnn.name}) was trained on residual model sha256 "
                                 f"{str(wants['sha256'])[:12]}..., part 'residual' ({residual.name}) is "
                                 f"{got[:12]}...: the parts do not fit each other")
-        if wants.get("lever", "canmon.lever/1") != lever.get("kind"):
+        if wants.get("lever", LEVER_RESIDUAL) != lever.get("kind"):
             raise _fail(bundle, f"part 'cnn' was trained on lever residuals {wants.get('lever')!r}, part 'lever' "
                                 f"is {lever.get('kind')!r}: the parts do not fit each other")
     if residual is not None and not residual.with_suffix(".json").is_file():

@@ -361,3 +361,21 @@ def test_flight_windows_can_take_only_windows_where_the_residual_model_is_off(mo
     assert np.mean(plain_level >= 2.5) < 0.2  # drawn at random, few are
     with pytest.raises(ValueError, match="residual_model"):
         flight_windows(10, min_residual_sigmas=2.5)
+
+
+def test_without_a_lever_model_the_plane_takes_the_residual_models_own_pla_column() -> None:
+    from canmon.redundancy.lever import CONTROL_LAW
+
+    model = ResidualModel.load()
+    reading, _ = random_flights([3], 8.0, batch_seed=3)
+    h = reading[:, -(HISTORY - 1 + 256):]
+    own = model.window_residuals(h, 256)
+    none = window_residuals(model, h, 256, lever=None)
+    with_lever = window_residuals(model, h, 256, lever=CONTROL_LAW)
+    np.testing.assert_array_equal(none, own)
+    np.testing.assert_array_equal(with_lever[..., 1:], own[..., 1:])
+    assert not np.allclose(with_lever[..., 0], own[..., 0], equal_nan=True)
+    ch = np.array([0, 3])
+    hh = np.repeat(h, 2, axis=0)
+    np.testing.assert_allclose(channel_window_residuals(model, hh, 256, ch, lever=None),
+                               own[[0, 0], :, ch], atol=1e-5)  # the one channel's net: float32 rounding

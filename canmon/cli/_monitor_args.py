@@ -42,8 +42,11 @@ def build_monitor(args: argparse.Namespace) -> Monitor:
     if args.confirm is not None:
         settings["confirm"] = args.confirm
     settings["residual"] = not no_residual
+    from canmon.redundancy.lever import CONTROL_LAW
+
+    lever = choice.bundle.lever_model() if choice.bundle is not None else CONTROL_LAW
     try:
-        return Monitor(classifier, codec, MonitorConfig(**settings), residual)
+        return Monitor(classifier, codec, MonitorConfig(**settings), residual, lever=lever)
     except ValueError as e:
         from canmon.errors import CanmonError
 

@@ -42,7 +42,7 @@ from canmon.monitor.evidence import HopView, ResidualEvidence
 from canmon.monitor.intake import Counters, Intake
 from canmon.monitor.status import Detection, monitor_state, status_frame, summary
 from canmon.monitor.windows import latest_windows
-from canmon.redundancy.lever import CONTROL_LAW, LeverModel
+from canmon.redundancy.lever import CONTROL_LAW, RESIDUAL_LEVER, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel
 
 
@@ -73,9 +73,9 @@ class Monitor:
 
     def __init__(self, classifier: WindowClassifier, codec: Codec | None = None,
                  config: MonitorConfig | None = None, residual: ResidualModel | None = None,
-                 on_hop: Callable[[HopTrace], None] | None = None, lever: LeverModel = CONTROL_LAW) -> None:
+                 on_hop: Callable[[HopTrace], None] | None = None, lever: LeverModel | None = CONTROL_LAW) -> None:
         self.classifier = classifier
-        self.lever = lever  # the lever's own model
+        self.lever = lever  # the lever's own model (None: PLA predicted from the other channels like any)
         self.on_hop = on_hop  # called with each hop's HopTrace, after its decision
         self.codec = codec or Codec()
         self.config = config or MonitorConfig()
@@ -93,7 +93,8 @@ class Monitor:
         if self._window_residual:
             self._check_residual_of(classifier)
         # the lever's evidence: its own model (redundancy.lever) over the history a window's residual has
-        lever_history = HISTORY - 1 + self.window if cfg.lever_evidence and self.residual is not None else 0
+        lever_history = HISTORY - 1 + self.window if cfg.lever_evidence and self.residual is not None \
+            and lever is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
                             HISTORY - 1 + self.window if self._window_residual else 0, lever_history)
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
@@ -142,10 +143,11 @@ class Monitor:
                 f"model {where} was trained on the residuals of residual model sha256 "
                 f"{str(want.get('sha256'))[:12]}... (step {want.get('step')}), the monitor loaded "
                 f"{self.residual.path} (sha256 {str(got)[:12]}..., step {STEP}): rebuild one to match (make model)")
-        if want.get("lever") != self.lever.kind:
+        kind = self.lever.kind if self.lever is not None else RESIDUAL_LEVER
+        if want.get("lever") != kind:
             raise ModelError(
                 f"model {where} was trained on lever residuals {want.get('lever') or 'of the learned model'}, "
-                f"the monitor gives the CNN {self.lever.kind}'s: rebuild it (make model), or use its bundle")
+                f"the monitor gives the CNN {kind}'s: rebuild it (make model), or use its bundle")
 
     def feed(self, frames: Sequence[can.Message] | can.Message) -> list[can.Message]:
         """Feed ``can.Message``s (one or many, in arrival order); returns the frames to send."""

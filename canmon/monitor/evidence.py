@@ -59,15 +59,17 @@ class ResidualEvidence:
     evidence is NaN."""
 
     def __init__(self, model: ResidualModel | None, config: MonitorConfig, intake: Intake, window: int,
-                 hop_samples: int, lever_history: int, lever_model: LeverModel = CONTROL_LAW) -> None:
+                 hop_samples: int, lever_history: int, lever_model: LeverModel | None = CONTROL_LAW) -> None:
         self.model = model
         self.config = config
         self.intake = intake
         self.window = window
         self._hop_samples = hop_samples
-        self._lever_history = lever_history  # samples the lever's own model reads (0: not used)
+        # the lever's own model (None: PLA is predicted from the other channels like any channel) and the
+        # samples it reads (0: its evidence is not used)
         self.lever_model = lever_model
-        self._lever_inputs = list(lever_model.inputs)  # the readings the lever's model reads
+        self._lever_history = lever_history if lever_model is not None else 0
+        self._lever_inputs = list(lever_model.inputs) if lever_model is not None else []
         self.tail = model.tail if model is not None else np.zeros(N_CH)
         self.tail_r = model.tail_r if model is not None else np.zeros((N_CH + 1, N_CH))
         self.has_tail_r = bool(self.tail_r.any())  # a card from before the tails: sigma-based tails
@@ -183,14 +185,15 @@ class ResidualEvidence:
                     P[j, k] = self._point_cache[key(h, k)]
             u = normalised(aligned_history(self.intake, hops[has], before_tick, W), None)
             r = (u - P[:, self._points]).astype(np.float32)
-            # the lever's: its own model, over the history each hop has (as residual.lever_window runs it)
-            span = np.minimum(length[has], HISTORY - 1 + W)
-            for n in np.unique(span).tolist():
-                sel = np.flatnonzero(span == n)
-                lever = self.lever_residuals(aligned_history(self.intake, hops[has[sel]], before_tick, n), None)
-                r[sel, :, PLA] = lever[:, -W:]
+            if self.lever_model is not None:
+                # the lever's: its own model, over the history each hop has (as residual.lever_window runs it)
+                span = np.minimum(length[has], HISTORY - 1 + W)
+                for n in np.unique(span).tolist():
+                    sel = np.flatnonzero(span == n)
+                    lever = self.lever_residuals(aligned_history(self.intake, hops[has[sel]], before_tick, n), None)
+                    r[sel, :, PLA] = lever[:, -W:]
+                r[left_out[has][:, NL] | left_out[has][:, T1], :, PLA] = np.nan
             r[np.broadcast_to(left_out[has][:, None, :], r.shape)] = np.nan
-            r[left_out[has][:, NL] | left_out[has][:, T1], :, PLA] = np.nan
             out[has] = r
             oldest = int(end[:, 0].max()) - 1 - STEP * n_points - 2 * self._hop_samples
             if len(self._point_cache) > 4 * n_points:
@@ -234,6 +237,7 @@ class ResidualEvidence:
         # (a digest, not the 12 KiB of readings: 1,024 of those would be 12 MiB of keys)
         keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in hist[:, :, self._lever_inputs]]
         todo = [i for i, k in enumerate(keys) if k not in self._lever_cache]
+        assert self.lever_model is not None
         for i, r in zip(todo, self.lever_model.residuals(hist[todo]) if todo else ()):
             self._lever_cache[keys[i]] = r
         out = np.stack([self._lever_cache[k] for k in keys])
@@ -272,7 +276,7 @@ class ResidualEvidence:
         used = kept[-1][1]
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
         tail = self.tail_r[row].copy()
-        if self._lever_history:
+        if self._lever_history and self.lever_model is not None:
             tail[PLA] = self.lever_model.tail_r
         if cfg.residual_noise_power:  # a channel quieter than those that predict it
             ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)

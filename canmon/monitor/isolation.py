@@ -131,7 +131,8 @@ class Isolation:
         nl = without[NL] if np.isfinite(without[NL]) else evidence[NL]
         if np.isfinite(nl) and abs(nl) >= cfg.residual_sigmas:
             nl_pct = nl * self.ev.sigma_r[NL] * RANGE[NL]
-            expected = self.ev.lever_model.per_nl * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas
+            per_nl = self.ev.lever_model.per_nl if self.ev.lever_model is not None else 0.0
+            expected = per_nl * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas
             if np.isfinite(expected) and expected * own > 0 and abs(expected) >= 0.5 * abs(own):
                 return True
         return bool(np.isfinite(without[T1]) and abs(without[T1]) >= self.need(T1, transient))

@@ -37,13 +37,15 @@ import numpy as np
 from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, INDEX, RANGE
+from canmon.redundancy.kinds import LEVER_RESIDUAL, RESIDUAL_LEVER
 from canmon.redundancy.residual import HISTORY
 from canmon.redundancy.stats import median
 from canmon.sim.engine import ACCEL_LIMIT, DECEL_LIMIT, IDLE_PLA, MAX_PLA, nl_demand, spool_lag_s
 from canmon.sim.sensor import WN, XI, discrete_filter
 
-__all__ = ["CONTROL_LAW", "DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "LEVER_RESIDUAL", "PER_NL", "ROLL_OFF",
-           "TAIL_R", "WARM", "ControlLawLever", "LeverModel", "deconvolve", "lever_residuals", "lever_window"]
+__all__ = ["CONTROL_LAW", "DEMAND_SMOOTHING_S", "GAIN_DEMAND", "GAIN_SPEED", "LEVER_RESIDUAL", "PER_NL",
+           "RESIDUAL_LEVER", "ROLL_OFF", "TAIL_R", "WARM", "ControlLawLever", "LeverModel", "deconvolve",
+           "lever_residuals", "lever_window"]
 
 PLA, T1, NL = INDEX["PLA"], INDEX["T1"], INDEX["NL"]
 ROLL_OFF = 14.0  # rad/s: the low-pass that tames the deconvolution's noise gain
@@ -65,8 +67,6 @@ _SCALAR_ROWS = 2  # histories up to this many run the recurrence on Python float
 _DEMAND_GAIN = 40.0 / (MAX_PLA - IDLE_PLA)  # % of NL demand per degree of lever (inside the schedule)
 PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: -2
 
-# what a window's PLA residual is, recorded in the CNN's card: a CNN trained on another kind is refused
-LEVER_RESIDUAL = "canmon.lever/1"
 
 
 @cache
