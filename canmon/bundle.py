@@ -99,8 +99,12 @@ class Bundle:
         return dict(self.manifest.get("fit", {}))
 
     def config_overrides(self) -> dict[str, Any]:
-        """The MonitorConfig fields the bundle sets (its thresholds), to apply before the user's flags."""
-        return dict(self.thresholds)
+        """The MonitorConfig fields the bundle sets (its thresholds, the channels it has no model of), to
+        apply before the user's flags."""
+        out = dict(self.thresholds)
+        if self.not_available:
+            out["not_available"] = self.not_available
+        return out
 
 
 def _fail(bundle: Path, what: str) -> ModelError:

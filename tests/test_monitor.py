@@ -727,3 +727,25 @@ def test_on_hop_traces_every_decided_hop_and_changes_nothing(classifier: Classif
     assert all(t.latched[p5] is None for t in traces if t.time < found.time)
     assert traces[-1].evidence.shape == traces[-1].model_error.shape == (9,)
     assert p5 in traces[-1].view.votes
+
+
+def test_a_channel_the_bundle_has_no_model_of_is_never_judged_and_never_lost(classifier: Classifier) -> None:
+    # P5 "not_available": its open circuit is not flagged, its health stays not_available, the others are judged
+    frames = flight(14.0, [{"channel": "P5", "class": "open_circuit", "start_s": 7.0},
+                           {"channel": "NH", "class": "short_circuit", "start_s": 9.0}])
+    m = Monitor(classifier, config=MonitorConfig(not_available=("P5",)))
+    out = m.feed(frames)
+    assert [(d.channel, d.health.name) for d in m.detections] == [("NH", "short_circuit")]
+    states = health_frames(out, Codec())
+    assert {s[INDEX["P5"]] for _, s in states} == {int(Health.not_available)}
+    assert states[-1][1][INDEX["T45"]] == int(Health.normal)
+    # the channels of a message that never comes: no signal_lost, the monitor runs, the others are judged
+    e3 = Codec().frame_ids[SENSOR_MESSAGES[2]]
+    m = Monitor(classifier, config=MonitorConfig(not_available=("T45", "T5", "P5"), residual=False))
+    out = m.feed([f for f in flight(10.0) if f.arbitration_id != e3])
+    states = health_frames(out, Codec())
+    assert all(s[INDEX[c]] == int(Health.not_available) for _, s in states for c in ("T45", "T5", "P5"))
+    assert states[-1][1][INDEX["NL"]] == int(Health.normal) and m.counters.timeouts == 0
+    assert m.state().name == "running" and m.detections == []
+    with pytest.raises(ValueError, match="unknown channels XX"):
+        Monitor(classifier, config=MonitorConfig(not_available=("XX",)))

@@ -70,6 +70,8 @@ class MonitorConfig:
     echo_by_change: bool = True  # ... judged by each evidence's change since BASELINE_LAG hops before too
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
+    not_available: tuple[str, ...] = ()  # channels the bundle was fit without: never classified, never lost,
+    # left out of every prediction; their health stays not_available
 
     def ticks(self, seconds: float, what: str) -> int:
         k = round(seconds / TICK_S)

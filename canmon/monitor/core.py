@@ -31,7 +31,7 @@ import can
 import numpy as np
 
 from canmon.bus.codec import Codec, MonitorState
-from canmon.channels import DT
+from canmon.channels import DT, NAMES
 from canmon.errors import ModelError
 from canmon.health import FaultClass, Health
 from canmon.monitor.checks import line_ratio, rail_check, window_checks
@@ -97,12 +97,17 @@ class Monitor:
             and lever is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
                             HISTORY - 1 + self.window if self._window_residual else 0, lever_history)
+        unknown = sorted(set(cfg.not_available) - set(NAMES))
+        if unknown:
+            raise ValueError(f"not_available: unknown channels {', '.join(unknown)} (channels: {', '.join(NAMES)})")
+        # channels the bundle has no model of: never classified and left out of every prediction
+        self._unavailable = np.isin(np.array(NAMES), list(cfg.not_available))
         self._health_ticks = cfg.ticks(cfg.health_period_s, "health_period_s")
         self._status_ticks = cfg.ticks(cfg.status_period_s, "status_period_s")
         self.intake = Intake(self.codec, cfg)
         self.counters: Counters = self.intake.counters
         self.evidence = ResidualEvidence(self.residual, cfg, self.intake, self.window, self._hop_samples,
-                                         lever_history, lever)
+                                         lever_history, lever, self._unavailable)
         self.decider = Decider(cfg, self.evidence, self.counters)
         self.clock = -math.inf  # latest frame time seen
         self._tick: int | None = None  # index of the last processed tick
@@ -225,10 +230,12 @@ class Monitor:
         lost_stream = np.stack([silent(st, i, tt, self.intake.start, self.config.timeout_s)
                                 for st, i in zip(self.intake.streams, before_tick)], axis=1)
         lost = lost_stream[:, self.intake.msg_of_channel]  # (ticks, channels)
+        excluded = lost | self._unavailable[None, :]  # no window, no part in any prediction
+        lost &= ~self._unavailable[None, :]  # a channel that is not available has no signal to lose
         is_hop = ticks % self._hop_ticks == 0
         hops = np.flatnonzero(is_hop)
         latched_when_classified = self.decider.latched_mask()
-        results = self._classify_hops(hops, tt, before_tick, lost)
+        results = self._classify_hops(hops, tt, before_tick, excluded)
         r = 0
         pending = sorted(resets)
         for j, k in enumerate(ticks):
@@ -242,7 +249,7 @@ class Monitor:
                     # a latch or a reset earlier in this batch changed the channels left out of the
                     # windows' residuals: the hops from here on again, as a smaller batch would have them
                     latched_when_classified = self.decider.latched_mask()
-                    results[r:] = self._classify_hops(hops[r:], tt, before_tick, lost, count=False)
+                    results[r:] = self._classify_hops(hops[r:], tt, before_tick, excluded, count=False)
                 changed |= self.decider.decide(b, results[r])
                 if self.on_hop is not None:
                     self.on_hop(HopTrace(b, results[r], self.decider.hop_evidence.copy(),

@@ -59,7 +59,8 @@ class ResidualEvidence:
     evidence is NaN."""
 
     def __init__(self, model: ResidualModel | None, config: MonitorConfig, intake: Intake, window: int,
-                 hop_samples: int, lever_history: int, lever_model: LeverModel | None = CONTROL_LAW) -> None:
+                 hop_samples: int, lever_history: int, lever_model: LeverModel | None = CONTROL_LAW,
+                 unavailable: np.ndarray | None = None) -> None:
         self.model = model
         self.config = config
         self.intake = intake
@@ -73,6 +74,9 @@ class ResidualEvidence:
         self.tail = model.tail if model is not None else np.zeros(N_CH)
         self.tail_r = model.tail_r if model is not None else np.zeros((N_CH + 1, N_CH))
         self.has_tail_r = bool(self.tail_r.any())  # a card from before the tails: sigma-based tails
+        # channels the bundle has no model of: always left out, and not counted as left out (the
+        # residual model was fit without them)
+        self._unavailable = np.zeros(N_CH, bool) if unavailable is None else np.asarray(unavailable, bool)
         self.model_error = np.zeros(N_CH)  # the residual model's own p99.9 error now, noise sigmas
         self.sigma_r = np.full(N_CH, np.nan)  # the latest hop's noise sigmas, units of R
         # the windows' residuals: the prediction at each point, kept while a window still holds it
@@ -141,7 +145,7 @@ class ResidualEvidence:
         for m, st in enumerate(self.intake.streams):
             used = ~left_out[:, self.intake.msg_of_channel == m].all(axis=1)
             length = np.where(used, np.minimum(length, unbroken_length(st, before_tick[m][hops])), length)
-        ok = left_out.sum(axis=1) <= self.config.residual_max_left_out
+        ok = (left_out & ~self._unavailable).sum(axis=1) <= self.config.residual_max_left_out
         valid = np.where(ok & (length >= W), np.minimum(n_points - 1, (length - HISTORY) // STEP), -1)  # newest k
         end = np.stack([st.base + before_tick[m][hops] for m, st in enumerate(self.intake.streams)], axis=1)
         bits = left_out @ (1 << np.arange(N_CH))
@@ -205,7 +209,7 @@ class ResidualEvidence:
         the lever's too with ``lever=False``, which spares its model's run)."""
         assert self.model is not None
         out = np.full((len(hist), N_CH), np.nan)
-        if left_out.sum() > self.config.residual_max_left_out:
+        if (left_out & ~self._unavailable).sum() > self.config.residual_max_left_out:
             return out  # the model was trained with one channel missing at most: no evidence
         short = hist[:, -(HISTORY - 1 + self._hop_samples):]
         full = np.flatnonzero(~np.isnan(short[:, :, ~left_out]).any(axis=(1, 2)))
@@ -273,7 +277,7 @@ class ResidualEvidence:
         self._recent_residual = kept
         # what the model itself can be off by now, in this hop's noise sigmas (its card's tails in
         # units of R, for the channel left out now, if one is)
-        used = kept[-1][1]
+        used = kept[-1][1] & ~self._unavailable
         row = 1 + int(np.flatnonzero(used)[0]) if used.sum() == 1 else 0
         tail = self.tail_r[row].copy()
         if self._lever_history and self.lever_model is not None:
