@@ -8,7 +8,7 @@ import can
 import numpy as np
 import pytest
 
-from canmon.bus.codec import SENSOR_MESSAGES, Codec
+from canmon.bus.codec import SENSOR_MESSAGES, Codec, MonitorState
 from canmon.channels import DT, INDEX, NAMES, RANGE
 from canmon.classifier import Classifier
 from canmon.errors import ModelError
@@ -749,3 +749,40 @@ def test_a_channel_the_bundle_has_no_model_of_is_never_judged_and_never_lost(cla
     assert m.state().name == "running" and m.detections == []
     with pytest.raises(ValueError, match="unknown channels XX"):
         Monitor(classifier, config=MonitorConfig(not_available=("XX",)))
+
+
+def _flight_arrays(reading: np.ndarray, codec: Codec) -> tuple[np.ndarray, ...]:
+    ids, data = codec.encode_sensor_batch(reading)
+    ts = START + np.repeat(np.arange(reading.shape[0]), 3) * DT
+    flags = np.zeros(len(ids), bool)
+    return ts, ids, data, np.full(len(ids), 8), flags, flags
+
+
+def test_models_that_do_not_fit_the_engine_are_reported_and_raise_no_more_than_the_windows(
+        classifier: Classifier) -> None:
+    # the shipped bundle (canmon's turboshaft) hears the turbofan: most residuals off together at once
+    codec = Codec()
+    readings, _ = random_flights([21, 22], 60.0, batch_seed=6, engine="turbofan")
+    status_id = codec.frame_ids["MonitorStatus"]
+    for reading in readings:
+        arrays = _flight_arrays(reading, codec)
+        m = Monitor(classifier, codec)
+        out = m.feed_arrays(*arrays)
+        assert m.decider.mismatch is not None and m.decider.mismatch[0] - START <= 30.0
+        assert len(m.decider.mismatch[1]) >= MonitorConfig().mismatch_channels
+        states = [int(codec.decode(f)[1]["MonitorStatus_State"]) for f in out if f.arbitration_id == status_id]
+        assert states[-1] == int(MonitorState.model_mismatch)
+        assert m.summary()["model_mismatch"]["advice"].startswith("this model does not fit this engine")
+        windows_alone = Monitor(classifier, codec, MonitorConfig(residual=False))
+        windows_alone.feed_arrays(*arrays)
+        assert len(m.detections) <= len(windows_alone.detections)
+
+
+def test_one_sensors_fault_seen_through_the_predictions_is_no_mismatch(classifier: Classifier) -> None:
+    # an NL drift moves the predictions of T25, P3, T5 and the lever, which lean on NL: leaving NL out clears them
+    for cls, rate in (("drift", 0.06), ("bias", None)):
+        fault = {"channel": "NL", "class": cls, "start_s": 6.0, **({"rate": rate} if rate else {"magnitude": 0.08})}
+        m = Monitor(classifier)
+        m.feed(flight(20.0, [fault], seed=3, manoeuvre={"kind": "steps", "start": "cruise"}))
+        assert m.decider.mismatch is None, cls
+        assert [(d.channel, d.health.name) for d in m.detections][:1] == [("NL", cls)]

@@ -87,6 +87,7 @@ class MonitorState(IntEnum):
     degraded = 2
     bus_error = 3
     stopped = 4
+    model_mismatch = 5  # the bundle's models do not fit the engine heard: run canmon learn
 
 
 class FrameError(CanmonError):

@@ -51,3 +51,14 @@ def build_monitor(args: argparse.Namespace) -> Monitor:
         from canmon.errors import CanmonError
 
         raise CanmonError(str(e)) from None
+
+
+def mismatch_line(monitor: Monitor) -> str:
+    """What the terminal says once the monitor found its models do not fit the engine it hears."""
+    from canmon.channels import NAMES
+    from canmon.monitor.status import MISMATCH_ADVICE
+
+    assert monitor.decider.mismatch is not None
+    t, chans = monitor.decider.mismatch
+    return (f"warning: {MISMATCH_ADVICE} (at t={t:.2f} s, {len(chans)} channels off what the bundle predicts: "
+            f"{', '.join(NAMES[c] for c in chans)}); from then on bias and drift are decided by the windows alone")

@@ -8,7 +8,7 @@ import sys
 from pathlib import Path
 
 from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -51,8 +51,17 @@ def _do_monitor(args: argparse.Namespace) -> int:
                           flush=True)
                     last[:] = now
 
+        said: list[bool] = []
+        shown = update
+
+        def update_and_tell() -> None:
+            shown()
+            if monitor.decider.mismatch is not None and not said:
+                print(mismatch_line(monitor), file=sys.stderr, flush=True)
+                said.append(True)
+
         stats = run_live(monitor, lambda: open_bus(args), stop=stop, log=writer.write if writer else None,
-                         on_update=update, on_event=lambda e: print(e, file=sys.stderr, flush=True),
+                         on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),
                          duration_s=args.duration)
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)

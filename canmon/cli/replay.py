@@ -8,7 +8,7 @@ import json
 import sys
 from pathlib import Path
 
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +48,8 @@ def _do_replay(args: argparse.Namespace) -> int:
     for i, (ch, f) in enumerate(first.items()):
         what, when = ("-", "") if f is None else (f["class"], f"{f['time']:.2f}")
         print(f"{ch:8s} {what:24s} {when:>12s}  {monitor.health[i].name}")
+    if monitor.decider.mismatch is not None:
+        print(mismatch_line(monitor))
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
         args.report.write_text(json.dumps(result.report(), indent=2, default=str))

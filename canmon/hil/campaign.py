@@ -34,7 +34,7 @@ from canmon.sim.faults import Fault, random_fault
 from canmon.sim.simulation import random_flights
 
 __all__ = ["CLEAN_FLIGHT_S", "FAULT_FLIGHT_S", "SECTION", "SNR_BINS", "START", "Case", "batches", "config_overrides",
-           "flights", "fly", "make_cases", "markdown", "run_batch", "summarise"]
+           "flights", "fly", "make_cases", "markdown", "run_batch", "snr_of", "summarise"]
 
 SECTION = "campaign"  # its marked section of docs/results.md (canmon.report)
 SNR_BINS = ((0, 2), (2, 5), (5, 10), (10, np.inf))
@@ -58,7 +58,7 @@ def flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]
     return random_flights([c.seed for c in cases], cases[0].duration_s, batch_seed, [c.fault for c in cases])
 
 
-def _snr(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
+def snr_of(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
     """Fault size over noise sigma, as the dataset defines it; drift at the 3 s delay target."""
     ch = NAMES.index(fault.channel)
     onset = int(round(fault.start_s / DT))
@@ -101,7 +101,7 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any
             rec = {"flight": case.flight, "duration_s": case.duration_s, "detections": dets, "monitor_s": cpu}
             f = case.fault
             if f is not None:
-                rec.update(channel=f.channel, fault=f.kind.name, onset_s=f.start_s, snr=_snr(f, reading, sigma))
+                rec.update(channel=f.channel, fault=f.kind.name, onset_s=f.start_s, snr=snr_of(f, reading, sigma))
             out.append(rec)
     return out
 

@@ -70,6 +70,10 @@ class MonitorConfig:
     echo_by_change: bool = True  # ... judged by each evidence's change since BASELINE_LAG hops before too
     drift_growth: float = 1.5  # a residual-alone vote is a drift while its residual grows this many sigmas a second
     batch_windows: int = 1024  # windows per classifier call
+    # the models do not fit this engine when this many channels' evidence is over its need at once, for
+    # mismatch_hops hops in a row: no sensor fault is raised on residual evidence from then on
+    mismatch_channels: int = 4
+    mismatch_hops: int = 2
     not_available: tuple[str, ...] = ()  # channels the bundle was fit without: never classified, never lost,
     # left out of every prediction; their health stays not_available
 

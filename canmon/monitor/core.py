@@ -235,6 +235,7 @@ class Monitor:
         is_hop = ticks % self._hop_ticks == 0
         hops = np.flatnonzero(is_hop)
         latched_when_classified = self.decider.latched_mask()
+        fit_when_classified = self.decider.mismatch is None
         results = self._classify_hops(hops, tt, before_tick, excluded)
         r = 0
         pending = sorted(resets)
@@ -245,10 +246,14 @@ class Monitor:
             row = lost[j].tolist()
             changed = self.decider.update_lost(row) if row != self.decider.lost else False
             if is_hop[j]:
-                if self._window_residual and not np.array_equal(self.decider.latched_mask(), latched_when_classified):
+                if self._window_residual and (
+                        not np.array_equal(self.decider.latched_mask(), latched_when_classified)
+                        or fit_when_classified != (self.decider.mismatch is None)):
                     # a latch or a reset earlier in this batch changed the channels left out of the
-                    # windows' residuals: the hops from here on again, as a smaller batch would have them
+                    # windows' residuals, or the models were found not to fit (no residual planes from
+                    # then on): the hops from here on again, as a smaller batch would have them
                     latched_when_classified = self.decider.latched_mask()
+                    fit_when_classified = self.decider.mismatch is None
                     results[r:] = self._classify_hops(hops[r:], tt, before_tick, excluded, count=False)
                 changed |= self.decider.decide(b, results[r])
                 if self.on_hop is not None:
@@ -295,7 +300,7 @@ class Monitor:
         context = self._context(x, hop_of, chans, len(hops)) if getattr(self.classifier, "needs_context", False) \
             else None
         residual = None
-        if self._window_residual:
+        if self._window_residual and self.decider.mismatch is None:  # models that do not fit: the window alone
             latched = self.decider.latched_mask()
             residual = self.evidence.window_residuals(hops, before_tick, lost, latched)[hop_of, :, chans]
         step = self.config.batch_windows
@@ -351,8 +356,8 @@ class Monitor:
     # --- status ----------------------------------------------------------------------------------
 
     def state(self) -> MonitorState:
-        return monitor_state(self.bus_error, self.health, self.decider.lost)
+        return monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None)
 
     def summary(self) -> dict[str, object]:
         """Counters, first confirmed fault per channel, and every detection (for reports)."""
-        return summary(self.counters, self.health, self.detections)
+        return summary(self.counters, self.health, self.detections, self.decider.mismatch)

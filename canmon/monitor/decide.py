@@ -55,6 +55,10 @@ class Decider:
         self._lost = [False] * N_CH
         self._recent_slow: list[set[int]] = []  # per recent hop: channels whose level moved
         self._no_evidence = np.zeros(N_CH, np.int64)  # hops in a row each channel has gone without evidence
+        # the models do not fit this engine: (when it was found, the channels whose evidence was over its
+        # need then); residual evidence counts for nothing after it (the window and range checks decide)
+        self.mismatch: tuple[float, tuple[int, ...]] | None = None
+        self._mismatch_hops = 0
 
     @property
     def lost(self) -> list[bool]:
@@ -70,6 +74,9 @@ class Decider:
         recent = set().union(*self._recent_slow)
         evidence = self.ev.evidence(hop.residual, self.latched_mask())
         self.hop_evidence = evidence
+        self._check_fit(b, evidence)
+        if self.mismatch is not None:
+            evidence = np.full(N_CH, np.nan)
         windowed = np.isin(np.arange(N_CH), list(votes))  # the channels with a window
         self._no_evidence = np.where(np.isfinite(evidence), 0, self._no_evidence + windowed)
         mag = np.abs(np.where(np.isfinite(evidence), evidence, 0.0))
@@ -109,7 +116,7 @@ class Decider:
                 # ... but a lever bias that jumped needs no more (no lever move through G(s) jumps, and
                 # the lever's model is slow, the spool's lag, or blind, the schedule's ends)
                 doubtful = doubtful and not (ch == PLA and cls == FaultClass.bias and ch in abrupt)
-            elif ((ch != PLA or lever) and self.ev.model is not None
+            elif ((ch != PLA or lever) and self.ev.model is not None and self.mismatch is None
                   and self._no_evidence[ch] <= cfg.residual_wait_hops):
                 # the residual's history (2.8 s) and its hops are not there yet: just after the
                 # start or a gap, where the transient gate alone raises false drifts; wait for them
@@ -233,6 +240,29 @@ class Decider:
             elif self.health[ch] == Health.not_available:
                 changed |= self._set(ch, Health.normal)  # the window is full: no longer unknown
         return changed
+
+    def _check_fit(self, b: float, evidence: np.ndarray) -> None:
+        """Do the models fit this engine? Not where ``mismatch_channels`` channels' evidence is over its
+        need at once, and stays so with any one channel left out, ``mismatch_hops`` hops in a row. One
+        sensor's fault moves its own residual and, through the predictions that lean on it, several
+        others (an NL drift moves T25's, P3's, T5's and the lever's): leaving that one channel out
+        clears them. An engine the models were not fit to moves most of them together, whichever
+        channel is left out, from the first evidence on."""
+        if self.mismatch is not None:
+            return
+        cfg = self.config
+        over = self._over_need(evidence)
+        if len(over) >= cfg.mismatch_channels:
+            left = min(len([c for c in self._over_need(self.ev.evidence_without(k)) if c != k]) for k in over)
+            if left < cfg.mismatch_channels - 1:
+                over = []  # one channel's fault, seen through the others' predictions
+        self._mismatch_hops = self._mismatch_hops + 1 if len(over) >= cfg.mismatch_channels else 0
+        if self._mismatch_hops >= cfg.mismatch_hops:
+            self.mismatch = (b, tuple(over))
+
+    def _over_need(self, evidence: np.ndarray) -> list[int]:
+        """The channels whose evidence is at least its need out of a transient."""
+        return [ch for ch in range(N_CH) if np.isfinite(evidence[ch]) and abs(evidence[ch]) >= self.iso.need(ch, False)]
 
     def _set(self, ch: int, state: Health) -> bool:
         if self.health[ch] == state:

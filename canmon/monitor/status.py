@@ -24,11 +24,15 @@ class Detection:
     probability: float
 
 
-def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool]) -> MonitorState:
-    """``bus_error`` when the live runner's bus failed; ``starting`` until a channel has a health;
-    ``degraded`` while a channel is lost; else ``running``."""
+def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool],
+                  mismatch: bool = False) -> MonitorState:
+    """``bus_error`` when the live runner's bus failed; ``model_mismatch`` once the models were found not
+    to fit the engine; ``starting`` until a channel has a health; ``degraded`` while a channel is lost;
+    else ``running``."""
     if bus_error:
         return MonitorState.bus_error
+    if mismatch:
+        return MonitorState.model_mismatch
     if all(h == Health.not_available for h in health):
         return MonitorState.starting
     if any(lost):
@@ -44,8 +48,13 @@ def status_frame(codec: Codec, state: MonitorState, counts: tuple[int, int, int]
                                timeouts=timeouts, timestamp=b)
 
 
-def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection]) -> dict[str, object]:
-    """Counters, first confirmed fault per channel, and every detection (for reports)."""
+MISMATCH_ADVICE = "this model does not fit this engine: run canmon learn on its healthy recordings"
+
+
+def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection],
+            mismatch: tuple[float, tuple[int, ...]] | None = None) -> dict[str, object]:
+    """Counters, first confirmed fault per channel, every detection, and whether the models fit the
+    engine (for reports)."""
     first: dict[str, dict[str, object]] = {}
     for d in detections:
         first.setdefault(d.channel, {"class": d.health.name, "time": d.time, "probability": d.probability})
@@ -55,4 +64,6 @@ def summary(counters: Counters, health: Sequence[Health], detections: Sequence[D
         "first_fault": {ch: first.get(ch) for ch in NAMES},
         "detections": [{"time": d.time, "channel": d.channel, "class": d.health.name,
                         "probability": d.probability} for d in detections],
+        "model_mismatch": None if mismatch is None else {
+            "time": mismatch[0], "channels": [NAMES[c] for c in mismatch[1]], "advice": MISMATCH_ADVICE},
     }

@@ -1,0 +1,1 @@
+"""canmon learn: fit the monitor to an engine from its own healthy recordings."""
