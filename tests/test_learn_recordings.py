@@ -202,6 +202,22 @@ def test_jittered_timestamps_still_align(clean, tmp_path) -> None:
     assert (r.counter_gaps, r.duplicates, r.counter_restarts, r.clock_jumps) == (0, 0, 0, 0)
 
 
+def test_staggered_messages_and_a_drifting_logger_clock_still_align(clean, tmp_path) -> None:
+    frames, sent, _ = clean
+    # an ECU that spreads its frames over the cycle (EngineSensors2 3.3 ms, EngineSensors3 6.6 ms after
+    # EngineSensors1), a logger clock 300 ppm fast with +-2 ms of jitter, EngineSensors1 only from 5 s on
+    lead = {ES1: 0.0, ES2: 0.0033, ES3: 0.0066}
+    rng = np.random.default_rng(8)
+    out = [_copy(m, timestamp=START + (m.timestamp - START + lead[m.arbitration_id]) * (1 + 300e-6)
+                 + rng.uniform(-0.002, 0.002)) for i, m in enumerate(frames)
+           if m.arbitration_id != ES1 or _sample(i) >= 500]
+    out.sort(key=lambda m: m.timestamp)
+    rec = read_recordings([_write(tmp_path / "staggered.log", out)])
+    np.testing.assert_array_equal(_one(rec), sent[500:])
+    assert rec.segments[0].start_time == pytest.approx(START + 5.0 * (1 + 300e-6), abs=1e-3)
+    assert rec.reports[0].counter_gaps == 0
+
+
 def test_a_message_never_sent_makes_its_channels_absent(clean, tmp_path) -> None:
     frames, sent, _ = clean
     log = _write(tmp_path / "no3.log", [m for m in frames if m.arbitration_id != ES3])

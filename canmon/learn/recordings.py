@@ -78,6 +78,10 @@ BACKWARDS_TOL_S = DT / 2
 # The frames whose median phase places a new run (1 s): enough that jitter of +-3 ms averages out
 # to a small fraction of the half period that would put a frame into the wrong sample.
 PHASE_FRAMES = 100
+# The messages of one cycle are those sent from this many periods before its first message (EngineSensors1)
+# to 1 - this after it: messages sent together (each jittered), or staggered through the cycle to
+# spread the bus load, share a sample.
+CYCLE_EARLY = 0.25
 # A run is placed against another message's run only where that run has at least this many frames
 # in the new run's first PHASE_FRAMES (fewer, and one jittered frame could decide the phase).
 MIN_REFERENCE_FRAMES = 5
@@ -417,7 +421,7 @@ class _FileReader:
         firsts = [float(s.t[0][0]) for s in self.streams if s.t]
         t0 = min(firsts) if firsts else 0.0
         runs: list[_Run] = []
-        arrays: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        arrays: list[_Arrays] = []
         for m, s in enumerate(self.streams):
             t = np.concatenate(s.t) if s.t else np.zeros(0)
             tp = (t - t0) / DT
@@ -484,50 +488,107 @@ def _runs(tp: np.ndarray, counter: np.ndarray, epoch: np.ndarray, values: np.nda
     return tp[keep], epoch[keep], k[keep], run_id[keep], values[keep]
 
 
-def _place(runs: list[_Run], arrays: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]]
-           ) -> list[_Placed]:
-    """Give every run its offset onto the grid of its epoch: by another message's run where one has
-    frames during its first PHASE_FRAMES, else continuing the epoch's last clock (or a new grid)."""
+_Arrays = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]  # tp, epoch, k, run id, values
+
+
+class _Frames:
+    """Finds, by time, the frames of one run of another message in the same epoch."""
+
+    def __init__(self, arrays: list[_Arrays]) -> None:
+        self.arrays = arrays
+        self._views: dict[tuple[int, int], tuple[int, np.ndarray]] = {}
+
+    def _view(self, m: int, e: int) -> tuple[int, np.ndarray]:
+        """Where message m's frames of epoch e begin, and their times made non-decreasing (within an
+        epoch a message's time goes back by jitter only)."""
+        if (m, e) not in self._views:
+            tq, eq = self.arrays[m][0], self.arrays[m][1]
+            a, b = int(np.searchsorted(eq, e, "left")), int(np.searchsorted(eq, e, "right"))
+            self._views[(m, e)] = (a, np.maximum.accumulate(tq[a:b]) if b > a else tq[a:b])
+        return self._views[(m, e)]
+
+    def near(self, m: int, e: int, lo: float, hi: float, usable: np.ndarray | None = None) -> np.ndarray | None:
+        """Rows of message m in epoch e with times in [lo, hi] (and ``usable``), all of one run (the
+        one with most of them); None where fewer than MIN_REFERENCE_FRAMES."""
+        if not len(self.arrays[m][0]):
+            return None
+        first, mono = self._view(m, e)
+        sel = first + np.arange(int(np.searchsorted(mono, lo, "left")), int(np.searchsorted(mono, hi, "right")))
+        if usable is not None:
+            sel = sel[usable[sel]]
+        if len(sel) < MIN_REFERENCE_FRAMES:
+            return None
+        rq = self.arrays[m][3][sel]
+        ids, counts = np.unique(rq, return_counts=True)
+        sel = sel[rq == ids[np.argmax(counts)]]
+        return sel if len(sel) >= MIN_REFERENCE_FRAMES else None
+
+
+def _leads(runs: list[_Run], arrays: list[_Arrays], frames: _Frames, lead_msg: int) -> np.ndarray:
+    """Per message, when in the cycle it is sent: its phase less the first message's (periods, in
+    [-CYCLE_EARLY, 1 - CYCLE_EARLY)), the median over its runs that overlap one of that message's
+    (over the first PHASE_FRAMES frames of the overlap); 0 where none does."""
+    leads = np.zeros(N_MSG)
+    t1, _, k1, _, _ = arrays[lead_msg]
+    for m in range(N_MSG):
+        if m == lead_msg:
+            continue
+        seen = []
+        tp, _, k, _, _ = arrays[m]
+        for run in (q for q in runs if q.message == m):
+            ref = frames.near(lead_msg, run.epoch, float(tp[run.start]), float(tp[run.stop - 1]))
+            if ref is None:
+                continue
+            ref = ref[:PHASE_FRAMES]
+            own = frames.near(m, run.epoch, float(t1[ref[0]]) - 0.5, float(t1[ref[-1]]) + 0.5)
+            if own is not None:
+                seen.append(float(np.median(tp[own] - k[own])) - float(np.median(t1[ref] - k1[ref])))
+        if seen:
+            leads[m] = float(np.median((np.array(seen) + CYCLE_EARLY) % 1.0)) - CYCLE_EARLY
+    return leads
+
+
+def _place(runs: list[_Run], arrays: list[_Arrays]) -> list[_Placed]:
+    """Give every run its offset onto the grid of its epoch.
+
+    The grid's sample k of an epoch is the cycle whose first message (EngineSensors1, or the first
+    one the file has) is sent at ``R + k`` periods; every message is sent at its lead (`_leads`)
+    after that. A run is placed by the cycle clock ``R`` of another message's run where one has
+    frames during its first PHASE_FRAMES, else by the clock the epoch had last (or starts a grid).
+    """
+    frames = _Frames(arrays)
+    lead_msg = next((m for m in range(N_MSG) if len(arrays[m][0])), 0)
+    leads = _leads(runs, arrays, frames, lead_msg)
     g = [np.full(len(a[0]), -1, np.int64) for a in arrays]
-    mono = [np.maximum.accumulate(a[0]) if len(a[0]) else a[0] for a in arrays]
     last_g: dict[tuple[int, int], int] = {}  # (epoch, message) -> last sample placed
-    clock: dict[int, tuple[float, float]] = {}  # epoch -> (end time, phase) of the latest run placed
+    clock: dict[int, tuple[float, float]] = {}  # epoch -> (end time, cycle clock) of the latest run placed
     for run in sorted(runs, key=lambda q: (q.epoch, q.tp0)):
-        tp, epoch, k, run_id, _ = arrays[run.message]
+        m = run.message
+        tp, _, k, _, _ = arrays[m]
         head = slice(run.start, min(run.stop, run.start + PHASE_FRAMES))
-        phase = float(np.median(tp[head] - k[head]))
-        lo_t, hi_t = float(tp[head][0]) - 0.5, float(tp[head][-1]) + 0.5
+        phase = float(np.median(tp[head] - k[head])) - leads[m]  # when its cycles begin
+        lo, hi = float(tp[head][0]) - 0.5, float(tp[head][-1]) + 0.5
         best: tuple[int, float] | None = None
-        for m, (tq, eq, _, rq, _) in enumerate(arrays):
-            if m == run.message or not len(tq):
-                continue
-            a = int(np.searchsorted(mono[m], lo_t, "left"))
-            b = int(np.searchsorted(mono[m], hi_t, "right"))
-            sel = np.arange(a, b)
-            sel = sel[(eq[sel] == run.epoch) & (g[m][sel] >= 0)]
-            if len(sel) < MIN_REFERENCE_FRAMES:
-                continue
-            ids, counts = np.unique(rq[sel], return_counts=True)
-            top = ids[np.argmax(counts)]
-            sel = sel[rq[sel] == top]
-            if len(sel) >= MIN_REFERENCE_FRAMES and (best is None or len(sel) > best[0]):
-                best = (len(sel), float(np.median(tq[sel] - g[m][sel])))
+        for q in range(N_MSG):
+            sel = None if q == m else frames.near(q, run.epoch, lo, hi, g[q] >= 0)
+            if sel is not None and (best is None or len(sel) > best[0]):
+                best = (len(sel), float(np.median(arrays[q][0][sel] - g[q][sel])) - leads[q])
         if best is not None:
             offset = round(phase - best[1])
         elif run.epoch in clock:
             offset = round(phase - clock[run.epoch][1])
         else:
             offset = round(phase)
-        prev = last_g.get((run.epoch, run.message))
-        if prev is not None and k[run.start] + offset <= prev:  # never before the message's own past
-            offset = prev + 1 - int(k[run.start])
+        prev = last_g.get((run.epoch, m))
+        if prev is not None and offset <= prev:  # never before the message's own past (k starts at 0)
+            offset = prev + 1
         span = slice(run.start, run.stop)
-        g[run.message][span] = k[span] + offset
-        last_g[(run.epoch, run.message)] = int(g[run.message][run.stop - 1])
+        g[m][span] = k[span] + offset
+        last_g[(run.epoch, m)] = int(g[m][run.stop - 1])
         tail = slice(max(run.start, run.stop - PHASE_FRAMES), run.stop)
         end = float(tp[run.stop - 1])
         if run.epoch not in clock or end >= clock[run.epoch][0]:
-            clock[run.epoch] = (end, float(np.median(tp[tail] - g[run.message][tail])))
+            clock[run.epoch] = (end, float(np.median(tp[tail] - g[m][tail])) - leads[m])
     return [_Placed(a[0], a[1], gm, a[4]) for a, gm in zip(arrays, g, strict=True)]
 
 
