@@ -382,6 +382,32 @@ def test_screening_cuts_the_faults_out_and_keeps_the_rest(faulty) -> None:
     assert "4 findings" in sc.report()
 
 
+def test_a_lever_step_the_engine_answers_is_no_finding_and_a_lever_offset_is(tmp_path) -> None:
+    # the turboshaft, holding its lever 16-20 s between steps; its PLA written as a resolver that
+    # follows the pilot's lever at once (the lever's own steps, within 10 ms, and noise)
+    scenario = parse_scenario({"seed": 4, "manoeuvre": {"kind": "steps", "hold_s": [16, 20]}})
+    emulator = Emulator(scenario, start_time=START)
+    frames = emulator.step(N)
+    lever = scenario.make_manoeuvre(scenario.seed).pla(np.arange(N) * DT)
+    pla = lever + np.random.default_rng(3).standard_normal(N) * emulator.sim.sigma[0, INDEX["PLA"]]
+    # ... then with an offset of 20 deg for 4 s, from 10 s into a hold (the engine settled, the pilot
+    # still: no answer of the engine's within LEVER_ANSWER_S of either step)
+    moves = np.flatnonzero(np.diff(lever))
+    start = int(moves[np.diff(moves, append=N) > 1600][0]) + 1  # the first hold of 16 s or more
+    on, off = start + 1000, start + 1400
+    biased = pla.copy()
+    biased[on:off] += 20.0 if lever[on] < 60.0 else -20.0
+    for values, expect in ((pla, []), (biased, [("PLA", "step", on * DT, off * DT)])):
+        raw = np.rint(values / 0.002).astype("<u2")
+        log = _write(tmp_path / "lever.log", [_with_value(m, 1, raw[_sample(i)].tobytes()) if m.arbitration_id == ES1
+                                              else m for i, m in enumerate(frames)])
+        sc = screen(read_recordings([log]))
+        found = [(f.channel, f.kind, f.start_time - START, f.end_time - START) for f in sc.findings]
+        assert [f[:2] for f in found] == [e[:2] for e in expect], sc.report()
+        for f, e in zip(found, expect, strict=True):
+            assert f[2] == pytest.approx(e[2], abs=0.02) and f[3] == pytest.approx(e[3], abs=0.02)
+
+
 def test_a_clean_log_has_no_finding_and_its_noise_is_the_emulators(clean, clean_log) -> None:
     sc = screen(read_recordings([clean_log]))
     assert sc.findings == [] and sc.excluded == [] and sc.notes == []
@@ -418,14 +444,15 @@ def _flight_log(path: Path, reading: np.ndarray, codec: Codec) -> Path:
 @pytest.mark.parametrize("engine", ["turbofan", "turboshaft"])
 def test_no_false_finding_in_ten_minutes_of_aggressive_flight(engine, tmp_path) -> None:
     # 10 minutes of each engine: four flights of 150 s (altitude, Mach, noise and a lever of steps,
-    # ramps or random levels drawn per flight, holds of 1-8 s), as four recordings
+    # ramps or random levels drawn per flight, holds of 1-8 s), as four recordings screened together
     flights = turbofan_flights if engine == "turbofan" else random_flights
     readings, sigma = flights([21, 22, 23, 24], 150.0, 3)
     codec = Codec()
     paths = [_flight_log(tmp_path / f"{engine}{k}.log", r, codec) for k, r in enumerate(readings)]
-    for path, s in zip(paths, sigma):
-        sc = screen(read_recordings([path], codec=codec))
-        assert sc.findings == [], sc.report()
-        assert sc.hours == pytest.approx(150.0 / 3600.0)
-        got = np.array([st.noise_sigma for st in sc.stats])
+    sc = screen(read_recordings(paths, codec=codec))
+    assert sc.findings == [], sc.report()
+    assert sc.hours == pytest.approx(600.0 / 3600.0) and len(sc.segments) == 4
+    for k, (path, s) in enumerate(zip(paths, sigma)):
+        got = np.array([st.noise_sigma_per_segment[k] for st in sc.stats])
         assert np.all(np.abs(got / s - 1) < 0.2), got / s
+        np.testing.assert_allclose(sc.rule_sigma[str(path)], got, rtol=1e-9)

@@ -15,11 +15,13 @@ robust statistics of the recordings alone (no canmon model) and cuts them out, w
 * **step**: a jump of more than `STEP_SIGMAS` sigmas of the sample differences within one sample that
   holds (the level after it differs from the level before by about the jump) and that no other
   channel shares: where `STEP_SHARED_CHANNELS` other channels jump at the same instant, the engine
-  (or the ECU) moved, not one sensor. A step and the next step back of about its size enclose a
+  (or the ECU) moved, not one sensor (the lever, PLA, is the pilot's input: its step is shared where
+  the engine answers it within `LEVER_ANSWER_S`). A step and the next step back of about its size enclose a
   biased stretch, all of it cut; a step without one is cut to the end of its segment.
 
 A noise sigma is the robust one of first differences (`canmon.redundancy.stats.noise_sigma`), of
-each channel over all recordings, never below its resolution (one LSB of its signal). Every
+each channel in each file (over all recordings where a file's is below `STUCK_RATIO` of that: a
+file of a stuck sensor), never below its resolution (one LSB of its signal). Every
 threshold is a multiple of it, chosen for a false-finding rate far below one in the hours a user
 records, not tuned on a log.
 
@@ -95,6 +97,10 @@ STEP_HOLD = 0.5
 STEP_SHARED_CHANNELS = 2
 STEP_SHARED_SIGMAS = 5.0
 STEP_COINCIDENCE = 3  # samples
+# ... but the lever (PLA) is the pilot's input, which can step: its step is shared when, LEVER_ANSWER_S
+# later, the engine has answered it (STEP_SHARED_CHANNELS other channels' levels moved by STEP_SHARED_SIGMAS)
+LEVER = NAMES.index("PLA")
+LEVER_ANSWER_S = 2.0
 # a step back within a factor of 2 of the step's size ends the biased stretch
 STEP_BACK_FACTOR = 2.0
 # findings of one kind on one channel closer than this are one finding (a spike train, a level
@@ -188,8 +194,9 @@ class Screened:
 
     ``segments``: the pieces kept (views into the recordings' arrays); ``findings``: what was found;
     ``excluded``: each stretch left out (findings with their margins, pieces too short); ``stats``:
-    one :class:`ChannelStats` per channel, channel order; ``noise_sigma`` (9,) the sigmas the rules
-    used (over all recordings, before screening); ``notes``: what the rules could not judge.
+    one :class:`ChannelStats` per channel, channel order; ``noise_sigma`` (9,) each channel's over
+    all recordings before screening, ``rule_sigma`` the sigmas the rules used per file (its own,
+    floored at the resolution); ``notes``: what the rules could not judge.
     """
 
     segments: list[Segment]
@@ -199,6 +206,7 @@ class Screened:
     present: np.ndarray
     noise_sigma: np.ndarray
     hours_in: float
+    rule_sigma: dict[str, np.ndarray] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
 
     @property
@@ -373,6 +381,7 @@ def _steps(values: np.ndarray, c: int, sigma: np.ndarray, present: np.ndarray, e
     if not len(cand):
         return []
     others = np.array([j for j in np.flatnonzero(present) if j != c], np.int64)
+    answer = int(round(LEVER_ANSWER_S / DT))
     steps: list[tuple[int, float, float]] = []  # (i: the jump is between i and i + 1, its size, level change)
     for i in cand:
         i = int(i)
@@ -381,9 +390,15 @@ def _steps(values: np.ndarray, c: int, sigma: np.ndarray, present: np.ndarray, e
         jump = float(d[i])
         if level * jump <= 0 or abs(level) < STEP_HOLD * abs(jump) or abs(jump) < STEP_HOLD * abs(level):
             continue  # it does not hold (a pulse), or the level moved over many samples (the engine)
-        a, b = max(0, i - STEP_COINCIDENCE), min(n - 1, i + STEP_COINCIDENCE + 1)
-        near = np.abs(np.diff(values[a : b + 1, others], axis=0)).max(axis=0, initial=0.0)
-        moved = int((near > STEP_SHARED_SIGMAS * math.sqrt(2.0) * sigma[others]).sum())
+        if c == LEVER:  # the pilot's input: the engine answers it later, with its lags
+            after = min(n, i + 1 + answer)
+            level_j = (np.median(values[max(i + 1, after - STEP_LEVEL) : after, others], axis=0)
+                       - np.median(values[lo : i + 1, others], axis=0))
+            moved = int((np.abs(level_j) > STEP_SHARED_SIGMAS * sigma[others]).sum())
+        else:
+            a, b = max(0, i - STEP_COINCIDENCE), min(n - 1, i + STEP_COINCIDENCE + 1)
+            near = np.abs(np.diff(values[a : b + 1, others], axis=0)).max(axis=0, initial=0.0)
+            moved = int((near > STEP_SHARED_SIGMAS * math.sqrt(2.0) * sigma[others]).sum())
         if moved >= STEP_SHARED_CHANNELS:
             continue
         if steps and i - steps[-1][0] <= STEP_COINCIDENCE:  # one step over adjacent samples
@@ -425,7 +440,17 @@ def screen(recordings: Recordings) -> Screened:
     notes: list[str] = []
     for c in np.flatnonzero(present):
         sigma[c] = _pooled_sigma([np.diff(s.values[:, c]) for s in segs if s.n > 1])
-    rule_sigma = np.where(np.isfinite(sigma), np.maximum(sigma, resolution), np.nan)
+    # each file's own noise: recordings of one engine on other days, loggers or sensors differ
+    by_file: dict[str, list[Segment]] = {}
+    for s in segs:
+        by_file.setdefault(s.source, []).append(s)
+    rule_sigma: dict[str, np.ndarray] = {}
+    for source, in_file in by_file.items():
+        here = np.array([_pooled_sigma([np.diff(s.values[:, c]) for s in in_file if s.n > 1]) if present[c] else np.nan
+                         for c in range(N_CH)])
+        # ... unless it is far below the others' (a file of a stuck sensor): then theirs
+        here = np.where(here >= STUCK_RATIO * sigma, here, sigma)
+        rule_sigma[source] = np.where(np.isfinite(here), np.maximum(here, resolution), np.nan)
     stuck_ok = sigma >= STUCK_MIN_LSB * resolution  # NaN: False
     for c in np.flatnonzero(present & ~stuck_ok):
         notes.append(f"{NAMES[c]}'s noise ({_fmt(float(sigma[c]), CHANNELS[c].unit)}) is under "
@@ -438,15 +463,16 @@ def screen(recordings: Recordings) -> Screened:
     shortest = int(round(MIN_SEGMENT_S / DT))
     for s in segs:
         hits: list[_Hit] = []
+        sig = rule_sigma[s.source]
         for c in np.flatnonzero(present):
             x = s.values[:, c]
-            own = _stuck(x, int(c), float(rule_sigma[c])) if stuck_ok[c] else []
-            own += _spikes_and_rails(x, int(c), float(rule_sigma[c]))
+            own = _stuck(x, int(c), float(sig[c])) if stuck_ok[c] else []
+            own += _spikes_and_rails(x, int(c), float(sig[c]))
             explained = np.zeros(s.n, bool)
             for h in own:
                 if h.kind != "spike":
                     explained[max(0, h.a - margin) : min(s.n, h.b + margin)] = True
-            hits += own + _steps(s.values, int(c), rule_sigma, present, explained)
+            hits += own + _steps(s.values, int(c), sig, present, explained)
         hits.sort(key=lambda h: (h.a, h.channel))
         t = s.start_time
         findings += [Finding(NAMES[h.channel], s.source, t + h.a * DT, t + h.b * DT, h.kind, h.why) for h in hits]
@@ -465,7 +491,7 @@ def screen(recordings: Recordings) -> Screened:
                 kept.append(Segment(s.source, t + a * DT, s.values[a:b]))
     excluded.sort(key=lambda e: (e.source, e.start_time))
     stats = [_channel_stats(c, kept, bool(present[c]), float(resolution[c])) for c in range(N_CH)]
-    return Screened(kept, findings, excluded, stats, present, sigma, recordings.hours, notes)
+    return Screened(kept, findings, excluded, stats, present, sigma, recordings.hours, rule_sigma, notes)
 
 
 def _channel_stats(c: int, segs: list[Segment], present: bool, resolution: float) -> ChannelStats:
