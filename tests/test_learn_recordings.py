@@ -121,7 +121,7 @@ def test_a_clean_log_is_one_segment_of_what_the_emulator_sent(clean, clean_log) 
     assert r.span_s == pytest.approx((N - 1) * DT)
     assert len(r.sha256) == 64 and r.size_bytes == clean_log.stat().st_size
     text = rec.summary()
-    assert "1 segments" in text and str(clean_log) in text and "absent" not in text
+    assert "1 segment " in text and str(clean_log) in text and "absent" not in text
 
 
 @pytest.mark.parametrize("suffix", [".asc", ".blf"])
@@ -186,7 +186,8 @@ def test_duplicates_bad_crc_unknown_ids_and_malformed_lines_lose_no_good_sample(
     assert r.accepted == 3 * N and r.frames == len(out) and r.accounted() == r.frames
     assert r.counter_gaps == 0
     text = r.describe()
-    assert "0x555" in text and "malformed" in text and "duplicates" in text
+    assert f"{dup} duplicates" in text and f"{crc} with a bad CRC" in text and "0x555" in text
+    assert "2 malformed lines" in text and "1 with a wrong DLC" in text
 
 
 def test_jittered_timestamps_still_align(clean, tmp_path) -> None:
@@ -431,6 +432,15 @@ def test_stats_of_an_absent_channel_are_none_in_json(clean, tmp_path) -> None:
     d = sc.stats_dict()
     assert d["T5"]["present"] is False and d["T5"]["noise_sigma"] is None and d["T5"]["samples"] == 0
     json.dumps(d, allow_nan=False)
+
+
+def test_a_channel_that_never_changes_is_noted(clean, tmp_path) -> None:
+    log = _write(tmp_path / "const.log", [_with_value(m, 3, b"\x10\x27") if m.arbitration_id == ES3 else m
+                                          for m in clean[0]])  # P5 = 20 + 10000 * 0.005 = 70 kPa always
+    sc = screen(read_recordings([log]))
+    assert sc.findings == [] and sc.stats[INDEX["P5"]].noise_sigma == 0.0
+    assert sc.notes == ["P5 is 70.0 kPa in every sample of every recording: a sensor not fitted, or stuck "
+                        "throughout; nothing can be learnt of it"]
 
 
 def _flight_log(path: Path, reading: np.ndarray, codec: Codec) -> Path:

@@ -5,5 +5,17 @@ screens them for what is not normal (`screening`): numpy only, no torch.
 """
 
 from canmon.learn.recordings import FileReport, Recordings, RecordingsError, Segment, read_recordings
+from canmon.learn.screening import ChannelStats, Excluded, Finding, Screened, screen
 
-__all__ = ["FileReport", "Recordings", "RecordingsError", "Segment", "read_recordings"]
+__all__ = [
+    "ChannelStats",
+    "Excluded",
+    "FileReport",
+    "Finding",
+    "Recordings",
+    "RecordingsError",
+    "Screened",
+    "Segment",
+    "read_recordings",
+    "screen",
+]

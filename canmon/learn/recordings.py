@@ -204,32 +204,37 @@ class FileReport:
         """One line: what the file held, for a user deciding what is wrong with it."""
         if self.duplicate_of is not None:
             return f"{self.path}: the same file as {self.duplicate_of} (sha256 {self.sha256[:12]}), not read again"
-        parts = [f"{self.lines:,} lines" if self.lines else "", f"{self.frames:,} frames",
-                 f"{self.skipped_lines:,} lines skipped (comments, not frames)" if self.skipped_lines else ""]
-        what = [(self.accepted, "accepted sensor frames"), (self.crc_errors, "bad CRC"),
-                (self.dlc_errors, "wrong DLC"), (self.range_errors, "with a value out of range"),
-                (self.duplicates, "duplicates"), (self.unknown_ids, "unknown IDs"),
-                (self.non_sensor, "other DBC messages"), (self.other_frames, "remote/error/FD/extended"),
-                (self.bad_timestamps, "bad timestamps"), (self.malformed, "malformed lines")]
-        parts += [f"{n:,} {label}" for n, label in what if n]
+        parts = [_n(self.lines, "line") if self.lines else "", _n(self.frames, "frame"),
+                 f"{_n(self.skipped_lines, 'line')} skipped (comments, not frames)" if self.skipped_lines else ""]
+        what = [(self.accepted, "accepted sensor frame"), (self.crc_errors, "with a bad CRC"),
+                (self.dlc_errors, "with a wrong DLC"), (self.range_errors, "with a value out of range"),
+                (self.duplicates, "duplicate"), (self.unknown_ids, "unknown ID"),
+                (self.non_sensor, "other DBC message"), (self.other_frames, "remote/error/FD/extended"),
+                (self.bad_timestamps, "with a bad timestamp"), (self.malformed, "malformed line")]
+        parts += [_n(n, label) for n, label in what if n]
         if self.unknown_id_set:
             shown = sorted(self.unknown_id_set)
             parts.append("unknown IDs " + ", ".join(f"0x{i:X}" for i in shown[:8])
                          + (f" and {len(shown) - 8} more" if len(shown) > 8 else ""))
         if self.counter_gaps:
-            parts.append(f"{self.counter_gaps:,} counter gaps ({self.lost_samples:,} samples lost)")
-        breaks = [(self.pauses, "pauses"), (self.counter_restarts, "counter restarts"),
-                  (self.clock_jumps, "clock jumps")]
-        parts += [f"{n:,} {label}" for n, label in breaks if n]
+            parts.append(f"{_n(self.counter_gaps, 'counter gap')} ({_n(self.lost_samples, 'sample')} lost)")
+        breaks = [(self.pauses, "pause"), (self.counter_restarts, "counter restart"), (self.clock_jumps, "clock jump")]
+        parts += [_n(n, label) for n, label in breaks if n]
         if self.malformed_lines:
             parts.append(f"first malformed: {self.malformed_lines[0]}")
         if self.missing and self.accepted:
             parts.append(f"never has {', '.join(self.missing)} (which other recordings have)")
         if self.error:
             parts.append(f"reading stopped: {self.error}")
-        usable = (f"{self.hours:.3f} h usable in {self.segments} segments" if self.samples
-                  else "nothing usable")
+        usable = f"{self.hours:.3f} h usable in {_n(self.segments, 'segment')}" if self.samples else "nothing usable"
         return f"{self.path}: {usable}; " + ", ".join(p for p in parts if p)
+
+
+def _n(n: int, what: str) -> str:
+    """'1 frame', '2 frames', '3 with a bad CRC': the count and the phrase, its last word plural
+    (a phrase that starts with 'with' or holds a '/' stays as it is)."""
+    plural = what if n == 1 or what.startswith("with") or "/" in what else f"{what}s"
+    return f"{n:,} {plural}"
 
 
 @dataclass(eq=False)
@@ -266,7 +271,7 @@ class Recordings:
         """A few lines for the terminal: hours, channels, each file."""
         logged = sum(r.span_s for r in self.reports) / 3600.0
         lines = [f"{len(self.reports)} recording{'s' if len(self.reports) != 1 else ''}: "
-                 f"{self.hours:.3f} h usable in {len(self.segments)} segments ({logged:.3f} h logged)"]
+                 f"{self.hours:.3f} h usable in {_n(len(self.segments), 'segment')} ({logged:.3f} h logged)"]
         ch = "channels: " + " ".join(self.present_names)
         if self.absent_names:
             ch += f" (absent: {' '.join(self.absent_names)})"

@@ -226,7 +226,8 @@ class Screened:
         """A few lines for the terminal: what was found and what was left out."""
         share = self.excluded_hours / self.hours_in if self.hours_in else 0.0
         lines = [f"screening: {len(self.findings)} finding{'s' if len(self.findings) != 1 else ''}; "
-                 f"{self.hours:.3f} h kept in {len(self.segments)} segments, {self.excluded_hours:.3f} h "
+                 f"{self.hours:.3f} h kept in {len(self.segments)} segment{'s' if len(self.segments) != 1 else ''}, "
+                 f"{self.excluded_hours:.3f} h "
                  f"left out ({100 * share:.1f} %)"]
         lines += [f"  {f}" for f in self.findings]
         lines += [f"  note: {n}" for n in self.notes]
@@ -453,6 +454,11 @@ def screen(recordings: Recordings) -> Screened:
         rule_sigma[source] = np.where(np.isfinite(here), np.maximum(here, resolution), np.nan)
     stuck_ok = sigma >= STUCK_MIN_LSB * resolution  # NaN: False
     for c in np.flatnonzero(present & ~stuck_ok):
+        values = {float(v) for s in segs for v in (np.min(s.values[:, c]), np.max(s.values[:, c]))}
+        if len(values) == 1:
+            notes.append(f"{NAMES[c]} is {_fmt(values.pop(), CHANNELS[c].unit)} in every sample of every recording: "
+                         "a sensor not fitted, or stuck throughout; nothing can be learnt of it")
+            continue
         notes.append(f"{NAMES[c]}'s noise ({_fmt(float(sigma[c]), CHANNELS[c].unit)}) is under "
                      f"{STUCK_MIN_LSB:g} LSB ({_fmt(STUCK_MIN_LSB * resolution[c], CHANNELS[c].unit)}): "
                      "it repeats its value when healthy, so a stuck sensor cannot be told from it")
