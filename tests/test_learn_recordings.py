@@ -188,6 +188,8 @@ def test_duplicates_bad_crc_unknown_ids_and_malformed_lines_lose_no_good_sample(
     text = r.describe()
     assert f"{dup} duplicates" in text and f"{crc} with a bad CRC" in text and "0x555" in text
     assert "2 malformed lines" in text and "1 with a wrong DLC" in text
+    d = json.loads(json.dumps(r.to_dict()))
+    assert d["unknown_id_set"] == [0x555] and d["malformed_lines"][0]["line"] == 101 and d["frames"] == len(out)
 
 
 def test_jittered_timestamps_still_align(clean, tmp_path) -> None:
@@ -383,6 +385,19 @@ def test_screening_cuts_the_faults_out_and_keeps_the_rest(faulty) -> None:
     assert "4 findings" in sc.report()
 
 
+def test_a_sensor_stuck_for_most_of_a_file_is_one_finding(clean, tmp_path) -> None:
+    frames = clean[0]
+    frozen = next(m for i, m in enumerate(frames) if m.arbitration_id == ES2 and _sample(i) == 500)
+    log = _write(tmp_path / "stuck.log", _edit(frames, lambda i, m: _with_value(m, 3, bytes(frozen.data[6:8]))
+                                               if m.arbitration_id == ES2 and 500 <= _sample(i) < 5500 else m))
+    sc = screen(read_recordings([log]))
+    assert [(f.channel, f.kind) for f in sc.findings] == [("P3", "stuck")], sc.report()
+    assert sc.findings[0].start_time - START == pytest.approx(5.0, abs=0.05)
+    assert sc.findings[0].end_time - START == pytest.approx(55.0, abs=0.05)
+    # its noise, for the rules, is that of the 10 s it lives, not pulled down by the 50 s it is stuck
+    assert sc.noise_sigma[INDEX["P3"]] == pytest.approx(clean[2][INDEX["P3"]], rel=0.2)
+
+
 def test_a_lever_step_the_engine_answers_is_no_finding_and_a_lever_offset_is(tmp_path) -> None:
     # the turboshaft, holding its lever 16-20 s between steps; its PLA written as a resolver that
     # follows the pilot's lever at once (the lever's own steps, within 10 ms, and noise)
@@ -465,4 +480,4 @@ def test_no_false_finding_in_ten_minutes_of_aggressive_flight(engine, tmp_path) 
     for k, (path, s) in enumerate(zip(paths, sigma)):
         got = np.array([st.noise_sigma_per_segment[k] for st in sc.stats])
         assert np.all(np.abs(got / s - 1) < 0.2), got / s
-        np.testing.assert_allclose(sc.rule_sigma[str(path)], got, rtol=1e-9)
+        assert np.all(np.abs(sc.rule_sigma[str(path)] / s - 1) < 0.2), sc.rule_sigma[str(path)] / s

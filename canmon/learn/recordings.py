@@ -16,9 +16,11 @@ absent channel, not a file without data). Only the decoded samples are kept, nev
   (an ECU restart, a counter reset), where it pauses for more than `RUN_BREAK_S`, and where its time
   goes backwards by more than half a period (a *clock jump*: every message's run ends there);
 * each new run is placed against the runs of the other messages already on the grid, comparing
-  their phases (time minus index, in periods) as medians over its first `PHASE_FRAMES` frames: the
-  frames of one cycle, sent within half a period of each other, share a sample whatever the jitter,
-  and the clock drift between ECU and logger cancels (both sides see it).
+  their phases (time minus index, in periods) as medians over its first `PHASE_FRAMES` frames, so
+  jitter averages out and the clock drift between ECU and logger cancels (both sides see it). The
+  frames of one cycle share a sample: those sent from `CYCLE_EARLY` periods before EngineSensors1 to
+  ``1 - CYCLE_EARLY`` after it (each message's lead in the cycle is measured per file), whether the
+  ECU sends its three frames together or staggers them through the cycle.
 
 **Segments** are the maximal runs of consecutive samples where every present channel has a valid
 value: a lost sample, a pause, a clock jump end a segment; nothing is interpolated. A channel is
@@ -38,6 +40,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -50,6 +53,7 @@ from canmon.monitor.config import MAX_TIME_S
 
 __all__ = [
     "COUNTER_CLOCK_TOL_S",
+    "CYCLE_EARLY",
     "PHASE_FRAMES",
     "RUN_BREAK_S",
     "FileReport",
@@ -194,6 +198,17 @@ class FileReport:
     def hours(self) -> float:
         """Hours of usable samples."""
         return self.samples / SAMPLES_PER_HOUR
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON types (for a bundle's provenance): the fields, ``unknown_id_set`` sorted, the
+        malformed lines as {line, reason, text}, and ``span_s`` / ``hours``."""
+        out = {k: v for k, v in vars(self).items() if k not in ("unknown_id_set", "malformed_lines", "missing")}
+        out["unknown_id_set"] = sorted(self.unknown_id_set)
+        out["malformed_lines"] = [{"line": b.line_number, "reason": b.reason, "text": b.text}
+                                  for b in self.malformed_lines]
+        out["missing"] = list(self.missing)
+        out["span_s"], out["hours"] = self.span_s, self.hours
+        return out
 
     def accounted(self) -> int:
         """The frames that landed in one count each; equals ``frames``."""

@@ -20,8 +20,9 @@ robust statistics of the recordings alone (no canmon model) and cuts them out, w
   biased stretch, all of it cut; a step without one is cut to the end of its segment.
 
 A noise sigma is the robust one of first differences (`canmon.redundancy.stats.noise_sigma`), of
-each channel in each file (over all recordings where a file's is below `STUCK_RATIO` of that: a
-file of a stuck sensor), never below its resolution (one LSB of its signal). Every
+each channel in each file: the median of its 1 s windows' that change at all (so that stuck stretches,
+however long, do not pull it down); the recordings' where a file's is below `STUCK_RATIO` of that (a
+file of a stuck sensor); never below the channel's resolution (one LSB of its signal). Every
 threshold is a multiple of it, chosen for a false-finding rate far below one in the hours a user
 records, not tuned on a log.
 
@@ -195,8 +196,8 @@ class Screened:
     ``segments``: the pieces kept (views into the recordings' arrays); ``findings``: what was found;
     ``excluded``: each stretch left out (findings with their margins, pieces too short); ``stats``:
     one :class:`ChannelStats` per channel, channel order; ``noise_sigma`` (9,) each channel's over
-    all recordings before screening, ``rule_sigma`` the sigmas the rules used per file (its own,
-    floored at the resolution); ``notes``: what the rules could not judge.
+    all recordings before screening (as the rules measure it, see the module), ``rule_sigma`` the
+    sigmas the rules used per file; ``notes``: what the rules could not judge.
     """
 
     segments: list[Segment]
@@ -243,6 +244,23 @@ def _pooled_sigma(diffs: list[np.ndarray]) -> float:
     if not len(d):
         return math.nan
     return float(median(d, 0, finite=True, overwrite=True)) * _SIGMA_OF_MEDIAN_ABS_DIFF
+
+
+def _window_sigmas(segs: list[Segment], c: int) -> np.ndarray:
+    """noise_sigma of channel c over each whole window of STUCK_WINDOW samples of the segments."""
+    out = [noise_sigma(s.values[: s.n // STUCK_WINDOW * STUCK_WINDOW, c].reshape(-1, STUCK_WINDOW), axis=1)
+           for s in segs if s.n >= STUCK_WINDOW]
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def _sigma_of(windows: list[np.ndarray], segs: list[Segment], c: int) -> float:
+    """A channel's noise sigma for the rules: the median of its windows' that change at all (so that
+    stretches of a stuck sensor, however long, do not pull it down), else of its pooled differences."""
+    w = np.concatenate(windows) if windows else np.zeros(0)
+    w = w[w > 0]
+    if len(w):
+        return float(np.median(w))
+    return _pooled_sigma([np.diff(s.values[:, c]) for s in segs if s.n > 1])
 
 
 def _median9(x: np.ndarray) -> np.ndarray:
@@ -437,18 +455,17 @@ def screen(recordings: Recordings) -> Screened:
     present = np.asarray(recordings.present, bool)
     resolution = np.asarray(recordings.resolution, np.float64)
     segs = recordings.segments
-    sigma = np.full(N_CH, np.nan)
     notes: list[str] = []
-    for c in np.flatnonzero(present):
-        sigma[c] = _pooled_sigma([np.diff(s.values[:, c]) for s in segs if s.n > 1])
     # each file's own noise: recordings of one engine on other days, loggers or sensors differ
     by_file: dict[str, list[Segment]] = {}
     for s in segs:
         by_file.setdefault(s.source, []).append(s)
+    windows = {source: [_window_sigmas(in_file, c) for c in range(N_CH)] for source, in_file in by_file.items()}
+    sigma = np.array([_sigma_of([w[c] for w in windows.values()], segs, c) if present[c] else np.nan
+                      for c in range(N_CH)])
     rule_sigma: dict[str, np.ndarray] = {}
     for source, in_file in by_file.items():
-        here = np.array([_pooled_sigma([np.diff(s.values[:, c]) for s in in_file if s.n > 1]) if present[c] else np.nan
-                         for c in range(N_CH)])
+        here = np.array([_sigma_of([windows[source][c]], in_file, c) if present[c] else np.nan for c in range(N_CH)])
         # ... unless it is far below the others' (a file of a stuck sensor): then theirs
         here = np.where(here >= STUCK_RATIO * sigma, here, sigma)
         rule_sigma[source] = np.where(np.isfinite(here), np.maximum(here, resolution), np.nan)
