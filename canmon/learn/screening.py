@@ -20,9 +20,9 @@ robust statistics of the recordings alone (no canmon model) and cuts them out, w
   biased stretch, all of it cut; a step without one is cut to the end of its segment.
 
 A noise sigma is the robust one of first differences (`canmon.redundancy.stats.noise_sigma`), of
-each channel in each file: the median of its 1 s windows' that change at all (so that stuck stretches,
-however long, do not pull it down); the recordings' where a file's is below `STUCK_RATIO` of that (a
-file of a stuck sensor); never below the channel's resolution (one LSB of its signal). Every
+each channel in each file, over its 1 s windows that change at all (so that stuck stretches, however
+long, do not pull it down); the recordings' where a file's is below `STUCK_RATIO` of that (a file of a
+stuck sensor); never below the channel's resolution (one LSB of its signal). Every
 threshold is a multiple of it, chosen for a false-finding rate far below one in the hours a user
 records, not tuned on a log.
 
@@ -246,20 +246,26 @@ def _pooled_sigma(diffs: list[np.ndarray]) -> float:
     return float(median(d, 0, finite=True, overwrite=True)) * _SIGMA_OF_MEDIAN_ABS_DIFF
 
 
-def _window_sigmas(segs: list[Segment], c: int) -> np.ndarray:
-    """noise_sigma of channel c over each whole window of STUCK_WINDOW samples of the segments."""
-    out = [noise_sigma(s.values[: s.n // STUCK_WINDOW * STUCK_WINDOW, c].reshape(-1, STUCK_WINDOW), axis=1)
-           for s in segs if s.n >= STUCK_WINDOW]
+def _live_differences(segs: list[Segment], c: int) -> np.ndarray:
+    """|first differences| of channel c within the windows of STUCK_WINDOW samples of the segments
+    whose noise_sigma is not 0 (where the sensor changes at all)."""
+    out = []
+    for s in segs:
+        if s.n < STUCK_WINDOW:
+            continue
+        d = np.abs(np.diff(s.values[: s.n // STUCK_WINDOW * STUCK_WINDOW, c].reshape(-1, STUCK_WINDOW), axis=1))
+        out.append(d[median(d, 1, finite=True) > 0].ravel())
     return np.concatenate(out) if out else np.zeros(0)
 
 
-def _sigma_of(windows: list[np.ndarray], segs: list[Segment], c: int) -> float:
-    """A channel's noise sigma for the rules: the median of its windows' that change at all (so that
-    stretches of a stuck sensor, however long, do not pull it down), else of its pooled differences."""
-    w = np.concatenate(windows) if windows else np.zeros(0)
-    w = w[w > 0]
-    if len(w):
-        return float(np.median(w))
+def _sigma_of(live: list[np.ndarray], segs: list[Segment], c: int) -> float:
+    """A channel's noise sigma for the rules: noise_sigma's, of the differences of its windows that
+    change at all (stretches of a stuck sensor, however long, do not pull it down; the median over
+    all of them, not per window, is not pulled up by the engine's transients); with no such window,
+    of all its differences."""
+    d = np.concatenate(live) if live else np.zeros(0)
+    if len(d):
+        return float(median(d, 0, finite=True, overwrite=True)) * _SIGMA_OF_MEDIAN_ABS_DIFF
     return _pooled_sigma([np.diff(s.values[:, c]) for s in segs if s.n > 1])
 
 
@@ -435,7 +441,9 @@ def _steps(values: np.ndarray, c: int, sigma: np.ndarray, present: np.ndarray, e
                 back = q
                 break
         size = f"{'+' if level > 0 else '-'}{_fmt(abs(level), ch.unit)} ({abs(level) / sigma[c]:.0f} sigma)"
-        text = f"{ch.name} stepped by {size} within one sample, with no other channel"
+        alone = (f"the engine not answering within {LEVER_ANSWER_S:g} s" if c == LEVER
+                 else "no other channel with it")
+        text = f"{ch.name} stepped by {size} within one sample, {alone}"
         if back is not None:
             j = steps[back][0]
             out.append(_Hit(c, i + 1, j + 1, "step", f"{text}; stepped back after {(j - i) * DT:.2f} s"))
@@ -460,7 +468,8 @@ def screen(recordings: Recordings) -> Screened:
     by_file: dict[str, list[Segment]] = {}
     for s in segs:
         by_file.setdefault(s.source, []).append(s)
-    windows = {source: [_window_sigmas(in_file, c) for c in range(N_CH)] for source, in_file in by_file.items()}
+    windows = {source: [_live_differences(in_file, c) if present[c] else np.zeros(0) for c in range(N_CH)]
+               for source, in_file in by_file.items()}
     sigma = np.array([_sigma_of([w[c] for w in windows.values()], segs, c) if present[c] else np.nan
                       for c in range(N_CH)])
     rule_sigma: dict[str, np.ndarray] = {}
