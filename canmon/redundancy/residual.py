@@ -97,8 +97,9 @@ class ResidualModel:
                              f"do not fit {N_CH} channels x {nb} bins")
         # validation: the 99.9th percentile of each channel's 1 s mean residual on fault-free flights,
         # in noise sigmas: how far the model itself can be off (0 where the card does not say)
+        # (None for a channel absent from the recordings it was fit to)
         per = card.get("validation", {}).get("per_channel_sigmas", {})
-        self.tail = np.array([float(per.get(n, {}).get("mean1s_p999", 0.0)) for n in NAMES])
+        self.tail = np.array([float((per.get(n) or {}).get("mean1s_p999", 0.0)) for n in NAMES])
         # ... and in units of R, the model's own error whatever the noise: row 0 with every channel
         # in, row 1 + k with channel k left out (as once it is latched faulty); 0 where not given
         tails = card.get("validation", {}).get("tails", {}).get("mean1s_p999_R")
@@ -110,6 +111,14 @@ class ResidualModel:
                 raise ModelError(f"residual model card {where}: tails shape {t.shape}, "
                                  f"expected {self.tail_r.shape}")
             self.tail_r = np.nan_to_num(t, nan=0.0)
+        # the channels absent from the recordings it was fit to: left out of every prediction
+        self._absent = np.zeros(N_CH, bool)
+        for name in card.get("absent") or ():
+            if name not in NAMES:
+                where = path.with_suffix(".json") if path is not None else "(in memory)"
+                raise ModelError(f"residual model card {where}: absent channel {name!r} is not one of "
+                                 f"{', '.join(NAMES)}")
+            self._absent[NAMES.index(name)] = True
         # split the first layer: the bins of every channel, and the one-hot rows (a bias per target)
         self._w1_bins = self.w["w1"][: N_CH * nb].reshape(N_CH, nb, -1)
         self._w1_target = self.w["w1"][N_CH * nb : N_CH * nb + N_CH] + self.w["b1"]
@@ -143,9 +152,23 @@ class ResidualModel:
             raise ModelError(f"residual model {p}: not a residual weight file ({e})") from None
         return cls(weights, card, p)
 
+    @property
+    def absent(self) -> np.ndarray:
+        """(9,) bool: the channels absent from the recordings the model was fit to (its card's
+        ``absent``), which every call leaves out as if flagged in its ``missing``; none for the
+        shipped model."""
+        return self._absent.copy()
+
+    def _with_absent(self, missing: np.ndarray | None) -> np.ndarray | None:
+        """``missing`` with the absent channels added (unchanged for a model with none)."""
+        if not self._absent.any():
+            return missing
+        return self._absent if missing is None else np.asarray(missing, bool) | self._absent
+
     def predict_normalised(self, feats: np.ndarray, missing: np.ndarray | None = None) -> np.ndarray:
         """feats (..., 9, bins) of all channels -> (..., 9): each channel predicted without its own bins
         (and without those of the channels flagged in ``missing`` (9,) bool)."""
+        missing = self._with_absent(missing)
         lead = feats.shape[:-2]
         f = feats.reshape(-1, N_CH, feats.shape[-1]).astype(np.float32)
         per_ch = np.matmul(f.transpose(1, 0, 2), self._w1_bins).transpose(1, 0, 2)  # (n, 9, hidden): shares
@@ -165,6 +188,7 @@ class ResidualModel:
         :meth:`predict_normalised` makes it, to float32 rounding (its first layer is one product over
         the other channels' bins, not the sum of per-channel shares less the target's), without the
         other eight channels' layers: a dataset keeps one channel of each history."""
+        missing = self._with_absent(missing)
         g, k = feats.shape[:2]
         f = feats.reshape(-1, N_CH, feats.shape[-1]).astype(np.float32)  # (g k, 9, bins)
         c = np.repeat(np.asarray(channel, np.intp), k)
@@ -189,6 +213,7 @@ class ResidualModel:
         sample would be most of the monitor's time, and the mean moves by a small fraction of a
         noise sigma.
         """
+        missing = self._with_absent(missing)
         u = normalised(history, missing)
         feats = bin_features(u, last)[:, stride // 2 :: stride]
         return u[:, -last:, :].mean(axis=1) - self.predict_normalised(feats, missing).mean(axis=1)
@@ -200,6 +225,7 @@ class ResidualModel:
         least ``HISTORY - 1 + last``. NaN in a channel's history makes NaN of every residual it feeds,
         unless the channel is ``missing`` (9,) bool: then it is left out of the other predictions.
         """
+        missing = self._with_absent(missing)
         u = normalised(history, missing)
         return u[:, -last:, :] - self.predict_normalised(bin_features(u, last), missing)
 
@@ -215,6 +241,7 @@ class ResidualModel:
         ``HISTORY + window - 1`` (but at least ``window``), the first samples, whose prediction
         lacks its history, are NaN.
         """
+        missing = self._with_absent(missing)
         g, T, _ = history.shape
         at, valid = _prediction_points(T, window, step)
         out = np.empty((g, window, N_CH), np.float32)
@@ -232,6 +259,7 @@ class ResidualModel:
                                  chunk: int = 256) -> np.ndarray:
         """history (g, T, 9), channel (g,) int -> (g, window) float32: of each history, one channel's
         column of :meth:`window_residuals`, computed alone."""
+        missing = self._with_absent(missing)
         g, T, _ = history.shape
         channel = np.asarray(channel, np.intp)
         if channel.shape != (g,):
