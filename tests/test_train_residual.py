@@ -157,6 +157,8 @@ def test_rows_never_use_an_absent_channel(flights) -> None:
     other = np.delete(flags, P5, axis=1).sum(axis=1)
     assert other.max() == 1 and 0.4 < other.mean() < 0.6  # one more left out, in about half the rows
     assert (flags[np.arange(len(C)), C] == 0).all()  # never the target
+    with pytest.raises(ValueError, match=r"segment 0: P5 not finite throughout"):
+        training_rows(segs, sigma[:2], 10, 0.1, 0.1, np.random.default_rng(0))
     with pytest.raises(ValueError, match="at least 2 present"):
         training_rows(segs, sigma[:2], 10, 0.1, 0.1, np.random.default_rng(0), absent=~np.eye(N_CH, dtype=bool)[0])
 
@@ -221,7 +223,8 @@ def test_the_card_records_the_data_and_the_absent_channels(p5_absent: ResidualMo
     assert card["edges"] == list(EDGES) and card["hidden"] == [16, 16] and card["activation"] == "gelu_tanh"
     assert card["absent"] == ["P5"]
     assert card["training"] == {"segments": 3, "hours": round((900 + 700 + 500) / 100 / 3600, 3), "rows": 3000,
-                                "epochs": 1, "hidden": 16, "corrupt": 0.15, "missing": 0.3, "seed": 1}
+                                "epochs": 1, "hidden": 16, "corrupt": 0.15, "missing": 0.3, "seed": 1,
+                                "threads": 1}
     val = card["validation"]
     assert val["segments"] == 1 and val["hours"] == 0.003 and isinstance(card["build_s"], float)
     tails = val["tails"]["mean1s_p999_R"]

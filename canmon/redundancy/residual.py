@@ -4,7 +4,8 @@ A sensor fault moves one channel; an engine transient moves all of them together
 engine's physics ties them. A window classifier sees one channel alone and cannot always tell a
 drifting sensor from a spooling engine (``docs/results.md``); the residual can. For every sample t
 and every channel c, a small network (trained on fault-free simulated flights by
-``tools/build/build_residual.py``) predicts the channel's range-normalised reading at t from the other
+``tools/build/build_residual.py``, or on an engine's own healthy recordings by ``canmon learn``, both
+through ``canmon.train.residual``) predicts the channel's range-normalised reading at t from the other
 channels' last 2.56 s, summarised as bin means over the age intervals in ``EDGES`` (fine for the
 latest samples, coarse for the oldest). The channel's own history is never an input, so its fault
 cannot leak into its own prediction; training corrupts one other input channel at a time (an

@@ -8,9 +8,9 @@ flights (equal-length segments); ``canmon learn`` fits one to a user's engine fr
 recordings, where a channel may be absent: it is then never a target, always left out of the inputs,
 and the card lists it, so that the model leaves it out at run time too.
 
-    rows = training_rows(segments, sigmas, 600_000, 0.15, 0.3, np.random.default_rng(1))
-    weights = train_mlp(rows[0], rows[1], hidden=96, epochs=12, seed=1)
-    model = fit_residual_model(train, train_sigmas, val, val_sigmas, out_dir=Path("build/res"))
+    X, Y, _, _ = training_rows(segments, sigmas, 1_200_000, 0.15, 0.3, np.random.default_rng(1))
+    weights = train_mlp(X, Y, hidden=160, epochs=24, seed=1)
+    model = fit_residual_model(train, train_sigmas, val, val_sigmas, out_dir=Path("build/res"))  # all of it
 
 torch is imported by :func:`train_mlp` only: rows and validation are numpy.
 """
@@ -55,9 +55,10 @@ def _absent_mask(absent: np.ndarray | Sequence[bool] | None) -> np.ndarray:
     return a
 
 
-def _check_segments(segments: Sequence[np.ndarray], sigmas: np.ndarray | Sequence[np.ndarray],
-                    what: str) -> np.ndarray:
-    """Check the segments' shapes and lengths; returns the sigmas as (n, 9) float64."""
+def _check_segments(segments: Sequence[np.ndarray], sigmas: np.ndarray | Sequence[np.ndarray], what: str,
+                    absent: np.ndarray) -> np.ndarray:
+    """Check the segments' shapes, lengths and readings (finite, but in the ``absent`` channels);
+    returns the sigmas as (n, 9) float64."""
     s = np.asarray(sigmas, np.float64)
     if len(segments) == 0:
         raise ValueError(f"{what}: no segments")
@@ -68,6 +69,11 @@ def _check_segments(segments: Sequence[np.ndarray], sigmas: np.ndarray | Sequenc
             raise ValueError(f"{what}: segment {i}: expected shape (n, {N_CH}), got {np.shape(seg)}")
         if len(seg) < HISTORY:
             raise ValueError(f"{what}: segment {i}: {len(seg)} samples, a prediction needs at least {HISTORY}")
+        bad = ~np.isfinite(np.asarray(seg)[:, ~absent]).all(axis=0)
+        if bad.any():
+            names = ", ".join(n for n, b in zip(np.array(NAMES)[~absent], bad) if b)
+            raise ValueError(f"{what}: segment {i}: {names} not finite throughout (a segment is an unbroken "
+                             "recording; a channel not recorded is absent)")
     return s
 
 
@@ -100,8 +106,8 @@ def training_rows(segments: Sequence[np.ndarray], sigmas: np.ndarray | Sequence[
     faulty. ``absent`` (9,) bool: channels not in the recordings (their readings are not read): never
     a target, always left out, never the channel corrupted or left out by the augmentation.
     """
-    s = _check_segments(segments, sigmas, "training rows")
     gone_always = _absent_mask(absent)
+    s = _check_segments(segments, sigmas, "training rows", gone_always)
     present = np.flatnonzero(~gone_always)
     P = len(present)
     counts = _row_counts([len(seg) for seg in segments], n_rows)
@@ -227,8 +233,8 @@ def validation(model: ResidualModel, segments: Sequence[np.ndarray], sigmas: np.
     ``absent`` (9,) bool, and the model's own absent channels: left out in every row, their tails and
     sigmas None.
     """
-    s = _check_segments(segments, sigmas, "validation")
     gone_always = _absent_mask(absent) | model.absent
+    s = _check_segments(segments, sigmas, "validation", gone_always)
     if not any(len(seg) - HISTORY + 1 > MEAN_SAMPLES for seg in segments):
         raise ValueError(f"validation: no segment of more than {HISTORY - 1 + MEAN_SAMPLES} samples (a 1 s mean "
                          "of residuals)")
@@ -297,29 +303,35 @@ def _hours(segments: Sequence[np.ndarray]) -> float:
 
 def fit_residual_model(train_segments: Sequence[np.ndarray], train_sigmas: np.ndarray | Sequence[np.ndarray],
                        val_segments: Sequence[np.ndarray], val_sigmas: np.ndarray | Sequence[np.ndarray], *,
-                       out_dir: Path, rows: int = 600_000, epochs: int = 12, hidden: int = 96,
+                       out_dir: Path, rows: int = 1_200_000, epochs: int = 24, hidden: int = 160,
                        corrupt: float = 0.15, missing: float = 0.3, seed: int = 1,
-                       absent: np.ndarray | Sequence[bool] | None = None, progress: bool = True) -> ResidualModel:
+                       absent: np.ndarray | Sequence[bool] | None = None, progress: bool = True,
+                       threads: int = 1) -> ResidualModel:
     """Fit a residual model to healthy segments and validate it on others; write
     ``canmon-residual.npz`` and its card ``canmon-residual.json`` into ``out_dir``; return the model
     as :meth:`ResidualModel.load` reads it back.
 
-    ``rows`` training rows in all, however long the recordings (the fit's time is rows x epochs);
-    ``absent``: channels not in the recordings, recorded on the card. The defaults take about
-    7 min on two cores for 2 h of recordings and 20 min of held-out ones (rows about 3 min,
-    validation about 1 min).
+    ``rows`` training rows in all, however long the recordings: the fit's time is rows x epochs x
+    hidden^2, whatever the data's size. ``absent``: channels not in the recordings, recorded on the
+    card. The defaults are sized for ``canmon learn``: on 2 h of turbofan recordings and 20 min of
+    held-out ones, about 5 min of one core (rows seconds, validation under a minute), 8.5 min on
+    a two-core machine busy with other work; a quarter of the rows x epochs gives tails 2-3 times
+    larger. Hidden 160 is the shipped model's, so the monitor's cost per hop is the same.
+    ``threads``: torch's threads for the fit; one by default, because two on a machine with other
+    work running spin-wait on each other and take 5-10 times as long as one.
     """
     t0 = time.time()
     gone = _absent_mask(absent)
     rng = np.random.default_rng(seed)
     X, Y, _, _ = training_rows(train_segments, train_sigmas, rows, corrupt, missing, rng, gone)
-    weights = train_mlp(X, Y, hidden, epochs, seed, progress=progress)
+    weights = train_mlp(X, Y, hidden, epochs, seed, progress=progress, threads=threads)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     npz = out_dir / "canmon-residual.npz"
     np.savez(npz, **weights)
     training = {"segments": len(train_segments), "hours": _hours(train_segments), "rows": len(X),
-                "epochs": epochs, "hidden": hidden, "corrupt": corrupt, "missing": missing, "seed": seed}
+                "epochs": epochs, "hidden": hidden, "corrupt": corrupt, "missing": missing, "seed": seed,
+                "threads": threads}
     absent_names = [n for n, a in zip(NAMES, gone) if a]
     model = ResidualModel(weights, {"absent": absent_names}, npz)
     val = {"segments": len(val_segments), "hours": _hours(val_segments),
