@@ -27,13 +27,16 @@ from canmon.redundancy.residual import HISTORY
 from canmon.sim.dataset import ONSET_RANGE, Dataset
 from canmon.sim.faults import clear_of_rails, random_fault
 
-__all__ = ["RECORDED_SEED", "ChannelResidualFn", "ResidualFn", "recorded_windows"]
+__all__ = ["RECORDED_SEED", "WINDOWS_PER_CLASS", "ChannelResidualFn", "ResidualFn", "recorded_windows"]
 
 # history (g, HISTORY - 1 + W, 9) physical units -> (g, W, 9) residuals in units of R
 ResidualFn = Callable[[np.ndarray], np.ndarray]
 # history (g, HISTORY - 1 + W, 9), channel (g,) int -> (g, W): one channel's column of a ResidualFn's
 ChannelResidualFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 RECORDED_SEED = -1  # Dataset.seed of recorded windows: no simulator seed made them
+# canmon learn's training windows a class (2 h of recordings hold them many times over, overlapping);
+# fewer cost accuracy on a second engine, more gained none (tools/studies/finetune_study.py)
+WINDOWS_PER_CLASS = 4000
 BATCH = 256  # windows whose histories are held at once (HISTORY - 1 + 512 samples x 9 channels: 14 MB)
 
 

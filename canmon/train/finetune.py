@@ -45,16 +45,22 @@ from canmon.train.fit import TrainConfig, dataset_info, evaluate, lr_at, predict
 from canmon.train.metrics import Scores
 from canmon.train.nets import ConvBlock, NetConfig, ProductionCNN, n_params
 
-__all__ = ["LOGITS_ATOL", "LOGITS_RTOL", "SHIPPED_FP32", "SHIPPED_INT8", "card_net_config", "export_bundle_cnn",
-           "finetune", "fresh_net", "net_config_of", "onnx_logits", "shipped_net", "shipped_op_types"]
+__all__ = ["EPOCHS", "LOGITS_ATOL", "LOGITS_RTOL", "LR", "SCRATCH_LR", "SHIPPED_FP32", "SHIPPED_INT8",
+           "card_net_config", "export_bundle_cnn", "finetune", "fresh_net", "net_config_of", "onnx_logits",
+           "shipped_net", "shipped_op_types"]
 
 SHIPPED_FP32 = MODELS_DIR / "canmon-production-fp32.onnx"
 SHIPPED_INT8 = MODELS_DIR / "canmon-production-int8.onnx"  # its card says which op types the build quantized
-# torch against onnxruntime on the fp32 file, in logits: 1e-4, and 1e-5 of the logit (float32 rounding: the
-# shipped net's logits reach 120, where ten float32 steps are 7.6e-5)
+# torch against onnxruntime on the fp32 file, in logits: 1e-4, and 1e-5 of the logit (float32 rounding of
+# two conv implementations: the shipped net's logits reach |120|, where ten float32 steps are 7.6e-5)
 LOGITS_ATOL = 1e-4
 LOGITS_RTOL = 1e-5
 CALIBRATION_WINDOWS = 1024  # INT8 calibration feature tensors, as the shipped build's
+# canmon learn's fine-tune (with canmon.learn.windows.WINDOWS_PER_CLASS): on a second engine, more epochs or
+# windows gained nothing and a fresh net trained as long was worse (tools/studies/finetune_study.py)
+EPOCHS = 10
+LR = 1e-3
+SCRATCH_LR = 3e-3  # a fresh net's (fit's production preset)
 
 
 def _card(card: str | Path | dict[str, Any] | None, model: Path) -> dict[str, Any]:
@@ -202,8 +208,8 @@ def _freeze_batchnorm(net: nn.Module) -> None:
 
 
 def finetune(
-    net: nn.Module, train: Dataset, val: Dataset, spec: FeatureSpec, *, epochs: int, lr: float, seed: int,
-    progress: bool = True, batch_size: int = 128, weight_decay: float = 1e-4, patience: int = 10,
+    net: nn.Module, train: Dataset, val: Dataset, spec: FeatureSpec, *, epochs: int = EPOCHS, lr: float = LR,
+    seed: int = 0, progress: bool = True, batch_size: int = 128, weight_decay: float = 1e-4, patience: int = 10,
     drop_residual: float = 0.15, freeze_bn: bool = True, threads: int = 2,
     train_x: np.ndarray | None = None, val_x: np.ndarray | None = None,
 ) -> tuple[nn.Module, dict[str, Any]]:
@@ -215,10 +221,12 @@ def finetune(
     learning rate from ``lr`` to 1 % of it (no warm-up: the weights are trained already), stopping
     after ``patience`` epochs without a better validation accuracy. ``freeze_bn``: BatchNorms in
     eval mode with fixed parameters (for :func:`shipped_net`, whose BatchNorms are identities);
-    False trains them too (for :func:`fresh_net`). ``train_x`` / ``val_x``: their feature tensors,
+    False trains them too (for :func:`fresh_net`, at SCRATCH_LR). ``train_x`` / ``val_x``: their feature tensors,
     if already made. The history holds fit's per-epoch lists, ``start_val_acc`` (before training),
     ``best_epoch`` (0-based; -1: the start), ``seconds`` and ``feature_seconds``.
     """
+    if not len(val):
+        raise ValueError("finetune needs validation windows: early stopping chooses the epoch on them")
     t0 = time.perf_counter()
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
