@@ -4,6 +4,7 @@ the shipped CNN back from its ONNX file, a fine-tune and its export into a bundl
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -11,6 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 pytest.importorskip("onnx")
 
+from canmon.bundle import load_bundle, write_manifest  # noqa: E402
 from canmon.channels import NAMES, RANGE  # noqa: E402
 from canmon.classifier import Classifier  # noqa: E402
 from canmon.features import FeatureSpec  # noqa: E402
@@ -186,6 +188,15 @@ def test_a_finetune_exports_a_model_the_monitor_loads(windows, spec, model, tmp_
     with Classifier.load(int8, expected_window=W) as clf:
         cls, prob = clf.classify(val.x, val.channel, residual=val.residual)
     assert cls.shape == (len(val),) and np.allclose(prob.sum(1), 1, atol=1e-4)
+    # a bundle of it and the residual model it names passes the bundle's checks (the parts fit each other)
+    assert model.path is not None
+    shutil.copyfile(model.path, tmp_path / "learned-residual.npz")
+    shutil.copyfile(model.path.with_suffix(".json"), tmp_path / "learned-residual.json")
+    write_manifest(tmp_path, name="learned", engine="turbofan (simulated)", parts={
+        "cnn": {"file": int8.name, "card": int8.with_suffix(".json").name},
+        "residual": {"file": "learned-residual.npz", "card": "learned-residual.json"},
+        "lever": {"kind": LEVER_RESIDUAL}})
+    assert load_bundle(tmp_path).cnn == int8
     # the exported fp32 file rebuilds the fine-tuned net
     again = shipped_net(tmp_path / "learned-fp32.onnx")
     x = features(val, spec)
