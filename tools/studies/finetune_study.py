@@ -7,7 +7,7 @@ Healthy flights of canmon's second engine (the turbofan, ``random_flights(..., e
 ``--val-flights`` others the validation windows (early stopping), ``--test-flights`` others the test
 windows every run is judged on. All are cut by ``canmon.learn.windows.recorded_windows`` (the six
 faults injected, onsets at 10-75 %), their residuals from the shipped residual model (the learned one
-is ``canmon learn``'s other part). A run is ``shipped`` or ``KIND:EPOCHS:LR:PER_CLASS``: KIND ``ft``
+is ``canmon learn``'s other part: ``--residual``). A run is ``shipped`` or ``KIND:EPOCHS:LR:PER_CLASS``: KIND ``ft``
 fine-tunes ``shipped_net()`` (BatchNorms frozen), ``sc`` trains ``fresh_net()`` (BatchNorms trained),
 both by ``canmon.train.finetune.finetune`` on the first PER_CLASS training windows of each class.
 ``--calibrate``: each run also with the normal class's logit offset chosen on the validation windows
@@ -94,12 +94,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--threads", type=int, default=2)
     p.add_argument("--calibrate", action="store_true", help="also each run with the normal logit offset of val")
     p.add_argument("--export", type=Path, metavar="DIR", help="export the last run into DIR, timed")
+    p.add_argument("--residual", type=Path, metavar="NPZ", help="the residual model (default: the shipped one)")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
     runs = [r.split(":") for r in a.runs.split(",")]
     per_class = max([int(r[3]) for r in runs if r[0] != "shipped"], default=a.val_per_class)
     spec = FeatureSpec.from_dict(json.loads(SHIPPED_FP32.with_suffix(".json").read_text())["feature_spec"])
-    model = ResidualModel.load()
+    model = ResidualModel.load(a.residual)
 
     train, tf, tw = flights_windows("train", a.train_flights, per_class, spec, model, 1)
     print(f"train: {a.train_flights} flights ({tf:.0f} s), {len(train)} windows ({tw:.0f} s, "
@@ -107,8 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     val, _, _ = flights_windows("val", a.val_flights, a.val_per_class, spec, model, 2)
     test, _, _ = flights_windows("test", a.test_flights, a.test_per_class, spec, model, 3)
     xva, xte = features(val, spec), features(test, spec)
-    print(f"val {len(val)}, test {len(test)} windows; residuals of the shipped residual model; channels "
-          f"{', '.join(NAMES)}", flush=True)
+    print(f"val {len(val)}, test {len(test)} windows; residuals of {model.path}; channels {', '.join(NAMES)}",
+          flush=True)
     print("\n| run | train s | test overall % | " + " | ".join(CLASS_NAMES) + " | worst at SNR >= 5 |")
     print("|---|---:|---:|" + "---:|" * (len(CLASS_NAMES) + 1))
     feats: dict[int, np.ndarray] = {}
