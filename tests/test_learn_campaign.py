@@ -44,3 +44,24 @@ def test_on_another_engines_recordings_the_shipped_bundle_says_it_does_not_fit()
                            MODELS_DIR)
     assert len(records) == 1 and records[0]["mismatch"]
     assert np.isfinite(records[0]["monitor_s"])
+
+
+def test_canmon_campaign_on_healthy_recordings(tmp_path, capsys) -> None:
+    import can
+
+    from canmon.bus.codec import Codec
+    from canmon.bus.logs import open_writer
+    from canmon.channels import DT
+    from canmon.cli import main
+
+    readings, _ = random_flights([60], 130.0, batch_seed=9)
+    ids, data = Codec().encode_sensor_batch(readings[0])
+    ts = 5000.0 + np.repeat(np.arange(readings.shape[1]), 3) * DT
+    log = tmp_path / "healthy.log"
+    with open_writer(log) as w:
+        w.write_messages(can.Message(timestamp=float(t), arbitration_id=int(a), data=bytes(d), is_extended_id=False)
+                         for t, a, d in zip(ts, ids, data))
+    assert main(["campaign", "--healthy", str(log), "--faults", "6", "--no-write", "--workers", "1"]) == 0
+    out = capsys.readouterr().out
+    assert "injected into the healthy recordings healthy.log" in out and "| detection rate | 100.00 % (6/6)" in out
+    assert "canmon campaign --healthy" in out and "--model" not in out.split("Command:")[1].split("`")[1]

@@ -15,8 +15,8 @@ from canmon import __version__
 from canmon.errors import CanmonError
 
 # subcommand modules under canmon.cli, in the order `canmon --help` lists them
-COMMANDS = ("demo", "emulate", "monitor", "replay", "hil", "campaign", "dataset", "train", "evaluate", "classify",
-            "info", "figure")
+COMMANDS = ("demo", "emulate", "monitor", "replay", "learn", "hil", "campaign", "dataset", "train", "evaluate",
+            "classify", "info", "figure")
 
 
 def build_parser() -> argparse.ArgumentParser:

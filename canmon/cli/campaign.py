@@ -16,16 +16,21 @@ from canmon.paths import ROOT
 
 RESULTS = ROOT / "docs" / "results.md"
 # the flags that make the figures, in --help order: the command written into the section
-_FIGURE_FLAGS = ("faults", "hours", "seed", "workers", "model", "residual", "hop", "confirm", "batch", "set", "json",
-                 "no_write")
+_FIGURE_FLAGS = ("engine", "healthy", "faults", "hours", "seed", "workers", "model", "residual", "hop", "confirm",
+                 "batch", "set", "json", "no_write")
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    p.add_argument("--engine", choices=("turboshaft", "turbofan"), default="turboshaft",
+                   help="the simulated engine the flights are flown on (default: turboshaft, canmon's own)")
+    p.add_argument("--healthy", type=Path, nargs="+", metavar="LOG",
+                   help="inject the faults into these healthy recordings of an engine instead of simulated flights, "
+                        "and take their whole length as the fault-free hours (--hours caps them)")
     p.add_argument("--faults", type=int, default=1008)
     p.add_argument("--hours", type=float, default=10.0)
     p.add_argument("--seed", type=int, default=2026)
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
-    p.add_argument("--model", help="model file (default: the shipped one)")
+    p.add_argument("--model", help="model bundle folder, or an ONNX file (default: the shipped bundle)")
     p.add_argument("--residual", help="residual model file (default: the shipped one; --set residual=0: none)")
     p.add_argument("--hop", type=float, default=0.25)
     p.add_argument("--confirm", type=int, default=2)
@@ -64,6 +69,8 @@ def command_line(args: argparse.Namespace) -> str:
                 words += [flag, pair]
         elif value is True:
             words.append(flag)
+        elif isinstance(value, list):
+            words += [flag, *(str(v) for v in value)]
         else:
             words += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
     return " ".join(words)
@@ -84,23 +91,69 @@ def _do_campaign(args: argparse.Namespace) -> int:
         saved = json.loads(args.json.read_text())
         write_section(RESULTS, campaign.SECTION, campaign.markdown(saved["summary"], saved["meta"]))
         return 0
-    cases = campaign.make_cases(args.faults, args.hours, args.seed)
     extra: dict[str, Any] = dict(campaign.config_overrides(args.set))
     if args.residual:
         extra["residual_model"] = args.residual
     t0 = time.perf_counter()
-    records = campaign.fly(cases, args.seed, workers=args.workers, model=args.model, hop_s=args.hop,
-                           confirm=args.confirm, batch=args.batch, extra=extra, progress=True)
+    flights: str | None
+    if args.healthy:
+        records, flights = _on_recordings(args)
+    else:
+        cases = campaign.make_cases(args.faults, args.hours, args.seed)
+        records = campaign.fly(cases, args.seed, workers=args.workers, model=args.model, hop_s=args.hop,
+                               confirm=args.confirm, batch=args.batch, extra={**extra, "engine": args.engine},
+                               progress=True)
+        flights = None if args.engine == "turboshaft" else (
+            "the turbofan (canmon/sim/turbofan.py): random flight condition 0-8 km within its envelope, its own "
+            "sensors' noise, aggressive lever steps and ramps")
     wall = time.perf_counter() - t0
     s = campaign.summarise(records)
     if args.records:
         args.records.write_text("".join(json.dumps(r) + "\n" for r in records))
     config = f"hop {args.hop} s, confirm {args.confirm} hops" + "".join(f", {k} {v}" for k, v in extra.items())
     meta = {"machine": machine(), "workers": args.workers, "wall_s": wall, "command": command_line(args),
-            "config": config}
+            "config": config, **({"flights": flights} if flights else {})}
+    mismatched = sum(bool(r.get("mismatch")) for r in records)
+    if mismatched:
+        print(f"warning: the model did not fit the engine in {mismatched} of {len(records)} flights "
+              "(model_mismatch): run canmon learn on its healthy recordings")
     text = campaign.markdown(s, meta)
     print(text)
     if not args.no_write:
         args.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
         write_section(RESULTS, campaign.SECTION, text)
     return 0
+
+
+def _on_recordings(args: argparse.Namespace) -> tuple[list[dict[str, Any]], str]:
+    """The campaign on healthy recordings: faults injected into them, the bundle's monitor over them."""
+    from canmon.errors import CanmonError
+    from canmon.learn.campaign import fly_recorded, recorded_cases
+    from canmon.learn.recordings import read_recordings
+    from canmon.learn.screening import screen
+    from canmon.redundancy.stats import noise_sigma
+
+    if args.set or args.residual or args.hop != 0.25 or args.confirm != 2:
+        raise CanmonError("--healthy runs the bundle's monitor as canmon replay runs it: use --model DIR, "
+                          "without --set, --residual, --hop or --confirm")
+    screened = screen(read_recordings(args.healthy))
+    print(screened.report())
+    segs = [s.values for s in screened.segments]
+    sigmas = [noise_sigma(v, axis=0) for v in segs]
+    chans = tuple(n for n, p in zip(_names(), screened.present) if p)
+    cases = recorded_cases([len(v) for v in segs], args.faults, args.hours, args.seed, channels=chans)
+    if not cases:
+        raise CanmonError(f"{', '.join(map(str, args.healthy))}: no stretch of 20 s without a gap to inject into")
+    model = Path(args.model) if args.model else None
+    from canmon.bundle import DEFAULT_BUNDLE
+
+    records = fly_recorded(cases, segs, sigmas, model or DEFAULT_BUNDLE, workers=args.workers, seed=args.seed,
+                           progress=True)
+    files = ", ".join(p.name for p in args.healthy)
+    return records, f"injected into the healthy recordings {files} ({screened.hours:.2f} h usable)"
+
+
+def _names() -> tuple[str, ...]:
+    from canmon.channels import NAMES
+
+    return NAMES

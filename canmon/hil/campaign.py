@@ -53,9 +53,10 @@ class Case:
     fault: Fault | None
 
 
-def flights(cases: list[Case], batch_seed: int) -> tuple[np.ndarray, np.ndarray]:
-    """Readings (n, T, 9) and sigmas (n, 9) of a batch of equally long flights, faults applied."""
-    return random_flights([c.seed for c in cases], cases[0].duration_s, batch_seed, [c.fault for c in cases])
+def flights(cases: list[Case], batch_seed: int, engine: str = "turboshaft") -> tuple[np.ndarray, np.ndarray]:
+    """Readings (n, T, 9) and sigmas (n, 9) of a batch of equally long flights of ``engine``, faults applied."""
+    return random_flights([c.seed for c in cases], cases[0].duration_s, batch_seed, [c.fault for c in cases],
+                          engine=engine)
 
 
 def snr_of(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
@@ -68,27 +69,38 @@ def snr_of(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
 
 
 def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any]]) -> list[dict[str, Any]]:
-    """One batch through the monitor: (cases, batch seed, model file or None, hop, confirm, other
-    MonitorConfig fields with ``residual_model``: a residual model file) -> a record per flight."""
+    """One batch through the monitor: (cases, batch seed, model bundle folder or ONNX file or None, hop,
+    confirm, other MonitorConfig fields with ``residual_model``: a residual model file, and ``engine``:
+    the engine the flights are flown on) -> a record per flight."""
     cases, batch_seed, model, hop_s, confirm, extra = args
     extra = dict(extra)
     residual_path = extra.pop("residual_model", None)
+    engine = extra.pop("engine", "turboshaft")
+    from canmon.bundle import is_bundle, load_bundle
     from canmon.bus.codec import Codec
     from canmon.classifier import Classifier
     from canmon.monitor import Monitor, MonitorConfig
+    from canmon.redundancy.lever import CONTROL_LAW
     from canmon.redundancy.residual import ResidualModel
 
     codec = Codec()
-    readings, sigmas = flights(cases, batch_seed)
+    readings, sigmas = flights(cases, batch_seed, engine)
     out = []
+    cnn: Path | None = Path(model) if model else None
+    lever: Any = CONTROL_LAW
+    if cnn is None or is_bundle(cnn):  # a bundle: its CNN, residual and lever models, its thresholds first
+        bundle = load_bundle(cnn)
+        cnn, lever = bundle.cnn, bundle.lever_model()
+        residual_path = residual_path or bundle.residual
+        extra = {**bundle.config_overrides(), **extra}
     config = MonitorConfig(hop_s=hop_s, confirm=confirm, **extra)
     residual = ResidualModel.load(residual_path) if config.residual else None
-    with Classifier.load(Path(model) if model else None) as clf:
+    with Classifier.load(cnn) as clf:
         for case, reading, sigma in zip(cases, readings, sigmas):
             ids, data = codec.encode_sensor_batch(reading)
             T = reading.shape[0]
             ts = START + np.repeat(np.arange(T), 3) * DT
-            mon = Monitor(clf, codec, config, residual)
+            mon = Monitor(clf, codec, config, residual, lever=lever)
             step = 3 * 1000  # feed 10 s at a time
             zeros = np.zeros(len(ids), bool)
             dlc = np.full(len(ids), 8)
@@ -98,7 +110,8 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any
                 mon.feed_arrays(ts[sl], ids[sl], data[sl], dlc[sl], zeros[sl], zeros[sl])
             cpu = time.perf_counter() - t0
             dets = [(d.time - START, d.channel, d.health.name) for d in mon.detections]
-            rec = {"flight": case.flight, "duration_s": case.duration_s, "detections": dets, "monitor_s": cpu}
+            rec = {"flight": case.flight, "duration_s": case.duration_s, "detections": dets, "monitor_s": cpu,
+                   "mismatch": mon.decider.mismatch is not None}
             f = case.fault
             if f is not None:
                 rec.update(channel=f.channel, fault=f.kind.name, onset_s=f.start_s, snr=snr_of(f, reading, sigma))
@@ -209,10 +222,11 @@ def summarise(records: list[dict]) -> dict:
 
 def markdown(s: dict, meta: dict) -> str:
     """The docs/results.md section: ``summarise``'s figures; ``meta``: config, machine, wall_s, workers, command."""
-    L = ["## Detection campaign (canmon campaign)", "",
+    flights = meta.get("flights", "random flight condition 0-6 km / Mach 0-0.6, noise 0.2-1 % of range, "
+                                  "aggressive lever steps and ramps")
+    L = [f"## {meta.get('title', 'Detection campaign (canmon campaign)')}", "",
          f"{s['faults']} random faults (one per 20 s flight, onset 6-10 s, channel, size, slope and frequency "
-         f"drawn from the fault table; random flight condition 0-6 km / Mach 0-0.6, noise 0.2-1 % of range, "
-         f"aggressive lever steps and ramps) and {s['fault_free_hours']:.1f} fault-free flight hours (nine channels). "
+         f"drawn from the fault table; {flights}) and {s['fault_free_hours']:.1f} fault-free flight hours. "
          f"Monitor: {meta['config']}. Machine: {meta['machine']}; {meta['wall_s']:.0f} s wall on "
          f"{meta['workers']} process{'es' if meta['workers'] != 1 else ''}. Command: `{meta['command']}`.", "",
          "| metric | result | target |", "|---|---|---|",

@@ -5,4 +5,6 @@
 - :mod:`canmon.train.fit`: ``TrainConfig``, ``fit``, checkpoints.
 - :mod:`canmon.train.export`: ONNX export (one file), static INT8 quantization, model card.
 - :mod:`canmon.train.evaluate`: metrics, tables and figures for ``docs/results.md``.
+- :mod:`canmon.train.residual`: the residual model's training (``make residual``, ``canmon learn``).
+- :mod:`canmon.train.finetune`: the shipped CNN fine-tuned on recorded windows (``canmon learn``).
 """

@@ -1,0 +1,317 @@
+"""``canmon learn``: fit a model bundle to an engine from its own healthy recordings.
+
+    recordings (any log format) -> aligned 100 Hz segments, screened (canmon.learn.recordings, screening)
+      -> split by time: train / calibration / validation blocks (no window crosses two)
+      -> the residual model, each channel from the others (canmon.train.residual), its card's tails
+         on the calibration blocks
+      -> the CNN, fine-tuned from the shipped one on windows cut from the train blocks, the six
+         faults injected at the fault table's ranges (canmon.learn.windows, canmon.train.finetune),
+         INT8 with its card
+      -> the thresholds: the calibration blocks, fault-free, replayed through the bundle's monitor;
+         the residual tails raised until they raise no alarm there
+      -> the validation report: the validation blocks through the bundle's monitor, fault-free and
+         with faults injected (canmon.learn.campaign)
+      -> DIR/bundle.json and the parts, with what they were fit on
+
+No canmon simulator runs in the fit: the recordings are the engine; canmon's fault models inject
+the faults. The lever has no model of its own in a learned bundle (PLA is predicted from the other
+channels like any channel, and its bias or drift decided out of engine transients): a model of how
+this engine answers its lever is not fit yet (docs/commissioning.md).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from canmon.bundle import MANIFEST, sha256_of, write_manifest
+from canmon.channels import NAMES
+from canmon.errors import CanmonError
+from canmon.learn.recordings import Recordings, read_recordings
+from canmon.learn.screening import Screened, screen
+from canmon.redundancy.kinds import RESIDUAL_LEVER
+from canmon.redundancy.residual import HISTORY
+from canmon.redundancy.stats import noise_sigma
+
+__all__ = ["LearnConfig", "LearnError", "LearnResult", "learn"]
+
+CNN_NAME = "cnn"  # the learned CNN's files: cnn-int8.onnx (+ .json) and cnn-fp32.onnx (+ .json)
+BLOCK_S = 300.0  # the recordings are split by time in blocks of this length (a window never spans two)
+MIN_BLOCK_S = 60.0  # a segment's last piece shorter than this joins its neighbour, or goes where it is
+
+
+class LearnError(CanmonError):
+    """The recordings cannot make a bundle: the message says what was there and what is needed."""
+
+
+@dataclass
+class LearnConfig:
+    """What the user may set; the rest is measured from the recordings."""
+
+    min_hours: float = 0.5  # refuse with fewer usable hours than this
+    recommended_hours: float = 2.0  # warn below this
+    calibration_share: float = 0.15  # of the usable time: the thresholds are set on it
+    validation_share: float = 0.15  # of the usable time: the report is made on it, never fit on
+    false_alarms_per_hour: float = 0.1  # the target the thresholds are set for
+    validation_faults: int = 120  # faults injected into the validation blocks (the classes in turn)
+    residual_rows: int = 1_200_000
+    residual_epochs: int = 24
+    residual_hidden: int = 160
+    cnn_per_class: int = 4000  # training windows per class
+    cnn_epochs: int = 10
+    cnn_lr: float = 1e-3
+    seed: int = 0
+    workers: int = 2
+    progress: bool = True
+
+
+@dataclass
+class LearnResult:
+    bundle: Path
+    validation: dict[str, Any]
+    seconds: float
+    stages: dict[str, float] = field(default_factory=dict)
+
+
+def _blocks(screened: Screened, rng: np.random.Generator) -> list[tuple[int, int, int]]:
+    """The usable time cut into blocks of about BLOCK_S: (segment, start, end) sample indices."""
+    n_block = int(BLOCK_S * 100)
+    out = []
+    for i, seg in enumerate(screened.segments):
+        n = seg.n
+        edges = list(range(0, n, n_block)) + [n]
+        if len(edges) > 2 and edges[-1] - edges[-2] < MIN_BLOCK_S * 100:
+            edges.pop(-2)  # a short last piece joins the one before
+        out += [(i, a, b) for a, b in zip(edges[:-1], edges[1:]) if b - a >= HISTORY + 512]
+    order = rng.permutation(len(out))
+    return [out[k] for k in order]
+
+
+def _split(blocks: list[tuple[int, int, int]], cal: float, val: float) -> tuple[list, list, list]:
+    """Blocks to train / calibration / validation by their share of the time (each at least one block)."""
+    total = sum(b - a for _, a, b in blocks)
+    parts: list[list[tuple[int, int, int]]] = [[], [], []]
+    want = [total * (1 - cal - val), total * cal, total * val]
+    have = [0.0, 0.0, 0.0]
+    for i, blk in enumerate(blocks):
+        # the validation and the calibration get a block each first, then each block goes where the most is missing
+        k = (2, 1)[i] if i < 2 else int(np.argmax([w - h for w, h in zip(want, have)]))
+        parts[k].append(blk)
+        have[k] += blk[2] - blk[1]
+    return parts[0], parts[1], parts[2]
+
+
+def _arrays(screened: Screened, blocks: list[tuple[int, int, int]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The blocks' readings (n, 9) and noise sigmas (9,) each."""
+    segs = [np.asarray(screened.segments[i].values[a:b], np.float64) for i, a, b in blocks]
+    with np.errstate(invalid="ignore"):
+        sigmas = [np.nan_to_num(noise_sigma(s, axis=0), nan=0.0) for s in segs]
+    floor = np.nanmedian(np.stack(sigmas), axis=0) * 0.1 if sigmas else np.zeros(len(NAMES))
+    return segs, [np.maximum(s, floor) for s in sigmas]
+
+
+def _hours(segs: Sequence[np.ndarray]) -> float:
+    return sum(len(s) for s in segs) / 360_000
+
+
+def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | None = None,
+          say: Callable[[str], None] = print) -> LearnResult:
+    """Fit a bundle to the engine the recordings ``paths`` hold; write it to the folder ``out``."""
+    cfg = config or LearnConfig()
+    t0 = time.perf_counter()
+    stages: dict[str, float] = {}
+    out = Path(out)
+    if out.exists() and any(out.iterdir()) and not (out / MANIFEST).is_file():
+        raise LearnError(f"{out}: a folder that is not empty and holds no bundle: name a new folder, or an old bundle")
+
+    def stage(name: str, since: float) -> float:
+        stages[name] = round(time.perf_counter() - since, 1)
+        return time.perf_counter()
+
+    # -- the recordings
+    t = time.perf_counter()
+    say(f"reading {len(paths)} recording{'s' if len(paths) != 1 else ''}")
+    recordings: Recordings = read_recordings(paths)
+    say(recordings.summary())
+    screened = screen(recordings)
+    say(screened.report())
+    t = stage("read and screen", t)
+    present = np.asarray(screened.present, bool)
+    if not present.any():
+        raise LearnError("no channel of the DBC's nine is in the recordings")
+    hours = screened.hours
+    if hours < cfg.min_hours:
+        raise LearnError(f"{hours:.2f} h of usable healthy data in {len(paths)} recording(s) "
+                         f"({recordings.hours:.2f} h read, {screened.excluded_hours:.2f} h left out by the screening): "
+                         f"canmon learn needs at least {cfg.min_hours:g} h, and fits best from "
+                         f"{cfg.recommended_hours:g} h or more of the engine's normal operation")
+    if hours < cfg.recommended_hours:
+        say(f"warning: {hours:.2f} h of usable data; {cfg.recommended_hours:g} h or more fit better")
+    absent = ~present
+    if absent.any():
+        say(f"not in the recordings: {', '.join(n for n, a in zip(NAMES, absent) if a)}: "
+            "not available in the bundle, the others fit without them")
+    rng = np.random.default_rng(cfg.seed)
+    train_b, cal_b, val_b = _split(_blocks(screened, rng), cfg.calibration_share, cfg.validation_share)
+    if not train_b or not cal_b or not val_b:
+        raise LearnError(f"the usable data ({hours:.2f} h) splits into too few {BLOCK_S:g} s blocks for a fit, a "
+                         "calibration and a validation: record longer stretches without gaps")
+    train, train_sig = _arrays(screened, train_b)
+    cal, cal_sig = _arrays(screened, cal_b)
+    val, val_sig = _arrays(screened, val_b)
+    say(f"split by time: fit {_hours(train):.2f} h, calibration {_hours(cal):.2f} h, validation {_hours(val):.2f} h")
+    tmp = out.with_name(out.name + ".partial")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    tmp.mkdir(parents=True)
+
+    # -- the residual model
+    from canmon.train.residual import fit_residual_model
+
+    say("fitting the residual model (each channel from the others)")
+    model = fit_residual_model(train, train_sig, cal, cal_sig, out_dir=tmp, rows=cfg.residual_rows,
+                               epochs=cfg.residual_epochs, hidden=cfg.residual_hidden, seed=cfg.seed + 1,
+                               absent=absent, progress=cfg.progress, threads=1)
+    residual_file = tmp / "canmon-residual.npz"
+    t = stage("residual model", t)
+
+    # -- the CNN
+    cnn = _fit_cnn(cfg, train, train_sig, cal, cal_sig, model, residual_file, absent, tmp, say)
+    t = stage("cnn", t)
+
+    # -- the bundle, then its thresholds on the calibration blocks
+    channels = {n: ("not_available" if a else "monitored") for n, a in zip(NAMES, absent)}
+    inputs = [{"file": str(r.path), "sha256": r.sha256, "hours": round(r.hours, 4)} for r in recordings.reports]
+    fit = {"by": "canmon learn", "on": "the engine's own healthy recordings", "inputs": inputs,
+           "hours": {"read": round(recordings.hours, 4), "usable": round(hours, 4),
+                     "left_out": round(screened.excluded_hours, 4), "fit": round(_hours(train), 4),
+                     "calibration": round(_hours(cal), 4), "validation": round(_hours(val), 4)},
+           "findings": [str(f) for f in screened.findings], "config": asdict(cfg)}
+    (tmp / "channels.json").write_text(json.dumps(screened.stats_dict(), indent=2) + "\n")
+    parts: dict[str, dict[str, Any]] = {
+        "cnn": {"file": cnn.name, "card": cnn.with_suffix(".json").name},
+        "residual": {"file": residual_file.name, "card": residual_file.with_suffix(".json").name},
+        "lever": {"kind": RESIDUAL_LEVER},
+        "thresholds": {"file": "thresholds.json"},
+    }
+    thresholds = _calibrate(cfg, tmp, parts, channels, fit, cal, cal_sig, say)
+    t = stage("thresholds", t)
+
+    # -- validation
+    from canmon.hil.campaign import summarise
+    from canmon.learn.campaign import fly_recorded, recorded_cases
+
+    say(f"validating on {_hours(val):.2f} h held out: fault-free, and {cfg.validation_faults} faults injected")
+    chans = tuple(n for n, a in zip(NAMES, absent) if not a)
+    cases = recorded_cases([len(s) for s in val], cfg.validation_faults, None, cfg.seed + 3, channels=chans)
+    records = fly_recorded(cases, val, val_sig, tmp, workers=cfg.workers, seed=cfg.seed + 3, progress=cfg.progress)
+    summary = summarise(records)
+    validation = {"engine": "the recordings' own", "held_out_hours": round(_hours(val), 4),
+                  "thresholds": thresholds, "campaign": summary,
+                  "model_mismatch_in_validation": int(sum(bool(r.get("mismatch")) for r in records)),
+                  "residual_tails": model.card.get("validation", {}).get("tails")}
+    (tmp / "validation.json").write_text(json.dumps(validation, indent=2, default=float) + "\n")
+    parts["validation"] = {"file": "validation.json"}
+    _write(tmp, parts, channels, fit)
+    t = stage("validation", t)
+    if out.exists():
+        shutil.rmtree(out)
+    tmp.rename(out)
+    seconds = round(time.perf_counter() - t0, 1)
+    for line in report_lines(validation, stages, seconds):
+        say(line)
+    say(f"wrote the bundle {out} ({seconds / 60:.1f} min): canmon replay LOG --model {out}")
+    return LearnResult(out, validation, seconds, stages)
+
+
+def _write(folder: Path, parts: dict[str, dict[str, Any]], channels: dict[str, str], fit: dict[str, Any]) -> None:
+    write_manifest(folder, name=folder.name.removesuffix(".partial"), engine="learned from recordings",
+                   parts=parts, channels=channels, fit=fit)
+
+
+def _fit_cnn(cfg: LearnConfig, train: list[np.ndarray], train_sig: list[np.ndarray], cal: list[np.ndarray],
+             cal_sig: list[np.ndarray], model: Any, residual_file: Path, absent: np.ndarray, folder: Path,
+             say: Callable[[str], None]) -> Path:
+    """The shipped CNN fine-tuned on windows of the train blocks; -> its INT8 file in ``folder``."""
+    from canmon.classifier import DEFAULT_MODEL, read_card
+    from canmon.features import FeatureSpec
+    from canmon.learn.windows import recorded_windows
+    from canmon.redundancy.planes import channel_window_residuals
+    from canmon.train.finetune import export_bundle_cnn, finetune, shipped_net
+
+    card = read_card(DEFAULT_MODEL)
+    spec = FeatureSpec.from_dict(card["feature_spec"])
+    W = int(card["window"])
+
+    def channel_fn(history: np.ndarray, channel: np.ndarray) -> np.ndarray:
+        missing = ~np.isfinite(history[0, 0]) | absent
+        return channel_window_residuals(model, history, W, channel, missing, lever=None)
+
+    rng = np.random.default_rng(cfg.seed + 2)
+    say(f"cutting {cfg.cnn_per_class} training windows a class from the recordings, faults injected")
+    tr = recorded_windows(train, train_sig, cfg.cnn_per_class, W, rng, None, channel_residual_fn=channel_fn)
+    va = recorded_windows(cal, cal_sig, max(100, cfg.cnn_per_class // 5), W, rng, None,
+                          channel_residual_fn=channel_fn)
+    say(f"fine-tuning the CNN from the shipped one ({cfg.cnn_epochs} epochs)")
+    net, _ = finetune(shipped_net(), tr, va, spec, epochs=cfg.cnn_epochs, lr=cfg.cnn_lr, seed=cfg.seed,
+                      progress=cfg.progress, threads=1)
+    res_card = json.loads(residual_file.with_suffix(".json").read_text())
+    return export_bundle_cnn(net, spec, tr.subset(np.arange(min(len(tr), 1024))), folder, name=CNN_NAME,
+                             residual_card={**res_card, "sha256": sha256_of(residual_file)},
+                             residual_file=residual_file.name, lever_kind=RESIDUAL_LEVER, val=va)
+
+
+def _calibrate(cfg: LearnConfig, folder: Path, parts: dict[str, dict[str, Any]], channels: dict[str, str],
+               fit: dict[str, Any], cal: list[np.ndarray], cal_sig: list[np.ndarray],
+               say: Callable[[str], None]) -> dict[str, Any]:
+    """The residual tails' multipliers, raised until the calibration blocks (fault-free) raise no more
+    alarms than the target allows there; -> the thresholds written."""
+    from canmon.learn.campaign import fly_recorded, recorded_cases
+    from canmon.monitor.config import MonitorConfig
+
+    base = MonitorConfig()
+    hours = _hours(cal)
+    allowed = int(np.floor(cfg.false_alarms_per_hour * hours))
+    cases = recorded_cases([len(s) for s in cal], 0, None, cfg.seed + 4)
+    chosen: dict[str, Any] = {}
+    for factor in (1.0, 1.25, 1.5, 2.0, 3.0, 4.0):
+        chosen = {"residual_tail": base.residual_tail * factor,
+                  "residual_alone_tail": base.residual_alone_tail * factor,
+                  "residual_sigmas": base.residual_sigmas * max(1.0, factor ** 0.5)}
+        (folder / "thresholds.json").write_text(json.dumps(chosen, indent=2) + "\n")
+        _write(folder, parts, channels, fit)
+        records = fly_recorded(cases, cal, cal_sig, folder, workers=cfg.workers, seed=cfg.seed + 4)
+        alarms = sum(len(r["detections"]) for r in records)
+        mismatch = sum(bool(r.get("mismatch")) for r in records)
+        say(f"  thresholds x{factor:g}: {alarms} false alarms, {mismatch} model-mismatch flights "
+            f"in {hours:.2f} h of calibration data (allowed {allowed})")
+        if alarms <= allowed and not mismatch:
+            break
+    else:
+        say("warning: the calibration data still raises alarms at the largest thresholds tried")
+    return {"settings": chosen, "factor": factor, "calibration_hours": round(hours, 4), "false_alarms": alarms,
+            "allowed": allowed, "model_mismatch_flights": mismatch, "target_per_hour": cfg.false_alarms_per_hour}
+
+
+def report_lines(validation: dict[str, Any], stages: dict[str, float], seconds: float) -> list[str]:
+    """The validation report for the terminal."""
+    s = validation["campaign"]
+    lines = ["", "validation on held-out recordings (never fit on):",
+             f"  fault-free: {s['false_alarms_fault_free']} false alarms in {s['fault_free_hours']:.2f} h",
+             f"  injected faults: {s['detected']}/{s['faults']} detected ({100 * s['detection_rate']:.1f} %), "
+             f"isolation {100 * s['isolation_accuracy']:.1f} %, {s['false_alarms_in_fault_flights']} alarms on "
+             "another channel",
+             f"  {'class':22s} {'detected':>9s} {'class right':>12s} {'delay p50':>10s} {'p95':>6s}"]
+    for c, v in s["per_class"].items():
+        lines.append(f"  {c:22s} {v['detected']:>4d}/{v['faults']:<4d} {100 * v['isolation']:>11.1f}% "
+                     f"{v['delay_p50']:>9.2f}s {v['delay_p95']:>5.2f}s")
+    lines.append("  time: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()) + f"; total {seconds:.0f} s")
+    return lines
+
