@@ -101,7 +101,7 @@ class Bundle:
     def config_overrides(self) -> dict[str, Any]:
         """The MonitorConfig fields the bundle sets (its thresholds, the channels it has no model of), to
         apply before the user's flags."""
-        out = dict(self.thresholds)
+        out = {k: tuple(v) if isinstance(v, list) else v for k, v in self.thresholds.items()}
         if self.not_available:
             out["not_available"] = self.not_available
         return out

@@ -20,7 +20,8 @@ from canmon.learn.fit import LearnConfig, LearnError, learn
 from canmon.sim.simulation import random_flights
 
 TINY = dict(min_hours=0.05, recommended_hours=0.05, residual_rows=20_000, residual_epochs=1, residual_hidden=32,
-            cnn_per_class=40, cnn_epochs=1, validation_faults=6, workers=1, progress=False)
+            cnn_per_class=40, cnn_epochs=1, cnn_mining_windows=100, cnn_mining_epochs=1, validation_faults=6,
+            workers=1, progress=False)
 
 
 def write_logs(folder: Path, n: int, seconds: float, seed: int, *, drop_message: int | None = None,
@@ -61,7 +62,8 @@ def test_learn_writes_a_bundle_the_monitor_loads_and_replays_with(learned, tmp_p
     assert b.fit["hours"]["validation"] > 0 and b.fit["hours"]["fit"] > b.fit["hours"]["validation"]
     v = b.validation
     assert v is not None and v["campaign"]["faults"] == TINY["validation_faults"]
-    assert set(b.thresholds) <= {"residual_tail", "residual_alone_tail", "residual_sigmas"}
+    assert set(b.thresholds) == {"tail_scale"} and len(b.thresholds["tail_scale"]) == 9
+    assert min(b.thresholds["tail_scale"]) >= 1.0  # the card's own tails are the floor
     card = json.loads(b.cnn_card.read_text())
     assert card["residual"]["lever"] == "residual" and card["window"] == 512
     assert any("validation on held-out recordings" in s for s in said)

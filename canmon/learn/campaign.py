@@ -86,10 +86,12 @@ def _slice(case: RecordedCase, segments: list[np.ndarray], sigmas: list[np.ndarr
     return reading, f
 
 
-def run_recorded(args: tuple[list[RecordedCase], list[np.ndarray], list[np.ndarray], str, int]) -> list[dict[str, Any]]:
-    """Cases through a monitor built from a bundle: (cases, segments, sigmas, bundle folder, seed) ->
-    a record per case, as :func:`canmon.hil.campaign.run_batch` makes them."""
-    cases, segments, sigmas, bundle, seed = args
+def run_recorded(args: tuple[list[RecordedCase], list[np.ndarray], list[np.ndarray], str, int, bool]
+                 ) -> list[dict[str, Any]]:
+    """Cases through a monitor built from a bundle: (cases, segments, sigmas, bundle folder, seed, traces)
+    -> a record per case, as :func:`canmon.hil.campaign.run_batch` makes them; with ``traces``, each
+    record also holds every hop's evidence and the model's own error (noise sigmas), ``(hops, 2, 9)``."""
+    cases, segments, sigmas, bundle, seed, traces = args
     from canmon.bus.codec import Codec
 
     codec = Codec()
@@ -104,7 +106,12 @@ def run_recorded(args: tuple[list[RecordedCase], list[np.ndarray], list[np.ndarr
             ts = START + np.repeat(np.arange(len(reading)), 3) * DT
             zeros = np.zeros(len(ids), bool)
             dlc = np.full(len(ids), 8)
-            mon = make()
+            hops: list[np.ndarray] = []
+
+            def keep(trace: Any, hops: list[np.ndarray] = hops) -> None:
+                hops.append(np.stack([trace.evidence, trace.model_error]))
+
+            mon = make(keep if traces else None)
             t0 = time.perf_counter()
             for a in range(0, len(ids), 3000):  # 10 s at a time
                 sl = slice(a, a + 3000)
@@ -116,6 +123,8 @@ def run_recorded(args: tuple[list[RecordedCase], list[np.ndarray], list[np.ndarr
             if fault is not None:
                 rec.update(channel=fault.channel, fault=fault.kind.name, onset_s=fault.start_s,
                            snr=snr_of(fault, reading, sigmas[case.segment]))
+            if traces:
+                rec["traces"] = np.stack(hops) if hops else np.zeros((0, 2, len(NAMES)))
             out.append(rec)
     return out
 
@@ -141,17 +150,19 @@ class _MonitorFactory:
         config = MonitorConfig(**{**b.config_overrides(), "residual": residual is not None})
         lever = b.lever_model()
         codec = Codec()
-        return lambda: Monitor(self.classifier, codec, config, residual, lever=lever)
+        return lambda on_hop=None: Monitor(self.classifier, codec, config, residual, lever=lever, on_hop=on_hop)
 
     def __exit__(self, *exc: object) -> None:
         self.classifier.close()
 
 
 def fly_recorded(cases: list[RecordedCase], segments: list[np.ndarray], sigmas: list[np.ndarray], bundle: Path,
-                 *, workers: int = 1, seed: int = 0, chunk: int = 24, progress: bool = False) -> list[dict[str, Any]]:
+                 *, workers: int = 1, seed: int = 0, chunk: int = 24, progress: bool = False,
+                 traces: bool = False) -> list[dict[str, Any]]:
     """Every case through the bundle's monitor on ``workers`` processes (``chunk`` cases a job, job i
-    seeded ``[seed, i]`` for its faults' random parts); the records in case order."""
-    jobs = [(cases[a : a + chunk], segments, sigmas, str(bundle), seed * 1000 + i)
+    seeded ``[seed, i]`` for its faults' random parts); the records in case order (``traces``: with
+    each hop's evidence and model error, see :func:`run_recorded`)."""
+    jobs = [(cases[a : a + chunk], segments, sigmas, str(bundle), seed * 1000 + i, traces)
             for i, a in enumerate(range(0, len(cases), chunk))]
     records: list[dict[str, Any]] = []
     if workers <= 1:

@@ -67,6 +67,8 @@ class LearnConfig:
     cnn_per_class: int = 4000  # training windows per class
     cnn_epochs: int = 10
     cnn_lr: float = 1e-3
+    cnn_mining_windows: int = 12000  # normal windows the first net is tried on (its false calls: a second round)
+    cnn_mining_epochs: int = 4
     seed: int = 0
     workers: int = 2
     progress: bool = True
@@ -201,6 +203,7 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
         "lever": {"kind": RESIDUAL_LEVER},
         "thresholds": {"file": "thresholds.json"},
     }
+    say("setting the thresholds on the calibration blocks")
     thresholds = _calibrate(cfg, tmp, parts, channels, fit, cal, cal_sig, say)
     t = stage("thresholds", t)
 
@@ -242,9 +245,13 @@ def _fit_cnn(cfg: LearnConfig, train: list[np.ndarray], train_sig: list[np.ndarr
     """The shipped CNN fine-tuned on windows of the train blocks; -> its INT8 file in ``folder``."""
     from canmon.classifier import DEFAULT_MODEL, read_card
     from canmon.features import FeatureSpec
+    from canmon.health import FaultClass
     from canmon.learn.windows import recorded_windows
     from canmon.redundancy.planes import channel_window_residuals
+    from canmon.sim.dataset import Dataset
+    from canmon.train.data import features
     from canmon.train.finetune import export_bundle_cnn, finetune, shipped_net
+    from canmon.train.fit import predict_logits
 
     card = read_card(DEFAULT_MODEL)
     spec = FeatureSpec.from_dict(card["feature_spec"])
@@ -262,6 +269,17 @@ def _fit_cnn(cfg: LearnConfig, train: list[np.ndarray], train_sig: list[np.ndarr
     say(f"fine-tuning the CNN from the shipped one ({cfg.cnn_epochs} epochs)")
     net, _ = finetune(shipped_net(), tr, va, spec, epochs=cfg.cnn_epochs, lr=cfg.cnn_lr, seed=cfg.seed,
                       progress=cfg.progress, threads=1)
+    # hard normals: the fine-tuned net on many more of the engine's normal windows; those it calls a
+    # fault are what would start a false streak in service, and join the normal class for a second round
+    pool = recorded_windows(train, train_sig, cfg.cnn_mining_windows, W, rng, None, channel_residual_fn=channel_fn,
+                            classes=(FaultClass.normal,))
+    logits = predict_logits(net, features(pool, spec))
+    hard = np.flatnonzero(logits.argmax(axis=1) != int(FaultClass.normal))
+    say(f"  {len(hard)} of {len(pool)} more normal windows called faults: a second round with them")
+    if len(hard):
+        more = pool.subset(np.repeat(hard, max(1, cfg.cnn_per_class // (4 * len(hard)))))
+        net, _ = finetune(net, Dataset.concatenate(tr, more), va, spec, epochs=cfg.cnn_mining_epochs,
+                          lr=cfg.cnn_lr / 3, seed=cfg.seed + 1, progress=cfg.progress, threads=1)
     res_card = json.loads(residual_file.with_suffix(".json").read_text())
     return export_bundle_cnn(net, spec, tr.subset(np.arange(min(len(tr), 1024))), folder, name=CNN_NAME,
                              residual_card={**res_card, "sha256": sha256_of(residual_file)},
@@ -271,33 +289,47 @@ def _fit_cnn(cfg: LearnConfig, train: list[np.ndarray], train_sig: list[np.ndarr
 def _calibrate(cfg: LearnConfig, folder: Path, parts: dict[str, dict[str, Any]], channels: dict[str, str],
                fit: dict[str, Any], cal: list[np.ndarray], cal_sig: list[np.ndarray],
                say: Callable[[str], None]) -> dict[str, Any]:
-    """The residual tails' multipliers, raised until the calibration blocks (fault-free) raise no more
-    alarms than the target allows there; -> the thresholds written."""
+    """Per channel, the multiplier of the residual model's own error that puts the evidence's need where
+    the calibration blocks' fault-free evidence crosses it at the false-alarm target's rate
+    (:func:`canmon.learn.calibrate.tail_scales`); then the calibration blocks replayed with it, and the
+    multipliers raised where they still raise alarms; -> what was chosen and measured."""
+    from canmon.learn.calibrate import tail_scales
     from canmon.learn.campaign import fly_recorded, recorded_cases
-    from canmon.monitor.config import MonitorConfig
 
-    base = MonitorConfig()
     hours = _hours(cal)
     allowed = int(np.floor(cfg.false_alarms_per_hour * hours))
     cases = recorded_cases([len(s) for s in cal], 0, None, cfg.seed + 4)
-    chosen: dict[str, Any] = {}
-    for factor in (1.0, 1.25, 1.5, 2.0, 3.0, 4.0):
-        chosen = {"residual_tail": base.residual_tail * factor,
-                  "residual_alone_tail": base.residual_alone_tail * factor,
-                  "residual_sigmas": base.residual_sigmas * max(1.0, factor ** 0.5)}
-        (folder / "thresholds.json").write_text(json.dumps(chosen, indent=2) + "\n")
+    monitored = np.array([channels[n] == "monitored" for n in NAMES])
+
+    def replay(settings: dict[str, Any], traces: bool = False) -> list[dict[str, Any]]:
+        (folder / "thresholds.json").write_text(json.dumps(settings, indent=2) + "\n")
         _write(folder, parts, channels, fit)
-        records = fly_recorded(cases, cal, cal_sig, folder, workers=cfg.workers, seed=cfg.seed + 4)
-        alarms = sum(len(r["detections"]) for r in records)
+        return fly_recorded(cases, cal, cal_sig, folder, workers=cfg.workers, seed=cfg.seed + 4, traces=traces)
+
+    records = replay({}, traces=True)
+    measured = tail_scales([r["traces"] for r in records], hours, cfg.false_alarms_per_hour, monitored=monitored)
+    scale = np.array(measured["tail_scale"])
+    say("  the model's error, calibrated per channel for " f"{cfg.false_alarms_per_hour:g} false alarms an hour: "
+        + ", ".join(f"{n} x{v:.2f}" for n, v, m in zip(NAMES, scale, monitored) if m))
+    rounds = []
+    for _ in range(3):
+        records = replay({"tail_scale": [round(float(v), 4) for v in scale]})
+        alarms = [(d[1], d[2]) for r in records for d in r["detections"]]
         mismatch = sum(bool(r.get("mismatch")) for r in records)
-        say(f"  thresholds x{factor:g}: {alarms} false alarms, {mismatch} model-mismatch flights "
-            f"in {hours:.2f} h of calibration data (allowed {allowed})")
-        if alarms <= allowed and not mismatch:
-            break
-    else:
-        say("warning: the calibration data still raises alarms at the largest thresholds tried")
-    return {"settings": chosen, "factor": factor, "calibration_hours": round(hours, 4), "false_alarms": alarms,
-            "allowed": allowed, "model_mismatch_flights": mismatch, "target_per_hour": cfg.false_alarms_per_hour}
+        rounds.append({"tail_scale": scale.round(4).tolist(), "false_alarms": len(alarms), "mismatch": mismatch})
+        say(f"  {len(alarms)} false alarms, {mismatch} model-mismatch flights in {hours:.2f} h of calibration "
+            f"data (allowed {allowed})" + (f": {', '.join(f'{c} {k}' for c, k in alarms)}" if alarms else ""))
+        residual_alarms = {c for c, k in alarms if k in ("bias", "drift")}
+        if len(alarms) <= allowed or not residual_alarms:
+            break  # within the target, or the alarms are not the residual evidence's to raise
+        for c in residual_alarms:
+            scale[NAMES.index(c)] *= 1.25
+    settings = {"tail_scale": [round(float(v), 4) for v in scale]}
+    (folder / "thresholds.json").write_text(json.dumps(settings, indent=2) + "\n")
+    _write(folder, parts, channels, fit)
+    return {"settings": settings, "calibration_hours": round(hours, 4),
+            "allowed": allowed, "target_per_hour": cfg.false_alarms_per_hour, "measured": measured,
+            "rounds": rounds}
 
 
 def report_lines(validation: dict[str, Any], stages: dict[str, float], seconds: float) -> list[str]:

@@ -51,8 +51,9 @@ def recorded_windows(
     onset_range: tuple[float, float] = ONSET_RANGE,
     *,
     channel_residual_fn: ChannelResidualFn | None = None,
+    classes: Sequence[FaultClass] = tuple(FaultClass),
 ) -> Dataset:
-    """``n_per_class`` windows of each of the seven classes, cut from healthy recordings.
+    """``n_per_class`` windows of each of ``classes`` (default the seven), cut from healthy recordings.
 
     ``segments``: (n_i, 9) float64 physical readings, each a stretch without gaps; a channel the
     recording lacks is a column of NaN. ``sigmas``: per segment the (9,) noise sigma of each channel,
@@ -96,7 +97,7 @@ def recorded_windows(
 
     # the windows' places and classes, then their faults, in one order from rng
     weight = np.array([len(segs[i]) - span + 1 for i, _ in pairs], float)
-    labels = np.repeat(np.arange(len(FaultClass)), n_per_class)
+    labels = np.repeat(np.array([int(c) for c in classes], np.int64), n_per_class)
     pick = rng.choice(len(pairs), size=len(labels), p=weight / weight.sum())
     seg = np.array([pairs[k][0] for k in pick], np.intp)
     chan = np.array([pairs[k][1] for k in pick], np.intp)

@@ -74,6 +74,9 @@ class MonitorConfig:
     # mismatch_hops hops in a row: no sensor fault is raised on residual evidence from then on
     mismatch_channels: int = 4
     mismatch_hops: int = 2
+    # per channel, a multiplier of the residual model's own error (its card's tails), as canmon learn
+    # calibrates it on held-out healthy data for the false-alarm target; () is 1 for every channel
+    tail_scale: tuple[float, ...] = ()
     not_available: tuple[str, ...] = ()  # channels the bundle was fit without: never classified, never lost,
     # left out of every prediction; their health stays not_available
 

@@ -97,6 +97,8 @@ class Monitor:
             and lever is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
                             HISTORY - 1 + self.window if self._window_residual else 0, lever_history)
+        if cfg.tail_scale and len(cfg.tail_scale) != N_CH:
+            raise ValueError(f"tail_scale: {len(cfg.tail_scale)} values, one per channel ({N_CH}) expected")
         unknown = sorted(set(cfg.not_available) - set(NAMES))
         if unknown:
             raise ValueError(f"not_available: unknown channels {', '.join(unknown)} (channels: {', '.join(NAMES)})")

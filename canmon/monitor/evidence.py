@@ -285,6 +285,8 @@ class ResidualEvidence:
         if cfg.residual_noise_power:  # a channel quieter than those that predict it
             ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)
             tail = tail * ratio**cfg.residual_noise_power
+        if cfg.tail_scale:  # a bundle's per-channel calibration of the model's error (canmon learn)
+            tail = tail * np.asarray(cfg.tail_scale, np.float64)
         self.model_error = tail / np.nan_to_num(sigma, nan=1.0)
         self.sigma_r = sigma  # this hop's noise sigmas, units of R
         if len(kept) < cfg.residual_hops:
