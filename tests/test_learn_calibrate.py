@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from canmon.learn.calibrate import tail_scales
+from canmon.learn.calibrate import cluster_maxima, tail_scales
 from canmon.monitor.config import MonitorConfig
 
 
@@ -42,3 +42,30 @@ def test_evidence_under_residual_sigmas_never_counts() -> None:
     assert tail_scales(small, 0.17, 0.1, MonitorConfig())["tail_scale"] == [1.0] * 9
     none_monitored = tail_scales(small, 0.17, 0.1, monitored=np.zeros(9, bool))
     assert none_monitored["tail_scale"] == [1.0] * 9 and "level" not in none_monitored["per_channel"]["NL"]
+
+
+def test_clusters_are_runs_over_the_threshold_joined_across_short_gaps() -> None:
+    x = np.array([0, 5, 6, 0, 0, 7, 0, 0, 0, 0, 0, 0, 9, 0], float)
+    assert cluster_maxima(x, 1.0, gap=4).tolist() == [7.0, 9.0]  # 5, 6 and 7 are one excursion
+    assert cluster_maxima(x, 1.0, gap=1).tolist() == [6.0, 7.0, 9.0]
+    assert cluster_maxima(np.zeros(5), 1.0, gap=4).size == 0
+
+
+def test_the_level_set_on_minutes_holds_the_target_rate_on_many_hours() -> None:
+    # calibrated on 0.67 h, the channels' excursions over the level on 67 fresh hours come at about the
+    # target's rate (an extrapolation: within a factor of 3)
+    rng = np.random.default_rng(3)
+    spread = np.full(9, 4.0)
+    target = 9.0  # alarms an hour over nine channels: one a channel
+    out = tail_scales(traces(rng, 20, 480, spread), hours=20 * 480 * 0.25 / 3600, false_alarms_per_hour=target)
+    cfg = MonitorConfig()
+    fresh = traces(rng, 2000, 480, spread)
+    hours = 2000 * 480 * 0.25 / 3600
+    crossings = np.zeros(9)
+    for t in fresh:
+        ratio = np.where(np.abs(t[:, 0]) >= cfg.residual_sigmas, np.abs(t[:, 0]) / t[:, 1], 0.0)
+        kept = np.lib.stride_tricks.sliding_window_view(ratio, cfg.confirm_slow, axis=0).min(axis=-1)
+        for c in range(9):
+            crossings[c] += len(cluster_maxima(kept[:, c], out["tail_scale"][c] * cfg.residual_tail, cfg.confirm_slow))
+    rate = crossings.sum() / hours
+    assert target / 3 <= rate <= target * 3, rate

@@ -3,6 +3,8 @@ bundle's monitor over them, the campaign's table."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 
 from canmon.health import FAULTS
@@ -61,7 +63,10 @@ def test_canmon_campaign_on_healthy_recordings(tmp_path, capsys) -> None:
     with open_writer(log) as w:
         w.write_messages(can.Message(timestamp=float(t), arbitration_id=int(a), data=bytes(d), is_extended_id=False)
                          for t, a, d in zip(ts, ids, data))
-    assert main(["campaign", "--healthy", str(log), "--faults", "6", "--no-write", "--workers", "1"]) == 0
+    summary = tmp_path / "summary.json"
+    assert main(["campaign", "--healthy", str(log), "--faults", "6", "--no-write", "--workers", "1",
+                 "--json", str(summary)]) == 0
     out = capsys.readouterr().out
+    assert json.loads(summary.read_text())["summary"]["faults"] == 6  # --json is written with --no-write too
     assert "injected into the healthy recordings healthy.log" in out and "| detection rate | 100.00 % (6/6)" in out
     assert "canmon campaign --healthy" in out and "--model" not in out.split("Command:")[1].split("`")[1]

@@ -15,6 +15,7 @@ from typing import Any
 from canmon.paths import ROOT
 
 RESULTS = ROOT / "docs" / "results.md"
+CAMPAIGN_JSON = ROOT / "docs" / "campaign.json"
 # the flags that make the figures, in --help order: the command written into the section
 _FIGURE_FLAGS = ("engine", "healthy", "faults", "hours", "seed", "workers", "model", "residual", "hop", "confirm",
                  "batch", "set", "json", "no_write")
@@ -37,7 +38,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=48, help="flights simulated together")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
-    p.add_argument("--json", type=Path, default=ROOT / "docs" / "campaign.json")
+    p.add_argument("--json", type=Path, help="write the summary here (default: docs/campaign.json, unless --no-write)")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
     p.add_argument("--records", type=Path, help="also write each flight's record (fault, SNR, detections), JSON lines")
     p.add_argument("--render", action="store_true", help="rewrite the docs/results.md section from --json only")
@@ -88,7 +89,7 @@ def _do_campaign(args: argparse.Namespace) -> int:
     from canmon.report import write_section
 
     if args.render:
-        saved = json.loads(args.json.read_text())
+        saved = json.loads((args.json or CAMPAIGN_JSON).read_text())
         write_section(RESULTS, campaign.SECTION, campaign.markdown(saved["summary"], saved["meta"]))
         return 0
     extra: dict[str, Any] = dict(campaign.config_overrides(args.set))
@@ -119,8 +120,9 @@ def _do_campaign(args: argparse.Namespace) -> int:
               "(model_mismatch): run canmon learn on its healthy recordings")
     text = campaign.markdown(s, meta)
     print(text)
+    if args.json is not None or not args.no_write:
+        (args.json or CAMPAIGN_JSON).write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
     if not args.no_write:
-        args.json.write_text(json.dumps({"summary": s, "meta": meta}, indent=1, default=str))
         write_section(RESULTS, campaign.SECTION, text)
     return 0
 

@@ -6,11 +6,14 @@ residual model's own error, for ``confirm_slow`` hops. On healthy data that must
 the target allows. Per channel, the statistic is the evidence over the model's error, kept over the
 last ``confirm_slow`` hops (the smallest of them, where the evidence also clears ``residual_sigmas``):
 the level it crosses at the target's rate is where the channel's need must be. Calibration data is
-minutes, the target is per hours, so the level is extrapolated from the statistic's upper tail:
-peaks over its 98th percentile, an exponential fitted to their excesses (the tail of a maximum of
-near-Gaussian evidence is exponential-like), solved for the target's rate. The result is a
-per-channel multiplier of the model's error (``MonitorConfig.tail_scale``), never under 1: the card's
-own tails stay the floor.
+minutes, the target is per hours, so the level is extrapolated from the statistic's upper tail by
+declustered peaks over threshold (Coles, *An Introduction to Statistical Modeling of Extreme Values*,
+5.3): the hops over a high quantile of the statistic (where it is not 0) are grouped into clusters (runs apart by fewer
+than ``confirm_slow`` hops: one excursion of the evidence, which is one alarm at most), the clusters'
+maxima over the threshold fitted by an exponential, and the level is where the clusters' rate per hour
+times the exponential's tail is the channel's share of the target. The result is a per-channel
+multiplier of the model's error (``MonitorConfig.tail_scale``), never under 1: the card's own tails
+stay the floor.
 """
 
 from __future__ import annotations
@@ -21,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.monitor.config import TICK_S, MonitorConfig
+from canmon.monitor.config import MonitorConfig
 
-__all__ = ["TAIL_QUANTILE", "tail_scales"]
+__all__ = ["TAIL_QUANTILES", "cluster_maxima", "tail_scales"]
 
-TAIL_QUANTILE = 0.98  # the peaks-over-threshold level: the top 2 % of a channel's statistic
-MIN_PEAKS = 20  # fewer peaks than this: the tail is not fitted, the largest seen is the level
+TAIL_QUANTILES = (0.95, 0.9, 0.75, 0.5)  # the peaks-over-threshold level, the first with MIN_PEAKS excursions
+MIN_PEAKS = 10  # fewer clusters than this: the tail is not fitted, the largest seen is the level
 
 
 def _kept_over(ratio: np.ndarray, clears: np.ndarray, hops: int) -> np.ndarray:
@@ -39,6 +42,15 @@ def _kept_over(ratio: np.ndarray, clears: np.ndarray, hops: int) -> np.ndarray:
     return win.min(axis=-1)
 
 
+def cluster_maxima(x: np.ndarray, u: float, gap: int) -> np.ndarray:
+    """The maxima of ``x``'s runs over ``u``, runs fewer than ``gap`` samples apart counted as one."""
+    over = np.flatnonzero(x > u)
+    if not len(over):
+        return np.zeros(0)
+    starts = np.r_[0, np.flatnonzero(np.diff(over) > gap) + 1]
+    return np.maximum.reduceat(x[over], starts)
+
+
 def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hour: float,
                 config: MonitorConfig | None = None, monitored: np.ndarray | None = None) -> dict[str, Any]:
     """Per channel, the multiplier of the model's error that puts the need where healthy evidence
@@ -48,7 +60,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
     cfg = config or MonitorConfig()
     n_ch = len(NAMES)
     monitored = np.ones(n_ch, bool) if monitored is None else np.asarray(monitored, bool)
-    stats = []
+    stats = []  # per case: (hops, 9)
     for t in traces:
         if not len(t):
             continue
@@ -57,30 +69,36 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
             ratio = np.where(me > 0, e / me, 0.0)
         clears = np.isfinite(e) & (e >= cfg.residual_sigmas)
         stats.append(_kept_over(np.nan_to_num(ratio, nan=0.0), clears, cfg.confirm_slow))
-    s = np.concatenate(stats) if stats else np.zeros((0, n_ch))
-    hops_per_hour = 3600.0 / cfg.hop_s if cfg.hop_s else 3600.0 / TICK_S
-    per_channel_target = false_alarms_per_hour / max(1, int(monitored.sum()))
-    p_target = per_channel_target / hops_per_hour  # the share of hops allowed over the level
+    per_channel_target = false_alarms_per_hour / max(1, int(monitored.sum()))  # alarms an hour a channel
     scales = np.ones(n_ch)
     report: dict[str, Any] = {}
     for c, name in enumerate(NAMES):
-        x = s[:, c] if len(s) else np.zeros(0)
-        x = x[np.isfinite(x)]
+        cols = [st[:, c][np.isfinite(st[:, c])] for st in stats]
+        x = np.concatenate(cols) if cols else np.zeros(0)
         if not monitored[c] or not len(x):
             report[name] = {"hops": int(len(x))}
             continue
-        u = float(np.quantile(x, TAIL_QUANTILE))
-        peaks = x[x > u] - u
+        # the threshold: a high quantile of the hops whose evidence counts at all (most hops' does not:
+        # a point mass at 0), lowered where too few excursions pass it to fit their tail
+        positive = x[x > 0]
+        u, peaks = float(x.max()), np.zeros(0)
+        for q in TAIL_QUANTILES:
+            if not len(positive):
+                break
+            u = float(np.quantile(positive, q))
+            peaks = np.concatenate([cluster_maxima(col, u, cfg.confirm_slow) for col in cols]) - u
+            if len(peaks) >= MIN_PEAKS:
+                break
         if len(peaks) >= MIN_PEAKS and peaks.mean() > 0:
             beta = float(peaks.mean())  # the exponential's scale, by its maximum likelihood
-            share = len(peaks) / len(x)
-            level = u + beta * np.log(share / p_target) if share > p_target else u
+            rate = len(peaks) / hours  # excursions over u an hour
+            level = u + beta * np.log(rate / per_channel_target) if rate > per_channel_target else u
         else:
             beta, level = float("nan"), float(x.max())
         level = max(level, float(x.max()))  # never under what was seen
         scales[c] = max(1.0, level / cfg.residual_tail)
-        report[name] = {"hops": int(len(x)), "p98": round(u, 3), "exp_scale": round(beta, 3),
-                        "max": round(float(x.max()), 3), "level": round(float(level), 3),
+        report[name] = {"hops": int(len(x)), "threshold": round(u, 3), "clusters": int(len(peaks)),
+                        "exp_scale": round(beta, 3), "max": round(float(x.max()), 3), "level": round(float(level), 3),
                         "scale": round(float(scales[c]), 3)}
     return {"tail_scale": [round(float(v), 4) for v in scales], "per_channel": report,
             "hours": round(hours, 4), "target_per_hour": false_alarms_per_hour}

@@ -32,6 +32,8 @@ BENCHES = [
     ("Live: CPU share at 300 frames/s (nine channels), peak RSS", ["tools/bench/measure_live.py", "--seconds", "30"]),
     ("Scale: channels one core can monitor in real time", ["tools/bench/bench_scale.py"]),
     ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/bench/saturated_bus.py", "--seconds", "30"]),
+    ("canmon learn: 2 h of healthy turbofan logs to a bundle (budget 20 min)",
+     ["tools/bench/bench_learn.py", "--engine", "turbofan", "--hours", "2", "--out", "build/bench-learn"]),
 ]
 
 

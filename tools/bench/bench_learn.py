@@ -84,26 +84,53 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     logs = write_logs(a.engine, a.hours, a.seed, a.out / "logs")
     made = time.perf_counter() - t0
-    print(f"wrote {len(logs)} logs of {FLIGHT_S:g} s ({a.engine}, seed {a.seed}) in {made:.0f} s", flush=True)
-    result = learn(logs, a.out / "bundle", LearnConfig(seed=a.learn_seed), say=lambda s: print(s, flush=True))
+    log(f"wrote {len(logs)} logs of {FLIGHT_S:g} s ({a.engine}, seed {a.seed}) in {made:.0f} s")
+    result = learn(logs, a.out / "bundle", LearnConfig(seed=a.learn_seed), say=log)
     doc = {"machine": machine(), "engine": a.engine, "hours": a.hours, "seed": a.seed, "learn_s": result.seconds,
            "stages": result.stages, "validation": result.validation["campaign"]}
     if a.evaluate:
+        doc["eval_seed"], doc["eval_hours"] = a.eval_seed, a.eval_hours
         doc["learned"] = campaign(a.engine, a.out / "bundle", a.eval_seed, a.eval_faults, a.eval_hours,
                                   a.out / "campaign-learned.json")
         doc["shipped"] = campaign(a.engine, None, a.eval_seed, a.eval_faults, a.eval_hours,
                                   a.out / "campaign-shipped.json")
         for name in ("learned", "shipped"):
             s = doc[name]
-            print(f"{name} bundle on {a.eval_faults} faults and {a.eval_hours:g} fault-free hours "
+            log(f"{name} bundle on {a.eval_faults} faults and {a.eval_hours:g} fault-free hours "
                   f"(seed {a.eval_seed}): "
                   f"detection {100 * s['detection_rate']:.2f} %, isolation {100 * s['isolation_accuracy']:.2f} %, "
                   f"{s['false_alarms_fault_free']} false alarms fault-free, {s['false_alarms_in_fault_flights']} in "
                   f"fault flights; delay p95 " + ", ".join(f"{c} {v['delay_p95']:.2f} s"
                                                           for c, v in s["per_class"].items()))
     (a.out / "evaluation.json").write_text(json.dumps(doc, indent=1, default=float))
-    print(f"learn took {result.seconds / 60:.1f} min on {machine()} (budget 20 min); wrote {a.out / 'evaluation.json'}")
+    log(f"learn took {result.seconds / 60:.1f} min on {machine()} (budget 20 min); wrote {a.out / 'evaluation.json'}")
+    print("\n".join(table(doc)))
     return 0
+
+
+def log(line: str) -> None:
+    """Progress, on stderr: stdout is the table (make bench keeps it)."""
+    print(line, file=sys.stderr, flush=True)
+
+
+def table(doc: dict) -> list[str]:
+    """The markdown table of one run: learn's time by stage, its validation, the campaigns."""
+    v = doc["validation"]
+    lines = [f"`canmon learn` on {doc['hours']:g} h of healthy {doc['engine']} logs (seed {doc['seed']}): "
+             f"{doc['learn_s'] / 60:.1f} min (budget 20 min) on {doc['machine']}.", "",
+             "| stage | s |", "|---|---:|"]
+    lines += [f"| {k} | {s:.0f} |" for k, s in doc["stages"].items()]
+    lines += ["", "| | detection | isolation | false alarms | fault-free hours |", "|---|---:|---:|---:|---:|",
+              f"| learn's validation (held-out blocks) | {v['detected']}/{v['faults']} | "
+              f"{100 * v['isolation_accuracy']:.1f} % | {v['false_alarms_fault_free']} "
+              f"(+{v['false_alarms_in_fault_flights']} in fault flights) | {v['fault_free_hours']:.2f} |"]
+    for name in ("learned", "shipped"):
+        if name in doc:
+            s = doc[name]
+            lines.append(f"| {name} bundle, campaign seed {doc['eval_seed']} | {100 * s['detection_rate']:.2f} % | "
+                         f"{100 * s['isolation_accuracy']:.2f} % | {s['false_alarms_fault_free']} "
+                         f"(+{s['false_alarms_in_fault_flights']} in fault flights) | {doc['eval_hours']:g} |")
+    return lines
 
 
 if __name__ == "__main__":
