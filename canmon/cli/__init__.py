@@ -1,5 +1,9 @@
 """``canmon <command>``: one module per subcommand, each with ``add_subparser(subparsers)``.
 
+The modules import only argparse and light canmon modules at the top; what a command needs is imported
+when it runs, and its arguments are defined when it is used (:class:`~canmon.cli._common.CommandParser`),
+so ``canmon --help``, ``canmon <cmd> --help`` and ``canmon info`` start quickly (tests/test_startup.py).
+
 Tracebacks only with ``--debug``; a :class:`CanmonError` prints one line and exits 1; Ctrl-C
 exits 130 without a traceback.
 """
@@ -12,6 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from canmon import __version__
+from canmon.cli._common import CommandParser
 from canmon.errors import CanmonError
 
 # subcommand modules under canmon.cli, in the order `canmon --help` lists them
@@ -23,7 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="canmon", description="Sensor-fault monitor for aero-engine CAN buses.")
     parser.add_argument("--version", action="version", version=f"canmon {__version__}")
     parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
-    sub = parser.add_subparsers(dest="command", metavar="<command>")
+    sub = parser.add_subparsers(dest="command", metavar="<command>", parser_class=CommandParser)
     sub.required = True
     for name in COMMANDS:
         try:

@@ -1,4 +1,5 @@
-"""Helpers shared by subcommands: python-can's own bus flags, signals, log writers."""
+"""Helpers shared by subcommands: arguments defined when a command runs, python-can's own bus flags,
+signals."""
 
 from __future__ import annotations
 
@@ -6,25 +7,69 @@ import argparse
 import contextlib
 import signal
 import threading
-from collections.abc import Iterator
-from typing import Any
-
-import can
-import can.cli
+from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any
 
 from canmon.errors import CanmonError
+
+if TYPE_CHECKING:
+    import can
 
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNELS = {"virtual": "canmon", "socketcan": "vcan0"}
 
 
+class CommandParser(argparse.ArgumentParser):
+    """A subcommand's parser that is given its arguments the first time it parses or prints its usage:
+    ``canmon --help`` lists every command without defining (and importing) what each one takes, and
+    ``canmon info`` defines only its own arguments (``emulate`` and ``monitor`` need python-can for theirs)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._define: Callable[[argparse.ArgumentParser], object] | None = None
+
+    def define_later(self, define: Callable[[argparse.ArgumentParser], object]) -> None:
+        self._define = define
+
+    def _defined(self) -> None:
+        define, self._define = self._define, None
+        if define is not None:
+            define(self)
+
+    def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
+                         namespace: argparse.Namespace | None = None) -> tuple[argparse.Namespace, list[str]]:
+        self._defined()
+        return super().parse_known_args(args, namespace)
+
+    def format_usage(self) -> str:
+        self._defined()
+        return super().format_usage()
+
+    def format_help(self) -> str:
+        self._defined()
+        return super().format_help()
+
+
+def define_arguments(parser: argparse.ArgumentParser, define: Callable[[argparse.ArgumentParser], object]) -> None:
+    """Have ``define(parser)`` add a command's arguments when the command is used (at once for a parser
+    that is not a :class:`CommandParser`)."""
+    if isinstance(parser, CommandParser):
+        parser.define_later(define)
+    else:
+        define(parser)
+
+
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     """python-can's -i/-c/-b (and --fd, --bus-kwargs ...) flags, default interface ``virtual``."""
+    import can.cli
+
     can.cli.add_bus_arguments(parser)
 
 
 def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
     """The bus the flags name; ``virtual`` by default, ``vcan0`` by default for socketcan."""
+    import can.cli
+
     ns = argparse.Namespace(**vars(args))
     if "interface" not in ns:
         ns.interface = DEFAULT_INTERFACE

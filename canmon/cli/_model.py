@@ -5,9 +5,12 @@ from __future__ import annotations
 import argparse
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from canmon.bundle import Bundle, is_bundle, load_bundle
 from canmon.errors import ModelError
+
+if TYPE_CHECKING:
+    from canmon.bundle import Bundle
 
 MODEL_HELP = ("model bundle: a folder with bundle.json, as `canmon learn` writes (default: the shipped one, "
               "models/); an .onnx file runs that CNN alone, with its card beside it and the shipped residual model")
@@ -29,6 +32,8 @@ class ModelChoice:
 
 def resolve_model(path: Path | None) -> ModelChoice:
     """The bundle (checked) or ONNX file ``--model`` names; a clear error for anything else."""
+    from canmon.bundle import is_bundle, load_bundle
+
     if path is None or path.is_dir():
         if path is not None and not is_bundle(path):
             raise ModelError(f"model bundle {path}: no bundle.json in this folder (a bundle is what "

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
+from canmon.cli._defaults import CONFIRM, HOP_S
 from canmon.cli._model import add_model_argument, resolve_model
-from canmon.monitor import Monitor, MonitorConfig
+
+if TYPE_CHECKING:
+    from canmon.monitor import Monitor
 
 
 def add_monitor_arguments(p: argparse.ArgumentParser) -> None:
@@ -19,9 +22,9 @@ def add_monitor_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-residual", action="store_true",
                    help="decide bias/drift without the residual model (the engine-transient gate only)")
     g.add_argument("--hop", type=float,
-                   help=f"seconds between classifications, a multiple of 0.05 (default: {MonitorConfig.hop_s})")
+                   help=f"seconds between classifications, a multiple of 0.05 (default: {HOP_S})")
     g.add_argument("--confirm", type=int,
-                   help=f"consecutive faulty hops that confirm a fault (default: {MonitorConfig.confirm})")
+                   help=f"consecutive faulty hops that confirm a fault (default: {CONFIRM})")
 
 
 def build_monitor(args: argparse.Namespace) -> Monitor:
@@ -29,6 +32,7 @@ def build_monitor(args: argparse.Namespace) -> Monitor:
     bundle's thresholds first, then the user's flags."""
     from canmon.bus.codec import Codec, load_dbc
     from canmon.classifier import Classifier
+    from canmon.monitor import Monitor, MonitorConfig
     from canmon.redundancy.residual import ResidualModel
 
     codec = Codec(load_dbc(args.dbc)) if args.dbc else Codec()

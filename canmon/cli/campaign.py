@@ -12,6 +12,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from canmon.cli._common import define_arguments
 from canmon.paths import ROOT
 
 RESULTS = ROOT / "docs" / "results.md"
@@ -50,8 +51,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         help="detection campaign: random faults and fault-free hours through the monitor -> docs/results.md",
         description="Detection campaign: many simulated flights with random faults, and fault-free flight hours.",
     )
-    _add_arguments(p)
     p.set_defaults(func=_do_campaign)
+    define_arguments(p, _add_arguments)
 
 
 def command_line(args: argparse.Namespace) -> str:

@@ -4,15 +4,23 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
+from canmon.cli._common import define_arguments
 from canmon.cli._model import add_model_argument
 from canmon.errors import InputError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("classify", help="classify sensor windows from an .npz file (arrays x and channel)")
+    p.set_defaults(func=_do_classify)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names; "
         "optionally residual (n, W): each window's residual in units of its channel's range (NaN: not known), "
@@ -22,12 +30,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--probabilities", action="store_true", help="print the class probabilities after the name"
     )
-    p.set_defaults(func=_do_classify)
 
 
 def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """x (n, W), channel indices (n,) and the optional residual (n, W) from an .npz; InputError
     names the file or the row."""
+    import numpy as np
+
     from canmon.channels import INDEX, NAMES
 
     try:

@@ -5,11 +5,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import numpy as np
+from canmon.cli._common import define_arguments
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("dataset", help="simulate labelled sensor windows into an .npz file")
+    p.set_defaults(func=_do_dataset)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", type=Path, help="output .npz file")
     p.add_argument("--per-class", type=int, default=500, help="windows per class (default: 500, the paper's)")
     p.add_argument("--window", type=int, default=256, help="window length in samples at 100 Hz (default: 256)")
@@ -18,10 +23,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="residual model whose residuals each window records (default: the shipped one)")
     p.add_argument("--no-residual", action="store_true",
                    help="record no residuals (the windows alone: faster; the shipped CNN classifies better with them)")
-    p.set_defaults(func=_do_dataset)
 
 
 def _do_dataset(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from canmon.health import CLASS_NAMES
     from canmon.redundancy.residual import ResidualModel
     from canmon.sim.dataset import simulate_windows

@@ -7,17 +7,22 @@ import contextlib
 import sys
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="a 60 s scripted flight with six injected faults, monitored live")
+    p.set_defaults(func=_do_demo)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_monitor_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out"), help="folder for the log, report and timeline")
     p.add_argument("--speed", type=float, default=20.0, help="x real time (default: 20)")
     p.add_argument("--realtime", action="store_true", help="run at real time (60 s)")
     p.add_argument("--no-table", action="store_true", help="no live table")
-    p.set_defaults(func=_do_demo)
 
 
 def _do_demo(args: argparse.Namespace) -> int:

@@ -8,14 +8,19 @@ import sys
 import time
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
-from canmon.sim.scenario import ENGINES
+from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
+from canmon.cli._defaults import ENGINES
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("emulate", help="run the engine-ECU emulator on a CAN bus",
                        description="Simulate the engine and its nine sensors and send EngineSensors1..3 "
                                    "every 10 ms. Obeys FaultInject / FaultClear frames from the bus.")
+    p.set_defaults(func=_do_emulate)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
     p.add_argument("--engine", choices=ENGINES,
@@ -29,7 +34,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                       help="as fast as possible; timestamps from simulated time")
     p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
-    p.set_defaults(func=_do_emulate)
 
 
 def _do_emulate(args: argparse.Namespace) -> int:

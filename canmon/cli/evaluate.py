@@ -5,11 +5,18 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "evaluate", help="evaluate paper, rbf, production and MiniRocket; write docs/results.md"
     )
+    p.set_defaults(func=_do_evaluate)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--models-dir",
         type=Path,
@@ -29,7 +36,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "(default: 40, early stopping on validation)",
     )
     p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(func=_do_evaluate)
 
 
 def _do_evaluate(args: argparse.Namespace) -> int:

@@ -4,22 +4,31 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
-
+from canmon.cli._common import define_arguments
 from canmon.errors import CanmonError
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("figure", help="plot one channel under each of the seven conditions (PNG)")
+    p.set_defaults(func=_do_figure)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", type=Path, nargs="?", default=Path("docs/figures/conditions.png"))
     p.add_argument("--channel", default="T45", help="channel to show (default: T45)")
     p.add_argument("--seed", type=int, default=3)
-    p.set_defaults(func=_do_figure)
 
 
 def conditions(channel: str, seed: int, duration_s: float = 6.0, onset_s: float = 2.0) -> dict[str, np.ndarray]:
     """The same healthy flight, then each fault class from ``onset_s`` on: name -> readings."""
+    import numpy as np
+
     from canmon.channels import INDEX
     from canmon.health import FaultClass
     from canmon.sim.faults import random_fault
@@ -38,6 +47,8 @@ def conditions(channel: str, seed: int, duration_s: float = 6.0, onset_s: float 
 
 
 def _do_figure(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from canmon.channels import channel
 
     ch = channel(args.channel)

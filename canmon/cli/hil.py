@@ -9,6 +9,7 @@ import sys
 import threading
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
 from canmon.cli._model import add_model_argument
 
 
@@ -20,6 +21,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     "at the scenario's times, and check the monitor's SensorHealth frames against the "
                     "scenario's expectations. Real time. Exit status 0 only if every scenario passes. "
                     "File format: docs/hil.md.")
+    p.set_defaults(func=_do_hil)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("scenarios", nargs="+", type=Path, help="scenario TOML files, or folders of them")
     p.add_argument("--out", type=Path, default=Path("out/hil"),
                    help="folder for each scenario's logs and the result (default: out/hil)")
@@ -34,7 +40,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ready-timeout", type=float, default=90.0,
                    help="seconds to wait for a process to come up (default: 90)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the table")
-    p.set_defaults(func=_do_hil)
 
 
 def _interrupt(signum: int, frame: object) -> None:

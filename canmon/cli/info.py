@@ -6,6 +6,7 @@ import argparse
 import json
 from typing import Any
 
+from canmon.cli._common import define_arguments
 from canmon.cli._model import add_model_argument
 
 
@@ -14,9 +15,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        description="Check a model bundle (every part's sha256, the parts against each other, "
                                    "the CNN against its card) and print a short summary; --json prints the "
                                    "bundle's manifest and the CNN's full card.")
+    p.set_defaults(func=_do_info)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_argument(p)
     p.add_argument("--json", action="store_true", help="print the manifest and the full model card as JSON")
-    p.set_defaults(func=_do_info)
 
 
 def _percent(x: Any) -> str:

@@ -6,11 +6,11 @@ import argparse
 import sys
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
+from canmon.cli._defaults import LEARN
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    from canmon.learn.fit import LearnConfig
-
-    d = LearnConfig()
     p = sub.add_parser(
         "learn", help="fit a model bundle to your engine from its healthy recordings (needs the train extra)",
         description="Read healthy recordings of an engine (any log format canmon replay reads), screen out "
@@ -18,19 +18,25 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     "held-out part, validate on another (fault-free, and with faults injected), and write a model "
                     "bundle: canmon replay/monitor --model DIR. Needs torch: pip install 'canmon[train]'. "
                     "docs/commissioning.md tells what is learned and from how much data.")
+    p.set_defaults(func=_do_learn)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
+    d = LEARN  # canmon.learn.fit.LearnConfig's defaults
     p.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="healthy recordings of the engine")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the bundle folder to write")
-    p.add_argument("--seed", type=int, default=d.seed, help=f"seed of the split, the fits and the injected faults "
-                                                           f"(default {d.seed})")
-    p.add_argument("--workers", type=int, default=d.workers, help=f"processes and threads (default {d.workers})")
-    p.add_argument("--false-alarms-per-hour", type=float, default=d.false_alarms_per_hour,
-                   help=f"the false-alarm rate the thresholds are set for (default {d.false_alarms_per_hour})")
-    p.add_argument("--validation-faults", type=int, default=d.validation_faults,
-                   help=f"faults injected into the held-out recordings for the report (default {d.validation_faults})")
-    p.add_argument("--min-hours", type=float, default=d.min_hours,
-                   help=f"refuse with fewer usable hours than this (default {d.min_hours})")
+    p.add_argument("--seed", type=int, default=d["seed"], help=f"seed of the split, the fits and the injected "
+                                                              f"faults (default {d['seed']})")
+    p.add_argument("--workers", type=int, default=d["workers"], help=f"processes and threads (default {d['workers']})")
+    p.add_argument("--false-alarms-per-hour", type=float, default=d["false_alarms_per_hour"],
+                   help=f"the false-alarm rate the thresholds are set for (default {d['false_alarms_per_hour']})")
+    p.add_argument("--validation-faults", type=int, default=d["validation_faults"],
+                   help=f"faults injected into the held-out recordings for the report "
+                        f"(default {d['validation_faults']})")
+    p.add_argument("--min-hours", type=float, default=d["min_hours"],
+                   help=f"refuse with fewer usable hours than this (default {d['min_hours']})")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=_do_learn)
 
 
 def _do_learn(args: argparse.Namespace) -> int:

@@ -7,19 +7,23 @@ import contextlib
 import sys
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, open_bus, stop_on_signals
+from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("monitor", help="monitor a live CAN bus and send SensorHealth / MonitorStatus on it")
+    p.set_defaults(func=_do_monitor)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     add_monitor_arguments(p)
     p.add_argument("--log", type=Path, help="record input and output frames (.log candump, .asc, .blf ...)")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--report", type=Path, help="write a JSON report at the end")
     p.add_argument("--no-table", action="store_true", help="no live table, one line per state change")
-    p.set_defaults(func=_do_monitor)
 
 
 def _do_monitor(args: argparse.Namespace) -> int:

@@ -8,18 +8,23 @@ import json
 import sys
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("replay", help="run the monitor over a recorded log (.log .asc .blf .trc .csv .mf4, .gz)")
+    p.set_defaults(func=_do_replay)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("input", type=Path, help="the log to replay")
     add_monitor_arguments(p)
     p.add_argument("--output", type=Path, help="write the monitor's frames here (default: INPUT stem + "
                                                "'.flags.log', candump format; the suffix picks the format)")
     p.add_argument("--report", type=Path, help="write a JSON report")
     p.add_argument("--realtime", action="store_true", help="pace the frames by their timestamps")
-    p.set_defaults(func=_do_replay)
 
 
 def _do_replay(args: argparse.Namespace) -> int:

@@ -6,9 +6,16 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from canmon.cli._common import define_arguments
+
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("train", help="train a classifier (needs the train extra: torch)")
+    p.set_defaults(func=_do_train)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=("paper", "rbf", "production"), default="production")
     p.add_argument(
         "--per-class",
@@ -23,7 +30,6 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--out", type=Path, default=Path("build/train"), help="output folder (default: build/train)"
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_do_train)
 
 
 def _do_train(args: argparse.Namespace) -> int:
