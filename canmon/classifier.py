@@ -4,7 +4,9 @@ The card (same stem as the model, ``.json``) says what the model expects: classe
 window length, sample rate, the feature recipe (``FeatureSpec.to_dict()``), tensor names and
 the ONNX file's sha256. :meth:`Classifier.load` checks all of it against the file and the
 running code, so a stale, corrupt or mismatched model fails at start-up with a
-:class:`ModelError` naming the file, never later with wrong flags.
+:class:`ModelError` naming the file, never later with wrong flags. :func:`check_model` makes the same
+checks without onnxruntime, reading the graph's inputs and outputs from the file (``canmon info``);
+onnxruntime is imported by :meth:`Classifier.load` alone.
 
     with Classifier.load(expected_window=256) as clf:
         cls, prob = clf.classify(windows, channel_idx)   # (n,), (n, 7)
@@ -14,12 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Iterator
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import onnxruntime as ort
 
 from canmon.channels import HI, LO, NAMES, SAMPLE_RATE_HZ
 from canmon.errors import CanmonError, InputError, ModelError
@@ -27,7 +29,11 @@ from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
 from canmon.paths import MODELS_DIR
 
-__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for", "read_card"]
+if TYPE_CHECKING:
+    import onnxruntime as ort
+
+__all__ = ["DEFAULT_MODEL", "MODELS_DIR", "REQUIRED_CARD_KEYS", "Classifier", "card_path_for", "check_model",
+           "graph_io", "read_card"]
 
 DEFAULT_MODEL = MODELS_DIR / "canmon-production-int8.onnx"
 REQUIRED_CARD_KEYS = ("classes", "window", "sample_rate_hz", "feature_spec", "input", "output", "onnx")
@@ -45,6 +51,172 @@ def read_card(model_path: str | Path) -> dict[str, Any]:
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+Shape = list[int | str | None]  # a tensor's dimensions as onnxruntime gives them: int, a symbolic name, or unknown
+
+
+def check_model(model_path: str | Path | None = None, card_path: str | Path | None = None, *,
+                expected_window: int | None = None) -> dict[str, Any]:
+    """The card of a model file (default: the shipped model) after the checks :meth:`Classifier.load`
+    makes, in the same order and with the same errors, without starting onnxruntime: the graph's
+    inputs and outputs are read from the ONNX file itself (:func:`graph_io`)."""
+    path, cpath, card, data = _read(model_path, card_path)
+    try:
+        inputs, outputs = graph_io(data)
+    except ValueError as e:
+        raise ModelError(f"model file {path}: not a valid ONNX model ({e})") from None
+    _checked(path, cpath, card, data, inputs, outputs, expected_window)
+    return card
+
+
+def _read(model_path: str | Path | None, card_path: str | Path | None) -> tuple[Path, Path, dict[str, Any], bytes]:
+    path = Path(model_path) if model_path is not None else DEFAULT_MODEL
+    cpath = Path(card_path) if card_path is not None else card_path_for(path)
+    if not path.is_file():
+        raise ModelError(f"model file {path}: not found")
+    if not cpath.is_file():
+        raise ModelError(f"model card {cpath} (for {path.name}): not found")
+    card = Classifier._read_card(cpath)
+    return path, cpath, card, path.read_bytes()
+
+
+def _checked(path: Path, cpath: Path, card: dict[str, Any], data: bytes, inputs: dict[str, Shape],
+             outputs: dict[str, Shape], expected_window: int | None) -> FeatureSpec:
+    """The card against the file's sha256, the running code and the graph's inputs and outputs; its
+    feature spec."""
+    want = card["onnx"].get("sha256") if isinstance(card["onnx"], dict) else None
+    got = _sha256(data)
+    if want != got:
+        raise ModelError(
+            f"model file {path}: sha256 {got[:12]}... does not match its card {cpath.name} "
+            f"({str(want)[:12]}...): the model or the card is stale"
+        )
+    try:
+        spec = FeatureSpec.from_dict(card["feature_spec"])
+    except CanmonError as e:
+        raise ModelError(f"model card {cpath}: bad feature_spec: {e}") from None
+    classes, window = list(card["classes"]), int(card["window"])
+    input_name, output_name = card["input"]["name"], card["output"]["name"]
+    if classes != list(CLASS_NAMES):
+        raise ModelError(f"model card {cpath}: classes {classes} differ from canmon's {list(CLASS_NAMES)}")
+    if window != spec.window:
+        raise ModelError(f"model card {cpath}: window {window} differs from its feature spec's {spec.window}")
+    if float(card["sample_rate_hz"]) != SAMPLE_RATE_HZ:
+        raise ModelError(
+            f"model card {cpath}: sample rate {card['sample_rate_hz']} Hz, canmon samples at {SAMPLE_RATE_HZ} Hz"
+        )
+    if expected_window is not None and int(expected_window) != window:
+        raise ModelError(f"model {path}: built for windows of {window} samples, the caller uses {expected_window}")
+    if input_name not in inputs:
+        raise ModelError(f"model file {path}: no input {input_name!r} (has {sorted(inputs)})")
+    if output_name not in outputs:
+        raise ModelError(f"model file {path}: no output {output_name!r} (has {sorted(outputs)})")
+    shape = inputs[input_name]
+    if len(shape) != 4 or [int(s) if isinstance(s, int) else -1 for s in shape[1:]] != list(spec.shape):
+        raise ModelError(
+            f"model file {path}: input shape {shape} does not match the feature spec "
+            f"(batch, {', '.join(map(str, spec.shape))})"
+        )
+    oshape = outputs[output_name]
+    if len(oshape) != 2 or oshape[1] != len(CLASS_NAMES):
+        raise ModelError(f"model file {path}: output shape {oshape}, expected (batch, {len(CLASS_NAMES)})")
+    return spec
+
+
+# ---- the graph's inputs and outputs, read from the ONNX file's protobuf encoding (onnx.proto's field numbers)
+
+_MODEL_GRAPH = 7  # ModelProto.graph
+_GRAPH_INITIALIZER, _GRAPH_INPUT, _GRAPH_OUTPUT = 5, 11, 12  # GraphProto
+_TENSOR_NAME = 8  # TensorProto.name
+_VALUE_NAME, _VALUE_TYPE = 1, 2  # ValueInfoProto
+_TYPE_TENSOR = 1  # TypeProto.tensor_type
+_TENSOR_SHAPE = 2  # TypeProto.Tensor.shape
+_SHAPE_DIM = 1  # TensorShapeProto.dim
+_DIM_VALUE, _DIM_PARAM = 1, 2  # TensorShapeProto.Dimension
+
+
+def _varint(buf: memoryview, i: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if i >= len(buf):
+            raise ValueError("truncated varint")
+        b = buf[i]
+        i += 1
+        value |= (b & 0x7F) << shift
+        if not b & 0x80:
+            return value, i
+        shift += 7
+        if shift > 63:
+            raise ValueError("varint longer than 10 bytes")
+
+
+def _fields(buf: memoryview) -> Iterator[tuple[int, int | memoryview]]:
+    """(field number, value) of a protobuf message: an int, or the bytes of a length-delimited field."""
+    i, n = 0, len(buf)
+    while i < n:
+        key, i = _varint(buf, i)
+        field, wire = key >> 3, key & 7
+        value: int | memoryview
+        if wire == 0:
+            value, i = _varint(buf, i)
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+            value, i = int.from_bytes(buf[i:i + size], "little"), i + size
+        elif wire == 2:
+            size, i = _varint(buf, i)
+            value, i = buf[i:i + size], i + size
+        else:
+            raise ValueError(f"field {field}: protobuf wire type {wire}, which ONNX does not use")
+        if i > n or field == 0:
+            raise ValueError("truncated or malformed protobuf")
+        yield field, value
+
+
+def _messages(buf: memoryview, number: int) -> Iterator[memoryview]:
+    for field, value in _fields(buf):
+        if field == number:
+            if not isinstance(value, memoryview):
+                raise ValueError(f"field {number}: a number where a message is expected")
+            yield value
+
+
+def _text(buf: memoryview, number: int) -> str:
+    return "".join(bytes(v).decode() for v in _messages(buf, number))
+
+
+def _shape(value_info: memoryview) -> Shape:
+    dims: Shape = []
+    for t in _messages(value_info, _VALUE_TYPE):
+        for tensor in _messages(t, _TYPE_TENSOR):
+            for shape in _messages(tensor, _TENSOR_SHAPE):
+                for dim in _messages(shape, _SHAPE_DIM):
+                    d: int | str | None = None
+                    for field, value in _fields(dim):
+                        if field == _DIM_VALUE and isinstance(value, int):
+                            d = value - (1 << 64) if value >= 1 << 63 else value  # int64
+                        elif field == _DIM_PARAM and isinstance(value, memoryview):
+                            d = bytes(value).decode()
+                    dims.append(d)
+    return dims
+
+
+def graph_io(data: bytes) -> tuple[dict[str, Shape], dict[str, Shape]]:
+    """The graph's inputs (its initializers left out) and outputs, name -> shape, as onnxruntime's
+    ``get_inputs()`` and ``get_outputs()`` give them; ValueError if ``data`` is not an ONNX model."""
+    try:
+        graphs = list(_messages(memoryview(data), _MODEL_GRAPH))
+        if not graphs:
+            raise ValueError("no graph")
+        graph = memoryview(b"".join(graphs))  # a message field given more than once is merged, as protobuf does
+        initializers = {_text(t, _TENSOR_NAME) for t in _messages(graph, _GRAPH_INITIALIZER)}
+        inputs = {_text(v, _VALUE_NAME): _shape(v) for v in _messages(graph, _GRAPH_INPUT)}
+        outputs = {_text(v, _VALUE_NAME): _shape(v) for v in _messages(graph, _GRAPH_OUTPUT)}
+    except UnicodeDecodeError as e:
+        raise ValueError(f"a name is not UTF-8 ({e.reason})") from None
+    if not outputs:
+        raise ValueError("the graph has no output")
+    return {k: v for k, v in inputs.items() if k not in initializers}, outputs
 
 
 class Classifier:
@@ -78,14 +250,9 @@ class Classifier:
         ``expected_window``: the window length the caller feeds (the monitor's); a model built
         for another length is refused. ``threads``: onnxruntime intra-op threads (default 1).
         """
-        path = Path(model_path) if model_path is not None else DEFAULT_MODEL
-        cpath = Path(card_path) if card_path is not None else card_path_for(path)
-        if not path.is_file():
-            raise ModelError(f"model file {path}: not found")
-        if not cpath.is_file():
-            raise ModelError(f"model card {cpath} (for {path.name}): not found")
-        card = cls._read_card(cpath)
-        data = path.read_bytes()
+        import onnxruntime as ort
+
+        path, cpath, card, data = _read(model_path, card_path)
         try:
             so = ort.SessionOptions()
             so.intra_op_num_threads = int(threads)
@@ -94,21 +261,10 @@ class Classifier:
         except Exception as e:  # onnxruntime raises its own exception types
             first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
             raise ModelError(f"model file {path}: not a valid ONNX model ({first})") from None
-        want = card["onnx"].get("sha256") if isinstance(card["onnx"], dict) else None
-        got = _sha256(data)
-        if want != got:
-            session = None
-            raise ModelError(
-                f"model file {path}: sha256 {got[:12]}... does not match its card {cpath.name} "
-                f"({str(want)[:12]}...): the model or the card is stale"
-            )
-        try:
-            spec = FeatureSpec.from_dict(card["feature_spec"])
-        except CanmonError as e:
-            raise ModelError(f"model card {cpath}: bad feature_spec: {e}") from None
-        clf = cls(session, card, spec, path)
-        clf._check(cpath, expected_window)
-        return clf
+        inputs = {i.name: list(i.shape) for i in session.get_inputs()}
+        outputs = {o.name: list(o.shape) for o in session.get_outputs()}
+        spec = _checked(path, cpath, card, data, inputs, outputs, expected_window)
+        return cls(session, card, spec, path)
 
     @staticmethod
     def _read_card(cpath: Path) -> dict[str, Any]:
@@ -128,45 +284,6 @@ class Classifier:
             if sub not in card[k]:
                 raise ModelError(f"model card {cpath}: missing key {k}.{sub}")
         return card
-
-    def _check(self, cpath: Path, expected_window: int | None) -> None:
-        """The card, the ONNX graph and the running code must agree."""
-        card, spec, name = self.card, self.spec, self.model_path
-        if list(self.classes) != list(CLASS_NAMES):
-            raise ModelError(
-                f"model card {cpath}: classes {list(self.classes)} differ from canmon's {list(CLASS_NAMES)}"
-            )
-        if self.window != spec.window:
-            raise ModelError(
-                f"model card {cpath}: window {self.window} differs from its feature spec's {spec.window}"
-            )
-        if float(card["sample_rate_hz"]) != SAMPLE_RATE_HZ:
-            raise ModelError(
-                f"model card {cpath}: sample rate {card['sample_rate_hz']} Hz, canmon samples "
-                f"at {SAMPLE_RATE_HZ} Hz"
-            )
-        if expected_window is not None and int(expected_window) != self.window:
-            raise ModelError(
-                f"model {name}: built for windows of {self.window} samples, the caller uses {expected_window}"
-            )
-        assert self._session is not None
-        inputs = {i.name: i for i in self._session.get_inputs()}
-        outputs = {o.name: o for o in self._session.get_outputs()}
-        if self.input_name not in inputs:
-            raise ModelError(f"model file {name}: no input {self.input_name!r} (has {sorted(inputs)})")
-        if self.output_name not in outputs:
-            raise ModelError(f"model file {name}: no output {self.output_name!r} (has {sorted(outputs)})")
-        shape = list(inputs[self.input_name].shape)
-        if len(shape) != 4 or [int(s) if isinstance(s, int) else -1 for s in shape[1:]] != list(spec.shape):
-            raise ModelError(
-                f"model file {name}: input shape {shape} does not match the feature spec "
-                f"(batch, {', '.join(map(str, spec.shape))})"
-            )
-        oshape = list(outputs[self.output_name].shape)
-        if len(oshape) != 2 or oshape[1] != len(CLASS_NAMES):
-            raise ModelError(
-                f"model file {name}: output shape {oshape}, expected (batch, {len(CLASS_NAMES)})"
-            )
 
     # ---- resource handling
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from canmon.classifier import DEFAULT_MODEL, REQUIRED_CARD_KEYS, Classifier, card_path_for
+from canmon.classifier import DEFAULT_MODEL, REQUIRED_CARD_KEYS, Classifier, card_path_for, check_model, graph_io
 from canmon.errors import InputError, ModelError
 from canmon.features import FeatureSpec
 from canmon.health import CLASS_NAMES
@@ -126,6 +126,60 @@ def test_expected_window_mismatch() -> None:
     other = 2 * SHIPPED_WINDOW
     with pytest.raises(ModelError, match=f"built for windows of {SHIPPED_WINDOW} samples, the caller uses {other}"):
         Classifier.load(expected_window=other)
+
+
+@pytest.mark.parametrize("model", ["canmon-production-int8.onnx", "canmon-production-fp32.onnx"])
+def test_the_graphs_inputs_and_outputs_read_from_the_file_are_onnxruntimes(model: str) -> None:
+    import onnxruntime as ort
+
+    data = (DEFAULT_MODEL.parent / model).read_bytes()
+    session = ort.InferenceSession(data, providers=["CPUExecutionProvider"])
+    assert graph_io(data) == ({i.name: list(i.shape) for i in session.get_inputs()},
+                              {o.name: list(o.shape) for o in session.get_outputs()})
+
+
+def test_check_model_gives_the_card_classifier_load_gives() -> None:
+    with Classifier.load() as clf:
+        assert check_model() == clf.card
+    assert check_model(expected_window=SHIPPED_WINDOW) == clf.card
+
+
+EDITS = {
+    "stale sha256": lambda c: c["onnx"].update(sha256="0" * 64),
+    "classes": lambda c: c.update(classes=list(reversed(c["classes"]))),
+    "window": lambda c: c.update(window=c["window"] // 2),
+    "sample rate": lambda c: c.update(sample_rate_hz=50.0),
+    "input shape": lambda c: c["feature_spec"].update(out_time=c["feature_spec"]["out_time"] // 2),
+    "input name": lambda c: c["input"].update(name="windows"),
+    "output name": lambda c: c["output"].update(name="logits"),
+    "missing key": lambda c: c.pop("onnx"),
+    "bad feature spec": lambda c: c["feature_spec"].update(colour="jet"),
+}
+
+
+@pytest.mark.parametrize("edit", EDITS.values(), ids=EDITS.keys())
+def test_check_model_refuses_what_classifier_load_refuses_in_its_words(copy: Path, edit) -> None:
+    card_file = copy.with_suffix(".json")
+    c = json.loads(card_file.read_text())
+    edit(c)
+    card_file.write_text(json.dumps(c))
+    with pytest.raises(ModelError) as loaded:
+        Classifier.load(copy)
+    with pytest.raises(ModelError) as checked:
+        check_model(copy)
+    assert str(checked.value) == str(loaded.value)
+    with pytest.raises(ModelError, match="the caller uses 3"):
+        check_model(expected_window=3)
+
+
+@pytest.mark.parametrize("data", [b"this is not an onnx model", b"", b"\x08\x07", b"\x3a\x05\x5a\x03\x0a\x01"],
+                         ids=["text", "empty", "no graph", "truncated"])
+def test_check_model_refuses_a_file_that_is_no_onnx_model(copy: Path, data: bytes) -> None:
+    copy.write_bytes(data)
+    with pytest.raises(ModelError, match=r"model\.onnx: not a valid ONNX model \("):
+        check_model(copy)
+    with pytest.raises(ValueError):
+        graph_io(DEFAULT_MODEL.read_bytes()[:-7])  # cut short
 
 
 def test_input_errors_name_the_row() -> None:

@@ -1,4 +1,5 @@
-"""``canmon info``: what the shipped (or another) model bundle is, after checking it."""
+"""``canmon info``: what the shipped (or another) model bundle is, after checking it (its JSON files and
+sha256s, and the ONNX file's graph read without onnxruntime, so that it answers at once)."""
 
 from __future__ import annotations
 
@@ -68,12 +69,11 @@ def summary(choice: Any, card: dict[str, Any]) -> list[str]:
 
 
 def _do_info(args: argparse.Namespace) -> int:
-    from canmon.classifier import Classifier
+    from canmon.classifier import check_model
     from canmon.cli._model import resolve_model
 
     choice = resolve_model(args.model)
-    with Classifier.load(choice.cnn) as clf:
-        card = clf.card
+    card = check_model(choice.cnn)  # Classifier.load's checks, without starting onnxruntime
     if args.json:
         out: dict[str, Any] = {"card": card}
         if choice.bundle is not None:
