@@ -40,12 +40,12 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _do_learn(args: argparse.Namespace) -> int:
+    from importlib.util import find_spec
+
     from canmon.errors import CanmonError
 
-    try:
-        import torch  # noqa: F401
-    except ImportError:
-        raise CanmonError("canmon learn needs the train extra (torch): pip install 'canmon[train]'") from None
+    if find_spec("torch") is None:  # asked, not imported: torch is imported under canmon.train alone
+        raise CanmonError("canmon learn needs the train extra (torch): pip install 'canmon[train]'")
     from canmon.learn.fit import LearnConfig, learn
 
     cfg = LearnConfig(seed=args.seed, workers=args.workers, false_alarms_per_hour=args.false_alarms_per_hour,
