@@ -24,6 +24,10 @@ it to NL's reading (so a history that starts mid-transient is caught up with), a
 given; then it runs free, so the window's residual is the lever's alone.
 
     r = lever_residuals(history)   # history (g, T, 9) physical units -> (g, T) units of PLA's range
+
+scipy.signal (the filters' design, and their runs: lfilter's C loop, which numpy cannot match without
+a Python loop over time) is imported by the functions that use it: its import takes ~1 s (2 cores), which
+a process that imports the monitor's modules pays only once it computes a lever residual.
 """
 
 from __future__ import annotations
@@ -34,7 +38,6 @@ from functools import cache
 from typing import Protocol
 
 import numpy as np
-from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, INDEX, RANGE
 from canmon.redundancy.kinds import LEVER_RESIDUAL, RESIDUAL_LEVER
@@ -72,6 +75,8 @@ PER_NL = -1.0 / _DEMAND_GAIN  # deg of lever residual per % of NL reading high: 
 @cache
 def _inverse(w: float) -> tuple[np.ndarray, np.ndarray]:
     """G's second-order part inverted and rolled off by a critically damped low-pass of w rad/s, (b, a)."""
+    from scipy.signal import cont2discrete
+
     inv = np.array([1.0, 2.0 * XI * WN, WN * WN]) / (WN * WN) * w * w
     db, da, _ = cont2discrete((inv, [1.0, 2.0 * w, w * w]), DT, method="bilinear")
     return np.ravel(db), np.ravel(da)
@@ -81,6 +86,8 @@ def _inverse(w: float) -> tuple[np.ndarray, np.ndarray]:
 def _filters() -> tuple[tuple[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
     """(low-pass, sensor) as (b, a): the deconvolution's roll-off alone, G's second-order part (ZOH, as
     the sensors apply it)."""
+    from scipy.signal import cont2discrete
+
     w = ROLL_OFF
     lb, la, _ = cont2discrete(([w * w], [1.0, 2.0 * w, w * w]), DT, method="zoh")
     return (np.ravel(lb), np.ravel(la)), discrete_filter()
@@ -103,6 +110,8 @@ def _spool_gain() -> tuple[np.ndarray, np.ndarray]:
 
 def _settled(ba: tuple[np.ndarray, np.ndarray], x: np.ndarray) -> np.ndarray:
     """Filter x (g, T) along time from a steady state at its first sample (DC gain 1)."""
+    from scipy.signal import lfilter, lfilter_zi
+
     b, a = ba
     return lfilter(b, a, x, axis=1, zi=lfilter_zi(b, a)[None, :] * x[:, :1])[0]
 
@@ -166,6 +175,8 @@ def lever_residuals(history: np.ndarray, missing: np.ndarray | None = None,
     model is then driven with it instead of the reading's deconvolution, and compared with NL's
     reading unfiltered (no roll-off to match).
     """
+    from scipy.signal import lfilter, lfilter_zi
+
     h = np.asarray(history, np.float64)
     g, T, _ = h.shape
     out = np.full((g, T), np.nan)

@@ -3,13 +3,13 @@
 Discretised exactly at 100 Hz: zero-order hold for the second-order part, the delay as whole
 samples (tau = 0.12 s = 12 samples). Then Gaussian measurement noise, sigma drawn per run in
 [0.002, 0.01] * R. Vectorised over (batch, time, channel); the filter state carries across calls,
-so a stream of chunks gives exactly the same samples as one long call.
+so a stream of chunks gives exactly the same samples as one long call. scipy.signal is imported where
+it is used (its import takes ~1 s; the lever's model imports this module for G's constants).
 """
 
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import cont2discrete, lfilter, lfilter_zi
 
 from canmon.channels import DT, RANGE
 
@@ -21,6 +21,8 @@ NOISE_FRACTION = (0.002, 0.01)
 
 def discrete_filter(xi: float = XI, wn: float = WN, dt: float = DT) -> tuple[np.ndarray, np.ndarray]:
     """ZOH-discretised numerator and denominator of the second-order part of G(s)."""
+    from scipy.signal import cont2discrete
+
     num, den, _ = cont2discrete(([wn**2], [1.0, 2 * xi * wn, wn**2]), dt, method="zoh")
     b = np.asarray(num, float).ravel()
     return b, np.asarray(den, float)
@@ -43,6 +45,8 @@ class SensorArray:
     """G(s) on every channel of a batch of runs, then noise. ``initial`` is (batch, 9) steady values."""
 
     def __init__(self, initial: np.ndarray, sigma: np.ndarray, rng: np.random.Generator) -> None:
+        from scipy.signal import lfilter_zi
+
         initial = np.asarray(initial, float)
         self.b, self.a = discrete_filter()
         self.delay = delay_samples()
@@ -53,6 +57,8 @@ class SensorArray:
 
     def clean(self, x: np.ndarray) -> np.ndarray:
         """Filtered, delayed, noise-free sensor output for true values x (batch, n, ch)."""
+        from scipy.signal import lfilter
+
         y, self.zi = lfilter(self.b, self.a, x, axis=1, zi=self.zi)
         joined = np.concatenate([self.pending, y], axis=1)
         n = x.shape[1]

@@ -23,7 +23,6 @@ physical speeds. Vectorised over a batch of runs (axis 0) like :class:`canmon.si
 from __future__ import annotations
 
 import numpy as np
-from scipy.signal import lfilter
 
 from canmon.channels import DT, LO, NAMES, RANGE
 from canmon.sim.engine import FlightCondition
@@ -281,6 +280,8 @@ class TurbofanSensors:
 
     def clean(self, x: np.ndarray) -> np.ndarray:
         """Lagged, delayed, noise-free sensor output for true values x (batch, n, ch)."""
+        from scipy.signal import lfilter  # here, not at the top: its import takes ~1 s
+
         x = np.asarray(x, float)
         y = np.empty_like(x)
         for c in range(x.shape[2]):
@@ -295,6 +296,8 @@ class TurbofanSensors:
     def measure(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(clean output, reading) for true values x (batch, n, ch): the reading adds white and
         AR(1) noise and is quantised to :data:`QUANTUM`."""
+        from scipy.signal import lfilter
+
         y = self.clean(x)
         batch, n, ch = y.shape
         draws = self.rng.standard_normal((n, 2, batch, ch))
