@@ -95,7 +95,8 @@ def main(argv: list[str] | None = None) -> int:
     wall = time.perf_counter() - t0
     load1 = os.getloadavg()[0]
     head = (f"{machine()}, Python {platform.python_version()}, {time.strftime('%Y-%m-%d')}; load average (1 min) "
-            f"{load0:.2f} at the start, {load1:.2f} at the end; {a.runs} runs of each, in turns ({wall:.0f} s)")
+            f"{load0:.2f} at the start, {load1:.2f} at the end, niceness {os.nice(0)}; {a.runs} runs of each, in turns "
+            f"({wall:.0f} s)" + (f"; {labels[1]} is the checkout in {a.against}" if a.against else "") + ".")
     text = f"{head}\n\n{table(results, labels)}"
     print(text)
     if a.write:
