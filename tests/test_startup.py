@@ -25,14 +25,15 @@ HEAVY = ("scipy", "onnxruntime", "torch", "matplotlib", "pywt", "cantools", "ric
 BUS_COMMANDS = ("emulate", "monitor")
 
 
-def imported(*argv: str) -> set[str]:
-    """The top-level packages ``python -m canmon ARGV`` imports, from ``-X importtime``'s list."""
+def imported(*argv: str, python: tuple[str, ...] = ("-m", "canmon")) -> set[str]:
+    """The top-level packages ``python PYTHON ARGV`` (default ``python -m canmon ARGV``) imports, from
+    ``-X importtime``'s list."""
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
-    done = subprocess.run([sys.executable, "-X", "importtime", "-m", "canmon", *argv], cwd=ROOT, env=env,
+    done = subprocess.run([sys.executable, "-X", "importtime", *python, *argv], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-2000:]
     names = {line.rpartition("|")[2].strip() for line in done.stderr.splitlines() if line.startswith("import time:")}
-    assert "canmon.cli" in names  # the list was read
+    assert "canmon.errors" in names  # the list was read
     return {n.split(".")[0] for n in names}
 
 
@@ -53,6 +54,12 @@ def test_a_commands_help_imports_no_heavy_library_and_no_numpy(command: str) -> 
     assert sorted(mods & {*HEAVY, "numpy"}) == []
     if command not in BUS_COMMANDS:
         assert "can" not in mods
+
+
+def test_the_monitors_modules_import_scipy_only_when_they_filter() -> None:
+    # the lever's model and the sensors import scipy.signal (~1 s) in the functions that use it
+    assert "scipy" not in imported(python=("-c", "import canmon.monitor.core, canmon.sim.simulation"))
+    assert "scipy" in imported(python=("-c", "import canmon.redundancy.lever as m; m._filters()"))
 
 
 def test_the_parsers_defaults_are_the_librarys() -> None:
