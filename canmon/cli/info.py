@@ -1,4 +1,5 @@
-"""``canmon info``: what the shipped (or another) model bundle is, after checking it."""
+"""``canmon info``: what the shipped (or another) model bundle is, after checking it (its JSON files and
+sha256s, and the ONNX file's graph read without onnxruntime, so that it answers at once)."""
 
 from __future__ import annotations
 
@@ -6,6 +7,7 @@ import argparse
 import json
 from typing import Any
 
+from canmon.cli._common import define_arguments
 from canmon.cli._model import add_model_argument
 
 
@@ -14,9 +16,13 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        description="Check a model bundle (every part's sha256, the parts against each other, "
                                    "the CNN against its card) and print a short summary; --json prints the "
                                    "bundle's manifest and the CNN's full card.")
+    p.set_defaults(func=_do_info)
+    define_arguments(p, _add_arguments)
+
+
+def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_argument(p)
     p.add_argument("--json", action="store_true", help="print the manifest and the full model card as JSON")
-    p.set_defaults(func=_do_info)
 
 
 def _percent(x: Any) -> str:
@@ -63,12 +69,11 @@ def summary(choice: Any, card: dict[str, Any]) -> list[str]:
 
 
 def _do_info(args: argparse.Namespace) -> int:
-    from canmon.classifier import Classifier
+    from canmon.classifier import check_model
     from canmon.cli._model import resolve_model
 
     choice = resolve_model(args.model)
-    with Classifier.load(choice.cnn) as clf:
-        card = clf.card
+    card = check_model(choice.cnn)  # Classifier.load's checks, without starting onnxruntime
     if args.json:
         out: dict[str, Any] = {"card": card}
         if choice.bundle is not None:
