@@ -125,6 +125,9 @@ def _checked(path: Path, cpath: Path, card: dict[str, Any], data: bytes, inputs:
 
 
 # ---- the graph's inputs and outputs, read from the ONNX file's protobuf encoding (onnx.proto's field numbers)
+# Hand-read because the two libraries that can read them cost more than `canmon info`'s whole budget:
+# importing onnxruntime takes ~0.3 s here, and the onnx package (~1.9 s, the train extra only) is no
+# runtime dependency. Tested against onnxruntime's get_inputs/get_outputs on both shipped models.
 
 _MODEL_GRAPH = 7  # ModelProto.graph
 _GRAPH_INITIALIZER, _GRAPH_INPUT, _GRAPH_OUTPUT = 5, 11, 12  # GraphProto
