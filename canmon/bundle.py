@@ -71,7 +71,7 @@ class Bundle:
     cnn_card: Path
     residual: Path | None  # the residual model's .npz (its card beside it), None: the bundle has none
     lever: dict[str, Any]  # {"kind": ...}: the lever's own model
-    thresholds: dict[str, Any] = field(default_factory=dict)  # MonitorConfig fields the fit set
+    thresholds: dict[str, Any] = field(default_factory=dict)  # Thresholds fields the fit set
     validation: dict[str, Any] | None = None  # the validation report, if the bundle has one
     channels: dict[str, str] = field(default_factory=dict)  # channel -> "monitored" | "not_available"
 
@@ -99,8 +99,8 @@ class Bundle:
         return dict(self.manifest.get("fit", {}))
 
     def config_overrides(self) -> dict[str, Any]:
-        """The MonitorConfig fields the bundle sets (its thresholds, the channels it has no model of), to
-        apply before the user's flags."""
+        """The monitor settings the bundle sets (its thresholds, the channels it has no model of), flat,
+        to apply before the user's flags (``MonitorConfig.of``)."""
         out = {k: tuple(v) if isinstance(v, list) else v for k, v in self.thresholds.items()}
         if self.not_available:
             out["not_available"] = self.not_available
@@ -146,7 +146,7 @@ def _part_file(bundle: Path, parts: dict[str, Any], name: str, check_sha: bool =
 
 def load_bundle(path: str | Path | None = None) -> Bundle:
     """Check and describe the bundle in folder ``path`` (default: the shipped one, ``models/``)."""
-    from canmon.monitor.config import MonitorConfig  # the fields thresholds may set
+    from canmon.monitor.config import Thresholds  # the fields thresholds may set
 
     bundle = Path(path) if path is not None else DEFAULT_BUNDLE
     if not bundle.is_dir():
@@ -202,10 +202,11 @@ def load_bundle(path: str | Path | None = None) -> Bundle:
         thresholds = _read_json(bundle, files["thresholds"], "part 'thresholds':")
         if not isinstance(thresholds, dict):
             raise _fail(bundle, f"part 'thresholds': {files['thresholds'].name} must be a JSON object")
-        known = {f.name for f in dataclasses.fields(MonitorConfig)}
+        known = {f.name for f in dataclasses.fields(Thresholds)}
         bad = sorted(set(thresholds) - known)
         if bad:
-            raise _fail(bundle, f"part 'thresholds': unknown settings {', '.join(bad)}")
+            raise _fail(bundle, f"part 'thresholds': unknown settings {', '.join(bad)} (a bundle sets the fields of "
+                                "canmon.monitor.config.Thresholds; the others are the user's)")
     validation = None
     if files["validation"] is not None:
         validation = _read_json(bundle, files["validation"], "part 'validation':")

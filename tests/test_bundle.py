@@ -1,6 +1,6 @@
 """Model bundles: the shipped one in models/ loads; a bundle incomplete, of another format version, with
 a stale file or with parts that do not fit each other is refused naming the part; the monitor's commands
-take --model DIR, the bundle's thresholds first and the user's flags over them."""
+take --model DIR, the bundle's thresholds and the user's flags beside them."""
 
 from __future__ import annotations
 
@@ -97,19 +97,21 @@ def test_parts_that_do_not_fit_each_other_are_refused(bundle: Path) -> None:
         load_bundle(bundle)
 
 
-def test_thresholds_come_from_the_bundle_and_the_users_flags_win(bundle: Path) -> None:
-    (bundle / "thresholds.json").write_text(json.dumps({"confirm": 4, "residual_sigmas": 3.5}))
+def test_thresholds_come_from_the_bundle_and_the_users_flags_beside_them(bundle: Path) -> None:
+    (bundle / "thresholds.json").write_text(json.dumps({"confirm_bias_step": 3, "residual_sigmas": 3.5}))
     edit_manifest(bundle, lambda m: m["parts"].update(thresholds={"file": "thresholds.json"}))
     refresh_manifest(bundle)
     parse = build_parser().parse_args
     m = build_monitor(parse(["replay", "x.log", "--model", str(bundle)]))
-    assert (m.config.confirm, m.config.residual_sigmas) == (4, 3.5)
+    assert (m.config.confirm, m.config.thresholds.confirm_bias_step, m.config.thresholds.residual_sigmas) == (2, 3, 3.5)
     m = build_monitor(parse(["replay", "x.log", "--model", str(bundle), "--confirm", "3"]))
-    assert (m.config.confirm, m.config.residual_sigmas) == (3, 3.5)
-    (bundle / "thresholds.json").write_text(json.dumps({"confirm_everything": 1}))
-    refresh_manifest(bundle)
-    with pytest.raises(ModelError, match="unknown settings confirm_everything"):
-        load_bundle(bundle)
+    assert (m.config.confirm, m.config.thresholds.confirm_bias_step, m.config.thresholds.residual_sigmas) == (3, 3, 3.5)
+    # a bundle sets thresholds, never what is the user's (MonitorConfig's own fields), nor what does not exist
+    for wrong in ("confirm", "confirm_everything"):
+        (bundle / "thresholds.json").write_text(json.dumps({wrong: 1}))
+        refresh_manifest(bundle)
+        with pytest.raises(ModelError, match=f"unknown settings {wrong} "):
+            load_bundle(bundle)
 
 
 def test_the_cli_names_the_broken_part_without_a_traceback(bundle: Path, tmp_path: Path, capsys) -> None:

@@ -40,6 +40,7 @@ from canmon.monitor.rules import (
 )
 
 CFG = MonitorConfig()
+TH = CFG.thresholds
 T45, P3, NL, T5 = INDEX["T45"], INDEX["P3"], INDEX["NL"], INDEX["T5"]
 C = FaultClass
 
@@ -150,8 +151,8 @@ def test_the_levers_evidence_explained_by_its_inputs_is_doubtful_but_not_a_lever
 
 def test_a_channel_waits_for_its_evidence_a_while_after_a_start_or_gap() -> None:
     kw = {"lever": True, "has_model": True, "fit": True}
-    assert awaits_evidence(T45, CFG, no_evidence=CFG.residual_wait_hops, **kw)
-    assert not awaits_evidence(T45, CFG, no_evidence=CFG.residual_wait_hops + 1, **kw)
+    assert awaits_evidence(T45, CFG, no_evidence=TH.residual_wait_hops, **kw)
+    assert not awaits_evidence(T45, CFG, no_evidence=TH.residual_wait_hops + 1, **kw)
     assert not awaits_evidence(T45, CFG, no_evidence=0, lever=True, has_model=False, fit=True)
     assert not awaits_evidence(T45, CFG, no_evidence=0, lever=True, has_model=True, fit=False)
     assert not awaits_evidence(PLA, CFG, no_evidence=0, lever=False, has_model=True, fit=True)
@@ -165,9 +166,9 @@ def test_the_transient_gate_doubts_slow_votes_while_the_engine_moves_but_not_a_b
 
 
 def test_the_levers_learned_residual_out_of_a_transient_must_show_the_offset() -> None:
-    assert gate_doubt(seen(C.bias, ch=PLA), evidence(PLA=CFG.lever_residual_sigmas - 0.5), FakeChecks(), CFG,
+    assert gate_doubt(seen(C.bias, ch=PLA), evidence(PLA=TH.lever_residual_sigmas - 0.5), FakeChecks(), CFG,
                       lever=False)
-    assert not gate_doubt(seen(C.bias, ch=PLA), evidence(PLA=CFG.lever_residual_sigmas + 0.5), FakeChecks(), CFG,
+    assert not gate_doubt(seen(C.bias, ch=PLA), evidence(PLA=TH.lever_residual_sigmas + 0.5), FakeChecks(), CFG,
                           lever=False)
     assert gate_doubt(seen(C.drift, ch=PLA), evidence(PLA=9.0), FakeChecks(leans=True), CFG, lever=False)
 
@@ -188,9 +189,9 @@ def test_the_residual_alone_votes_where_the_cnn_sees_nothing() -> None:
                                    own_error=own_error, shape=lambda ch: int(C.drift))
 
     assert vote(evidence(T45=8.0)) == C.drift
-    assert vote(evidence(T45=CFG.residual_alone_sigmas - 0.1)) is None
+    assert vote(evidence(T45=TH.residual_alone_sigmas - 0.1)) is None
     assert vote(evidence(T45=4.5), s=seen(C.normal, transient=True)) is None  # stricter in a transient
-    assert vote(evidence(T45=8.0), own_error=8.0 / CFG.residual_alone_tail + 1.0) is None  # the model's error
+    assert vote(evidence(T45=8.0), own_error=8.0 / TH.residual_alone_tail + 1.0) is None  # the model's error
     assert vote(evidence(T45=8.0), FakeChecks(leans=True)) is None
     assert vote(evidence(T45=8.0), FakeChecks(without=(P3, 5.0))) is None  # the others disagree without it
     # where the model takes no second channel left out, the others as they are
@@ -212,7 +213,7 @@ def test_strong_isolated_pulses_with_a_jump_are_a_spike_vote() -> None:
     assert not pulse_vote(seen(C.normal, strong=True, abrupt=True, at_rail=True), CFG)
     assert pulse_vote(seen(C.periodic_disturbance, strong=True, abrupt=True), CFG)
     assert not pulse_vote(seen(C.periodic_disturbance, strong=True, abrupt=True, lined=True), CFG)
-    assert not pulse_vote(seen(C.normal, strong=True, abrupt=True), MonitorConfig(pulse_vote=False))
+    assert not pulse_vote(seen(C.normal, strong=True, abrupt=True), MonitorConfig.of(pulse_vote=False))
     assert PULSE_PROB[C.spike] == 0.5 and PULSE_PROB.sum() == 0.5
 
 
@@ -226,7 +227,7 @@ def test_a_spike_vote_without_a_jump_is_rejected() -> None:
 
 
 def test_an_unsure_periodic_vote_in_a_transient_is_rejected() -> None:
-    p = CFG.transient_periodic_p
+    p = TH.transient_periodic_p
     assert unsure_periodic(seen(C.periodic_disturbance, p - 0.1, transient=True), CFG)
     assert not unsure_periodic(seen(C.periodic_disturbance, p + 0.05, transient=True), CFG)
     assert not unsure_periodic(seen(C.periodic_disturbance, p - 0.1), CFG)
@@ -250,7 +251,7 @@ def test_a_jump_the_vote_does_not_explain_is_held() -> None:
     assert not holds_jump(seen(C.normal), doubtful=False, cfg=CFG)
     assert not holds_jump(seen(C.normal, abrupt=True, crowded=True), doubtful=False, cfg=CFG)
     assert not holds_jump(seen(C.normal, abrupt=True, at_rail=True), doubtful=False, cfg=CFG)
-    assert not holds_jump(seen(C.normal, abrupt=True), doubtful=False, cfg=MonitorConfig(hold_jumps=False))
+    assert not holds_jump(seen(C.normal, abrupt=True), doubtful=False, cfg=MonitorConfig.of(hold_jumps=False))
 
 
 # --- the class and the confirmation ---------------------------------------------------------------
@@ -275,8 +276,8 @@ def test_no_class_is_chosen_where_none_fits() -> None:
 
 
 def test_an_unsure_spike_or_periodic_vote_waits_a_hop() -> None:
-    assert waits_for_next_vote(Health.spike, seen(C.spike, CFG.sure_spike_p - 0.01, abrupt=True), CFG)
-    assert not waits_for_next_vote(Health.spike, seen(C.spike, CFG.sure_spike_p + 0.005, abrupt=True), CFG)
+    assert waits_for_next_vote(Health.spike, seen(C.spike, TH.sure_spike_p - 0.01, abrupt=True), CFG)
+    assert not waits_for_next_vote(Health.spike, seen(C.spike, TH.sure_spike_p + 0.005, abrupt=True), CFG)
     assert not waits_for_next_vote(Health.spike, seen(C.spike, 0.5, abrupt=True, pulses=True), CFG)
     assert waits_for_next_vote(Health.periodic_disturbance, seen(C.periodic_disturbance, 0.8), CFG)
     assert not waits_for_next_vote(Health.periodic_disturbance, seen(C.periodic_disturbance, 0.95), CFG)
@@ -290,17 +291,17 @@ def test_hops_needed_by_class_and_evidence() -> None:
 
     assert needed(Health.short_circuit, seen(C.short_circuit)) == CFG.confirm
     # a window on a rail: the range check and the CNN agree
-    assert needed(Health.short_circuit, seen(C.short_circuit, at_rail=True)) == CFG.confirm_quick
+    assert needed(Health.short_circuit, seen(C.short_circuit, at_rail=True)) == TH.confirm_quick
     assert needed(Health.bias, seen(C.bias)) == CFG.confirm_slow
-    assert needed(Health.bias, seen(C.bias, abrupt=True)) == CFG.confirm_bias_step
+    assert needed(Health.bias, seen(C.bias, abrupt=True)) == TH.confirm_bias_step
     assert needed(Health.bias, seen(C.bias, abrupt=True), doubtful=True) == CFG.confirm_slow
     assert needed(Health.bias, seen(C.bias, abrupt=True), e=np.nan) == CFG.confirm_slow
-    assert needed(Health.bias, seen(C.bias, ch=PLA), lever=False) == CFG.confirm_lever
+    assert needed(Health.bias, seen(C.bias, ch=PLA), lever=False) == TH.confirm_lever
     assert needed(Health.bias, seen(C.bias, ch=PLA)) == CFG.confirm_slow  # its own model saw the engine answer
     assert needed(Health.bias, seen(C.bias, ch=PLA, abrupt=True), lever=False) == CFG.confirm_slow
-    assert needed(Health.periodic_disturbance, seen(C.periodic_disturbance)) == CFG.confirm_periodic_unlined
+    assert needed(Health.periodic_disturbance, seen(C.periodic_disturbance)) == TH.confirm_periodic_unlined
     assert needed(Health.periodic_disturbance, seen(C.periodic_disturbance, lined=True)) == CFG.confirm
-    assert needed(Health.spike, seen(C.spike, 0.95, abrupt=True, pulses=True)) == CFG.confirm_quick
+    assert needed(Health.spike, seen(C.spike, 0.95, abrupt=True, pulses=True)) == TH.confirm_quick
     assert needed(Health.spike, seen(C.spike, 0.85, abrupt=True, pulses=True)) == CFG.confirm
     assert needed(Health.bias, seen(C.drift)) == CFG.confirm_slow  # the latest vote is not the class found
 
@@ -373,7 +374,7 @@ def test_decide_hop_is_a_pure_function_of_its_arguments() -> None:
 def test_a_rail_confirms_a_short_circuit_in_confirm_quick_hops() -> None:
     votes = {**normal_votes(), T45: (C.short_circuit, probs(short_circuit=0.97))}
     state, changed, found = decide_hop(started(), 1.0, hop(votes, at_rail={T45}), view(np.zeros(N_CH)), CFG)
-    assert CFG.confirm_quick == 1 and changed and state.latched[T45] == Health.short_circuit
+    assert TH.confirm_quick == 1 and changed and state.latched[T45] == Health.short_circuit
     assert state.health[T45] == Health.short_circuit and [d.channel for d in found] == ["T45"]
     # off the rail the same vote is no short circuit (the CNN can call a large bias one)
     state, changed, found = decide_hop(started(), 1.0, hop(votes), view(np.zeros(N_CH)), CFG)
@@ -436,10 +437,10 @@ def test_signal_lost_clears_the_streak_and_shows_the_latch_when_back() -> None:
 def test_models_that_do_not_fit_are_found_and_their_evidence_ignored() -> None:
     e = evidence(T45=5.0, P3=5.0, NL=5.0, T5=5.0)
     state = started()
-    for k in range(CFG.mismatch_hops):
+    for k in range(TH.mismatch_hops):
         assert state.mismatch is None
         state, _, _ = decide_hop(state, 1.0 + k, hop(normal_votes()), view(e), CFG)
-    assert state.mismatch == (1.0 + CFG.mismatch_hops - 1, tuple(sorted([T45, P3, NL, T5])))
+    assert state.mismatch == (1.0 + TH.mismatch_hops - 1, tuple(sorted([T45, P3, NL, T5])))
     assert (state.no_evidence == 1).all()  # the evidence counts for nothing from the hop it was found
     state, _, _ = decide_hop(state, 9.0, hop(normal_votes()), view(e), CFG)
-    assert (state.no_evidence == 2).all() and state.mismatch[0] == 1.0 + CFG.mismatch_hops - 1
+    assert (state.no_evidence == 2).all() and state.mismatch[0] == 1.0 + TH.mismatch_hops - 1

@@ -63,9 +63,10 @@ def test_the_level_set_on_minutes_holds_the_target_rate_on_many_hours() -> None:
     hours = 2000 * 480 * 0.25 / 3600
     crossings = np.zeros(9)
     for t in fresh:
-        ratio = np.where(np.abs(t[:, 0]) >= cfg.residual_sigmas, np.abs(t[:, 0]) / t[:, 1], 0.0)
+        ratio = np.where(np.abs(t[:, 0]) >= cfg.thresholds.residual_sigmas, np.abs(t[:, 0]) / t[:, 1], 0.0)
         kept = np.lib.stride_tricks.sliding_window_view(ratio, cfg.confirm_slow, axis=0).min(axis=-1)
         for c in range(9):
-            crossings[c] += len(cluster_maxima(kept[:, c], out["tail_scale"][c] * cfg.residual_tail, cfg.confirm_slow))
+            level = out["tail_scale"][c] * cfg.thresholds.residual_tail
+            crossings[c] += len(cluster_maxima(kept[:, c], level, cfg.confirm_slow))
     rate = crossings.sum() / hours
     assert target / 3 <= rate <= target * 3, rate

@@ -254,7 +254,7 @@ def test_a_lone_pulse_is_confirmed_by_the_second_hop_whatever_its_phase(classifi
         return out
 
     now = delays(MonitorConfig())
-    before = delays(MonitorConfig(pulse_vote=False, hold_jumps=False))
+    before = delays(MonitorConfig.of(pulse_vote=False, hold_jumps=False))
     # a hop within 0.08 s of the onset sees no quiet pulse yet, only the jump it holds; the next one's
     # strong pulse confirms it beside a CNN spike vote of any sureness (0.57 on a campaign flight: a
     # third hop; this test allowed 2 of these 25 over 0.5 s before that)
@@ -333,12 +333,12 @@ def test_a_periodic_onset_at_28_hz_is_no_spike_whatever_its_phase(classifier: Cl
 def test_a_spectral_line_tells_an_oscillation_from_noise() -> None:
     rng = np.random.default_rng(1)
     noise = line_ratio(rng.standard_normal((50_000, 256)).astype(np.float32))
-    assert np.count_nonzero(noise >= MonitorConfig().periodic_line_ratio) <= 5  # 13 of 400,000 measured
+    assert np.count_nonzero(noise >= MonitorConfig().thresholds.periodic_line_ratio) <= 5  # 13 of 400,000 measured
     t = np.arange(100) * DT
     for f in (3.0, 10.0, 25.0, 45.0):  # the fault table's smallest amplitude over 1 s: 2 sigmas
         x = rng.standard_normal((500, 256))
         x[:, -100:] += 2.0 * np.sin(2 * np.pi * f * t + rng.uniform(0, 2 * np.pi, (500, 1)))
-        assert line_ratio(x.astype(np.float32)).min() >= MonitorConfig().periodic_line_ratio, f
+        assert line_ratio(x.astype(np.float32)).min() >= MonitorConfig().thresholds.periodic_line_ratio, f
     ramp = np.linspace(0, 50, 256) ** 2 / 50 + rng.standard_normal(256)  # an engine's smooth move
     assert line_ratio(ramp[None].astype(np.float32))[0] < 20
 
@@ -384,7 +384,7 @@ def test_a_periodic_call_the_spectrum_does_not_show_must_last(classifier: Classi
 
     three, six = _calls_at(classifier, 7.75, 3), _calls_at(classifier, 7.75, 6)  # calls 20-22, 20-25 at W = 256
     assert found(MonitorConfig(), three) == []
-    assert found(MonitorConfig(confirm_periodic_unlined=2), three) == [("P3", "periodic_disturbance")]
+    assert found(MonitorConfig.of(confirm_periodic_unlined=2), three) == [("P3", "periodic_disturbance")]
     assert found(MonitorConfig(), six) == [("P3", "periodic_disturbance")]  # 6 hops: it lasted
 
 
@@ -406,7 +406,7 @@ def test_a_pulse_the_cnn_calls_periodic_is_still_a_spike_without_a_spectral_line
         return [(d.channel, d.health.name, round(d.time - START - 6.05, 2)) for d in m.detections]
 
     assert found(MonitorConfig()) == [("T25", "spike", 0.45)]
-    before = found(MonitorConfig(pulse_vote_unlined=False))
+    before = found(MonitorConfig.of(pulse_vote_unlined=False))
     # the case this guards: the 2.56 s model then confirmed it later (or not at all); the 5.12 s one's
     # next hops call it a spike, sure, by themselves. The rule must never hold it back.
     assert before[:1] == [("T25", "spike", before[0][2])] and before[0][2] >= 0.45, before
@@ -419,7 +419,7 @@ def test_the_smallest_periodic_disturbance_is_not_held_back_by_the_line_check(cl
         fault = {"channel": "T45", "class": "periodic_disturbance", "start_s": 6.0, "magnitude": 0.02,
                  "frequency_hz": f}
         frames = flight(10.0, [fault], seed=seed, noise={"sigma_fraction": 0.01})
-        now, before = Monitor(classifier), Monitor(classifier, config=MonitorConfig(confirm_periodic_unlined=2))
+        now, before = Monitor(classifier), Monitor(classifier, config=MonitorConfig.of(confirm_periodic_unlined=2))
         now.feed(frames)
         before.feed(frames)
         assert [(d.channel, d.health.name) for d in now.detections] == [("T45", "periodic_disturbance")], f
@@ -448,7 +448,7 @@ def test_a_pulse_rises_from_its_baseline_a_slow_crest_has_shoulders(classifier: 
     pulse[:, 200] += 14.0
     assert window_checks(pulse, 25, MonitorConfig())[2].all()
     assert window_checks(crest, 25, MonitorConfig())[2].sum() <= 4
-    no_shoulders = MonitorConfig(pulse_shoulder_sigmas=100.0)
+    no_shoulders = MonitorConfig.of(pulse_shoulder_sigmas=100.0)
     assert window_checks(crest, 25, no_shoulders)[2].sum() >= 20  # the case this guards
 
 
@@ -460,7 +460,7 @@ def test_bias_and_drift_votes_wait_for_the_residual_evidence(classifier: Classif
     frames = flight(10.0, [{"channel": "T45", "class": "drift", "start_s": 1.5, "rate": 0.02}])
     waits = Monitor(classifier)
     waits.feed(frames)
-    gate = Monitor(classifier, config=MonitorConfig(residual_wait_hops=0))
+    gate = Monitor(classifier, config=MonitorConfig.of(residual_wait_hops=0))
     gate.feed(frames)
     assert [(d.channel, d.health.name) for d in waits.detections] == [("T45", "drift")]
     assert [(d.channel, d.health.name) for d in gate.detections] == [("T45", "drift")]
@@ -551,7 +551,7 @@ def test_a_drifting_lever_is_flagged_alone_not_on_the_channels_that_lean_on_it(c
                   manoeuvre={"kind": "steps", "start": "cruise"}))
     assert [(d.channel, d.health.name) for d in m.detections] == [("PLA", "drift")]
     # (the lever's own model now finds its drift before T45 is called: the guard shown without it)
-    no_check = Monitor(classifier, config=MonitorConfig(lever_evidence=False))
+    no_check = Monitor(classifier, config=MonitorConfig.of(lever_evidence=False))
     no_check.decider.iso.leans_on_another = lambda ch, evidence, need, transient=False: False  # type: ignore[method-assign]
     no_check.feed(flight(16.0, [{"channel": "PLA", "class": "drift", "start_s": 6.0, "rate": 0.04}], seed=3,
                          manoeuvre={"kind": "steps", "start": "cruise"}))
@@ -565,7 +565,7 @@ def test_a_slow_lever_drift_in_lever_ramps_is_found_sooner_with_the_levers_own_m
     for seed in range(40, 45):
         fault = Fault("PLA", FaultClass.drift, start_s=8.0, rate=0.02)
         found = {use: random_flight_detections(classifier, seed, 20.0, [fault], batch_seed=3,
-                                               config=MonitorConfig(lever_evidence=use))
+                                               config=MonitorConfig.of(lever_evidence=use))
                  for use in (True, False)}
         assert [f[:2] for f in found[True]] == [("PLA", "drift")], (seed, found)
         assert found[True][0][2] <= 8.0 + 5.0, (seed, found)
@@ -609,12 +609,12 @@ def test_a_small_bias_in_an_engine_transient_counts_at_the_models_own_error(clas
     # under 1 sigma there, so the bias shows (4.5-5 sigmas) where the older fixed floor of 6 sigmas in
     # a transient held it back, or held it 2 s longer
     found = {}
-    for floor in (MonitorConfig().residual_sigmas_transient, 6.0):
+    for floor in (MonitorConfig().thresholds.residual_sigmas_transient, 6.0):
         for seed in (46, 53, 54):
             fault = Fault("NL", FaultClass.bias, 8.0, magnitude=-noise_size(seed, "NL", 4.5))
             found[floor, seed] = random_flight_detections(classifier, seed, 16.0, [fault], batch_seed=seed,
-                                                          config=MonitorConfig(residual_sigmas_transient=floor))
-    new = MonitorConfig().residual_sigmas_transient
+                                                          config=MonitorConfig.of(residual_sigmas_transient=floor))
+    new = MonitorConfig().thresholds.residual_sigmas_transient
     assert all([f[:2] for f in found[new, s]] == [("NL", "bias")] and found[new, s][0][2] <= 8.0 + 2.0
                for s in (46, 53, 54)), found
     assert all(not found[6.0, s] or found[6.0, s][0][2] > found[new, s][0][2] for s in (46, 53, 54)), found
@@ -628,8 +628,8 @@ def test_a_p3_bias_is_not_taken_for_p5s_whose_prediction_leans_on_p3(classifier:
     # P3's collapses without P5: the changes since before the onset tell (the last five flights)
     by_levels = ((0, 1), (0, -1), (13, 1), (24, 1), (24, -1))
     by_changes = ((1, 1), (7, 1), (8, 1), (19, 1), (28, 1))
-    configs = {"changes": MonitorConfig(), "levels": MonitorConfig(echo_by_change=False),
-               "none": MonitorConfig(echo_check=False)}
+    configs = {"changes": MonitorConfig(), "levels": MonitorConfig.of(echo_by_change=False),
+               "none": MonitorConfig.of(echo_check=False)}
     right: dict[str, list[bool]] = {name: [] for name in configs}
     for seed, sign in (*by_levels, *by_changes):
         fault = Fault("P3", FaultClass.bias, 8.0, magnitude=sign * noise_size(seed, "P3", 6.0))
@@ -699,7 +699,7 @@ def test_running_median_of_nine_is_numpys() -> None:
 
 
 def test_noise_ratio_of_a_quiet_channel() -> None:
-    # the factor of MonitorConfig.residual_noise_power (an experiment, off by default): the others'
+    # the factor of Thresholds.residual_noise_power (an experiment, off by default): the others'
     # median noise over the channel's own; a sigma not known is NaN and left out of the medians
     sigma = np.array([0.002, 0.004, 0.004, 0.004, 0.004, 0.004, 0.004, 0.008, np.nan])
     ratio = noise_ratio(sigma)
@@ -707,7 +707,7 @@ def test_noise_ratio_of_a_quiet_channel() -> None:
     assert np.allclose(ratio[1:7], 1.0)
     assert np.allclose(noise_ratio(np.stack([sigma, sigma[::-1]]))[1], ratio[::-1], equal_nan=True)
     assert np.isnan(noise_ratio(np.full(9, np.nan))).all()
-    assert MonitorConfig().residual_noise_power == 0.0
+    assert MonitorConfig().thresholds.residual_noise_power == 0.0
 
 
 def test_on_hop_traces_every_decided_hop_and_changes_nothing(classifier: Classifier) -> None:
@@ -769,7 +769,7 @@ def test_models_that_do_not_fit_the_engine_are_reported_and_raise_no_more_than_t
         m = Monitor(classifier, codec)
         out = m.feed_arrays(*arrays)
         assert m.decider.mismatch is not None and m.decider.mismatch[0] - START <= 30.0
-        assert len(m.decider.mismatch[1]) >= MonitorConfig().mismatch_channels
+        assert len(m.decider.mismatch[1]) >= MonitorConfig().thresholds.mismatch_channels
         states = [int(codec.decode(f)[1]["MonitorStatus_State"]) for f in out if f.arbitration_id == status_id]
         assert states[-1] == int(MonitorState.model_mismatch)
         assert m.summary()["model_mismatch"]["advice"].startswith("this model does not fit this engine")

@@ -50,7 +50,7 @@ def build_monitor(args: argparse.Namespace) -> Monitor:
 
     lever = choice.bundle.lever_model() if choice.bundle is not None else CONTROL_LAW
     try:
-        return Monitor(classifier, codec, MonitorConfig(**settings), residual, lever=lever)
+        return Monitor(classifier, codec, MonitorConfig.of(**settings), residual, lever=lever)
     except ValueError as e:
         from canmon.errors import CanmonError
 

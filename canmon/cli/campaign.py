@@ -38,7 +38,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--confirm", type=int, default=2)
     p.add_argument("--batch", type=int, default=48, help="flights simulated together")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
+                   help="another monitor setting (a field of MonitorConfig or its Thresholds), e.g. "
+                        "--set transient_channels=3 (repeatable)")
     p.add_argument("--json", type=Path, help="write the summary here (default: docs/campaign.json, unless --no-write)")
     p.add_argument("--no-write", action="store_true", help="print only; do not touch docs/")
     p.add_argument("--records", type=Path, help="also write each flight's record (fault, SNR, detections), JSON lines")

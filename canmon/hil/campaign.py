@@ -70,8 +70,8 @@ def snr_of(fault: Fault, reading: np.ndarray, sigma: np.ndarray) -> float:
 
 def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any]]) -> list[dict[str, Any]]:
     """One batch through the monitor: (cases, batch seed, model bundle folder or ONNX file or None, hop,
-    confirm, other MonitorConfig fields with ``residual_model``: a residual model file, and ``engine``:
-    the engine the flights are flown on) -> a record per flight."""
+    confirm, other monitor settings (``MonitorConfig.of``) with ``residual_model``: a residual model file,
+    and ``engine``: the engine the flights are flown on) -> a record per flight."""
     cases, batch_seed, model, hop_s, confirm, extra = args
     extra = dict(extra)
     residual_path = extra.pop("residual_model", None)
@@ -93,7 +93,7 @@ def run_batch(args: tuple[list[Case], int, str | None, float, int, dict[str, Any
         cnn, lever = bundle.cnn, bundle.lever_model()
         residual_path = residual_path or bundle.residual
         extra = {**bundle.config_overrides(), **extra}
-    config = MonitorConfig(hop_s=hop_s, confirm=confirm, **extra)
+    config = MonitorConfig.of(hop_s=hop_s, confirm=confirm, **extra)
     residual = ResidualModel.load(residual_path) if config.residual else None
     with Classifier.load(cnn) as clf:
         for case, reading, sigma in zip(cases, readings, sigmas):
@@ -262,6 +262,6 @@ def markdown(s: dict, meta: dict) -> str:
 
 
 def config_overrides(pairs: list[str]) -> dict[str, object]:
-    """--set KEY=VALUE pairs -> MonitorConfig fields (a value with a '.' a float, else an int)."""
+    """--set KEY=VALUE pairs -> monitor settings for ``MonitorConfig.of`` (a value with a '.' a float, else an int)."""
     return {k: float(v) if "." in v else int(v) for k, v in (kv.split("=", 1) for kv in pairs)}
 

@@ -12,7 +12,7 @@ declustered peaks over threshold (Coles, *An Introduction to Statistical Modelin
 than ``confirm_slow`` hops: one excursion of the evidence, which is one alarm at most), the clusters'
 maxima over the threshold fitted by an exponential, and the level is where the clusters' rate per hour
 times the exponential's tail is the channel's share of the target. The result is a per-channel
-multiplier of the model's error (``MonitorConfig.tail_scale``), never under 1: the card's own tails
+multiplier of the model's error (``Thresholds.tail_scale``), never under 1: the card's own tails
 stay the floor.
 """
 
@@ -67,7 +67,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
         e, me = np.abs(t[:, 0]), t[:, 1]
         with np.errstate(divide="ignore", invalid="ignore"):
             ratio = np.where(me > 0, e / me, 0.0)
-        clears = np.isfinite(e) & (e >= cfg.residual_sigmas)
+        clears = np.isfinite(e) & (e >= cfg.thresholds.residual_sigmas)
         stats.append(_kept_over(np.nan_to_num(ratio, nan=0.0), clears, cfg.confirm_slow))
     per_channel_target = false_alarms_per_hour / max(1, int(monitored.sum()))  # alarms an hour a channel
     scales = np.ones(n_ch)
@@ -96,7 +96,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
         else:
             beta, level = float("nan"), float(x.max())
         level = max(level, float(x.max()))  # never under what was seen
-        scales[c] = max(1.0, level / cfg.residual_tail)
+        scales[c] = max(1.0, level / cfg.thresholds.residual_tail)
         report[name] = {"hops": int(len(x)), "threshold": round(u, 3), "clusters": int(len(peaks)),
                         "exp_scale": round(beta, 3), "max": round(float(x.max()), 3), "level": round(float(level), 3),
                         "scale": round(float(scales[c]), 3)}

@@ -147,7 +147,7 @@ class _MonitorFactory:
         b = self.bundle
         self.classifier = Classifier.load(b.cnn)
         residual = ResidualModel.load(b.residual) if b.residual is not None else None
-        config = MonitorConfig(**{**b.config_overrides(), "residual": residual is not None})
+        config = MonitorConfig.of(**{**b.config_overrides(), "residual": residual is not None})
         lever = b.lever_model()
         codec = Codec()
         return lambda on_hop=None: Monitor(self.classifier, codec, config, residual, lever=lever, on_hop=on_hop)

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from canmon.monitor.config import MAX_TIME_S, TICK_S, MonitorConfig
+from canmon.monitor.config import MAX_TIME_S, TICK_S, MonitorConfig, Thresholds
 
 if TYPE_CHECKING:
     from canmon.monitor.checks import line_ratio, rail_band, running_median9
@@ -30,6 +30,7 @@ __all__ = [
     "HopView",
     "Monitor",
     "MonitorConfig",
+    "Thresholds",
     "WindowClassifier",
     "line_ratio",
     "rail_band",

@@ -28,8 +28,8 @@ def rail_band(x: np.ndarray, chans: np.ndarray, config: MonitorConfig) -> np.nda
     low rail (below lo + ``rail_short`` R), open_circuit on the top rail (above lo + ``rail_open`` R),
     else -1: the monitor's range check."""
     frac = (median(x, 1) - LO[chans]) / RANGE[chans]
-    return np.where(frac < config.rail_short, int(FaultClass.short_circuit),
-                    np.where(frac > config.rail_open, int(FaultClass.open_circuit), -1))
+    return np.where(frac < config.thresholds.rail_short, int(FaultClass.short_circuit),
+                    np.where(frac > config.thresholds.rail_open, int(FaultClass.open_circuit), -1))
 
 
 def _detrender(n: int) -> np.ndarray:
@@ -100,9 +100,9 @@ def window_checks(x: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.nd
     sd_diff = median(d, 1) / 0.6745 + 1e-9
     noise = sd_diff / np.sqrt(2)
     step = np.abs(x[:, -hop:].mean(axis=1) - x[:, :hop].mean(axis=1))
-    jump = d.max(axis=1) / sd_diff > config.jump_sigmas
+    jump = d.max(axis=1) / sd_diff > config.thresholds.jump_sigmas
     off = np.abs(x[:, 4:-4] - running_median9(x))
-    is_off = off > config.jump_sigmas * noise[:, None]
+    is_off = off > config.thresholds.jump_sigmas * noise[:, None]
     n_off = np.count_nonzero(is_off, axis=1)
     runs = np.count_nonzero(is_off[:, 1:] & ~is_off[:, :-1], axis=1) + is_off[:, 0]
     # a spike is a few short pulses and quiet after them; a periodic disturbance just begun makes
@@ -125,11 +125,11 @@ def window_checks(x: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.nd
     beside[:, :-1] |= is_off[:, 1:]
     shoulders = np.max(np.where(beside & ~is_off, off, 0.0), axis=1, initial=0.0)
     peak = off.max(axis=1)
-    sharp = shoulders <= np.maximum(config.pulse_shoulder_sigmas * noise, PULSE_SHOULDER * peak)
+    sharp = shoulders <= np.maximum(config.thresholds.pulse_shoulder_sigmas * noise, PULSE_SHOULDER * peak)
     pulse = few_runs & (n_off <= PULSE_WIDTH * runs) & quiet & sharp
     crowded = n_off > CROWDED_OFF
-    strong = pulse & (peak > config.pulse_vote_sigmas * noise)
-    return step / noise > config.transient_sigmas, jump, pulse, crowded, sparse, strong
+    strong = pulse & (peak > config.thresholds.pulse_vote_sigmas * noise)
+    return step / noise > config.thresholds.transient_sigmas, jump, pulse, crowded, sparse, strong
 
 
 def rail_check(x: np.ndarray, chans: np.ndarray, hop: int, config: MonitorConfig) -> tuple[np.ndarray, np.ndarray]:

@@ -93,12 +93,12 @@ class Monitor:
         if self._window_residual:
             self._check_residual_of(classifier)
         # the lever's evidence: its own model (redundancy.lever) over the history a window's residual has
-        lever_history = HISTORY - 1 + self.window if cfg.lever_evidence and self.residual is not None \
+        lever_history = HISTORY - 1 + self.window if cfg.thresholds.lever_evidence and self.residual is not None \
             and lever is not None else 0
         self._history = max(self.window, HISTORY - 1 + self._hop_samples,  # samples a hop reads
                             HISTORY - 1 + self.window if self._window_residual else 0, lever_history)
-        if cfg.tail_scale and len(cfg.tail_scale) != N_CH:
-            raise ValueError(f"tail_scale: {len(cfg.tail_scale)} values, one per channel ({N_CH}) expected")
+        if cfg.thresholds.tail_scale and len(cfg.thresholds.tail_scale) != N_CH:
+            raise ValueError(f"tail_scale: {len(cfg.thresholds.tail_scale)} values, one per channel ({N_CH}) expected")
         unknown = sorted(set(cfg.not_available) - set(NAMES))
         if unknown:
             raise ValueError(f"not_available: unknown channels {', '.join(unknown)} (channels: {', '.join(NAMES)})")
@@ -309,7 +309,7 @@ class Monitor:
         checked = x[:, -self._check_window :]
         rail, arrived = rail_check(checked, chans, self._hop_samples, self.config)
         moving, abrupt, pulse, crowded, sparse, strong = window_checks(checked, self._hop_samples, self.config)
-        lined = line_ratio(checked) >= self.config.periodic_line_ratio
+        lined = line_ratio(checked) >= self.config.thresholds.periodic_line_ratio
         for h, view in enumerate(results):
             mine = hop_of == h
             view.moving, view.abrupt = set(chans[mine & moving].tolist()), set(chans[mine & abrupt].tolist())

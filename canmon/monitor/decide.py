@@ -139,13 +139,13 @@ def decide_hop(state: DecisionState, b: float, hop: HopView, evidence: EvidenceV
     """
     s = state.copy()
     moving = frozenset(hop.moving - {T1})  # the inlet temperature follows the flight, not the engine
-    s.recent_moving = [*s.recent_moving[-(cfg.transient_hops - 1):], moving]
+    s.recent_moving = [*s.recent_moving[-(cfg.thresholds.transient_hops - 1):], moving]
     recent = frozenset().union(*s.recent_moving)
     values = evidence.values
     if s.mismatch is None:
         over = misfit_channels(values, evidence.checks, evidence.without, cfg)
-        s.mismatch_hops = s.mismatch_hops + 1 if len(over) >= cfg.mismatch_channels else 0
-        if s.mismatch_hops >= cfg.mismatch_hops:
+        s.mismatch_hops = s.mismatch_hops + 1 if len(over) >= cfg.thresholds.mismatch_channels else 0
+        if s.mismatch_hops >= cfg.thresholds.mismatch_hops:
             s.mismatch = (b, tuple(over))
     if s.mismatch is not None:
         values = np.full(N_CH, np.nan)

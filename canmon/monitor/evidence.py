@@ -145,7 +145,7 @@ class ResidualEvidence:
         for m, st in enumerate(self.intake.streams):
             used = ~left_out[:, self.intake.msg_of_channel == m].all(axis=1)
             length = np.where(used, np.minimum(length, unbroken_length(st, before_tick[m][hops])), length)
-        ok = (left_out & ~self._unavailable).sum(axis=1) <= self.config.residual_max_left_out
+        ok = (left_out & ~self._unavailable).sum(axis=1) <= self.config.thresholds.residual_max_left_out
         valid = np.where(ok & (length >= W), np.minimum(n_points - 1, (length - HISTORY) // STEP), -1)  # newest k
         end = np.stack([st.base + before_tick[m][hops] for m, st in enumerate(self.intake.streams)], axis=1)
         bits = left_out @ (1 << np.arange(N_CH))
@@ -209,7 +209,7 @@ class ResidualEvidence:
         the lever's too with ``lever=False``, which spares its model's run)."""
         assert self.model is not None
         out = np.full((len(hist), N_CH), np.nan)
-        if (left_out & ~self._unavailable).sum() > self.config.residual_max_left_out:
+        if (left_out & ~self._unavailable).sum() > self.config.thresholds.residual_max_left_out:
             return out  # the model was trained with one channel missing at most: no evidence
         short = hist[:, -(HISTORY - 1 + self._hop_samples):]
         full = np.flatnonzero(~np.isnan(short[:, :, ~left_out]).any(axis=(1, 2)))
@@ -265,8 +265,8 @@ class ResidualEvidence:
         res, left_out, hist, sigma = hop
         want = left_out | latched
         self._want = want
-        self._older = [*self._older[-(cfg.residual_hops + BASELINE_LAG - 1):], (left_out, hist)]
-        self._recent_residual = [*self._recent_residual[-(cfg.residual_hops - 1):], (res, left_out, hist)]
+        self._older = [*self._older[-(cfg.thresholds.residual_hops + BASELINE_LAG - 1):], (left_out, hist)]
+        self._recent_residual = [*self._recent_residual[-(cfg.thresholds.residual_hops - 1):], (res, left_out, hist)]
         self._hop_means = [*self._hop_means[-7:], res]
         kept = []
         for r, used, h in self._recent_residual:
@@ -282,14 +282,14 @@ class ResidualEvidence:
         tail = self.tail_r[row].copy()
         if self._lever_history and self.lever_model is not None:
             tail[PLA] = self.lever_model.tail_r
-        if cfg.residual_noise_power:  # a channel quieter than those that predict it
+        if cfg.thresholds.residual_noise_power:  # a channel quieter than those that predict it
             ratio = np.maximum(np.nan_to_num(noise_ratio(sigma), nan=1.0), 1.0)
-            tail = tail * ratio**cfg.residual_noise_power
-        if cfg.tail_scale:  # a bundle's per-channel calibration of the model's error (canmon learn)
-            tail = tail * np.asarray(cfg.tail_scale, np.float64)
+            tail = tail * ratio**cfg.thresholds.residual_noise_power
+        if cfg.thresholds.tail_scale:  # a bundle's per-channel calibration of the model's error (canmon learn)
+            tail = tail * np.asarray(cfg.thresholds.tail_scale, np.float64)
         self.model_error = tail / np.nan_to_num(sigma, nan=1.0)
         self.sigma_r = sigma  # this hop's noise sigmas, units of R
-        if len(kept) < cfg.residual_hops:
+        if len(kept) < cfg.thresholds.residual_hops:
             return np.full(N_CH, np.nan)
         return np.mean([r for r, _, _ in kept], axis=0)
 
@@ -300,7 +300,7 @@ class ResidualEvidence:
         if len(m) < 6 or not np.isfinite(m[-6:]).all():
             return None
         recent, older = float(np.mean(m[-2:])), float(np.mean(m[-6:-4]))  # 1 s apart
-        growing = recent * older > 0 and abs(recent) - abs(older) > self.config.drift_growth
+        growing = recent * older > 0 and abs(recent) - abs(older) > self.config.thresholds.drift_growth
         return int(FaultClass.drift if growing else FaultClass.bias)
 
     def evidence_without(self, ch: int, lever: bool = False) -> np.ndarray:
@@ -324,7 +324,7 @@ class ResidualEvidence:
         """Every channel's evidence ``BASELINE_LAG`` hops before this one, with the channels left out
         now (and ``gone`` too; NaN where unknown, the lever's always). Kept for the hop."""
         if gone not in self._base:
-            n = self.config.residual_hops
+            n = self.config.thresholds.residual_hops
             base = np.full(N_CH, np.nan)
             if len(self._older) == n + BASELINE_LAG:
                 extra = np.zeros(N_CH, bool)

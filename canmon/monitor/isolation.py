@@ -24,9 +24,9 @@ class Isolation:
     def need(self, ch: int, transient: bool) -> float:
         """The evidence a bias/drift vote of ``ch`` needs: ``residual_sigmas`` (``..._transient``) and
         ``residual_tail`` times the model's own error now (the lever's model: ``lever_tail``, a heavier tail)."""
-        cfg = self.config
-        tail = cfg.lever_tail if ch == PLA else cfg.residual_tail
-        return max(cfg.residual_sigmas_transient if transient else cfg.residual_sigmas, tail * self.ev.model_error[ch])
+        t = self.config.thresholds
+        tail = t.lever_tail if ch == PLA else t.residual_tail
+        return max(t.residual_sigmas_transient if transient else t.residual_sigmas, tail * self.ev.model_error[ch])
 
     def leans_on_another(self, ch: int, evidence: np.ndarray, need: float, transient: bool = False) -> bool:
         """Is ``ch``'s evidence another channel's fault seen through the predictions: does it
@@ -46,10 +46,10 @@ class Isolation:
                     # ... where the model without k is not merely offset: k's evidence is ch's echo
                     # by the changes since the baseline (a P3 bias: P3's evidence falls without P5 because
                     # P3's model is offset without P5, before the fault as well; P5's change is P3's echo)
-                    and not (self.config.echo_check and self.echoes_by_change(k, ch, evidence, transient))):
+                    and not (self.config.thresholds.echo_check and self.echoes_by_change(k, ch, evidence, transient))):
                 return True
         # (a P3 bias moves the NL and the P5 predictions: P5's strongest other is NL's echo, not P3)
-        return self.config.echo_check and any(self.echoes(ch, k, evidence, transient) for k in range(N_CH)
+        return self.config.thresholds.echo_check and any(self.echoes(ch, k, evidence, transient) for k in range(N_CH)
                                               if k != ch and mag[k] >= self.need(k, transient))
 
     def strongest_without(self, ch: int) -> tuple[int | None, float]:
@@ -69,7 +69,7 @@ class Isolation:
         is ``ch``'s echo?"""
         k, others = self.strongest_without(ch)
         return others >= max(need, 0.5 * abs(float(evidence[ch]))) and not (
-            self.config.echo_check and k is not None and self.echoes(k, ch, evidence, transient))
+            self.config.thresholds.echo_check and k is not None and self.echoes(k, ch, evidence, transient))
 
     def echoes(self, k: int, ch: int, evidence: np.ndarray, transient: bool) -> bool:
         """Is ``k``'s evidence ``ch``'s fault seen through ``k``'s prediction, and not the other way
@@ -96,7 +96,7 @@ class Isolation:
         model without the other channel is offset (P5's without P3 is off by many sigmas in steady
         flight), its level says nothing of the fault, its change does (a P3 bias is otherwise taken for
         P5's fault where P3's own evidence also collapses without P5, whose absence offsets it)."""
-        if PLA in (k, ch) or k == ch or not self.config.echo_by_change:
+        if PLA in (k, ch) or k == ch or not self.config.thresholds.echo_by_change:
             return False
         base = self.ev.baseline()
         return self.echo(k, ch, evidence - base, self.ev.evidence_without(ch)[k] - self.ev.baseline(ch)[k],
@@ -129,7 +129,7 @@ class Isolation:
         own = float(evidence[PLA])
         # (with another channel left out already the model takes no second: NL's evidence as it is)
         nl = without[NL] if np.isfinite(without[NL]) else evidence[NL]
-        if np.isfinite(nl) and abs(nl) >= cfg.residual_sigmas:
+        if np.isfinite(nl) and abs(nl) >= cfg.thresholds.residual_sigmas:
             nl_pct = nl * self.ev.sigma_r[NL] * RANGE[NL]
             per_nl = self.ev.lever_model.per_nl if self.ev.lever_model is not None else 0.0
             expected = per_nl * nl_pct / RANGE[PLA] / self.ev.sigma_r[PLA]  # in the lever's sigmas

@@ -85,7 +85,7 @@ class Seen:
 def is_transient(ch: int, recent: Collection[int], cfg: MonitorConfig) -> bool:
     """The rest of the engine moves: ``transient_channels`` other channels among those whose level
     moved within the last ``transient_hops`` hops (``recent``)."""
-    return len(set(recent) - {ch}) >= cfg.transient_channels
+    return len(set(recent) - {ch}) >= cfg.thresholds.transient_channels
 
 
 def uses_residual(ch: int, lever: bool) -> bool:
@@ -129,7 +129,7 @@ def awaits_evidence(ch: int, cfg: MonitorConfig, *, lever: bool, has_model: bool
     """Does a channel without evidence wait for it: a residual model that fits, and no more than
     ``residual_wait_hops`` hops gone without (the residual's history, 2.8 s, and its hops are not
     there yet just after the start or a gap, where the transient gate alone raises false drifts)."""
-    return bool(uses_residual(ch, lever) and has_model and fit and no_evidence <= cfg.residual_wait_hops)
+    return bool(uses_residual(ch, lever) and has_model and fit and no_evidence <= cfg.thresholds.residual_wait_hops)
 
 
 def gate_doubt(seen: Seen, evidence: np.ndarray, checks: Checks, cfg: MonitorConfig, *, lever: bool) -> bool:
@@ -141,7 +141,7 @@ def gate_doubt(seen: Seen, evidence: np.ndarray, checks: Checks, cfg: MonitorCon
     ch, cls = seen.ch, seen.cls
     doubtful = seen.transient and not (cls == FaultClass.bias and seen.abrupt)
     if ch == PLA and not lever and not doubtful and np.isfinite(evidence[ch]):
-        need = cfg.lever_residual_sigmas
+        need = cfg.thresholds.lever_residual_sigmas
         doubtful = abs(evidence[ch]) < need or (cls in SLOW and checks.leans_on_another(
             ch, evidence, need, seen.transient))
     return bool(doubtful)
@@ -173,15 +173,15 @@ def residual_alone_vote(seen: Seen, evidence: np.ndarray, checks: Checks, cfg: M
     ch, transient = seen.ch, seen.transient
     if not (seen.cls == FaultClass.normal and uses_residual(ch, lever) and np.isfinite(evidence[ch])):
         return None
-    e = abs(evidence[ch])
-    alone = max(cfg.residual_alone_sigmas_transient if transient else cfg.residual_alone_sigmas,
-                cfg.residual_alone_tail * own_error)
+    e, t = abs(evidence[ch]), cfg.thresholds
+    alone = max(t.residual_alone_sigmas_transient if transient else t.residual_alone_sigmas,
+                t.residual_alone_tail * own_error)
     if (e >= alone and not checks.leans_on_another(ch, evidence, alone, transient)
             and not (ch == PLA and checks.lever_leans_on_its_inputs(evidence, transient))):
         _, others = checks.strongest_without(ch)
         if math.isinf(others):
             others = strongest_other(evidence, ch)
-        if others < max(cfg.residual_sigmas, 0.5 * e):
+        if others < max(t.residual_sigmas, 0.5 * e):
             return shape(ch)
     return None
 
@@ -196,8 +196,8 @@ def pulse_vote(seen: Seen, cfg: MonitorConfig) -> bool:
     normal, bias or drift vote, or (``pulse_vote_unlined``) a periodic one without a spectral line
     (the CNN can call a train of lever pulses periodic the hop after the first)."""
     cls = seen.cls
-    return bool(cfg.pulse_vote and seen.strong and seen.abrupt and not seen.crowded and not seen.at_rail
-                and (cls in (FaultClass.normal, *SLOW) or (cfg.pulse_vote_unlined and not seen.lined
+    return bool(cfg.thresholds.pulse_vote and seen.strong and seen.abrupt and not seen.crowded and not seen.at_rail
+                and (cls in (FaultClass.normal, *SLOW) or (cfg.thresholds.pulse_vote_unlined and not seen.lined
                                                            and cls == FaultClass.periodic_disturbance)))
 
 
@@ -211,7 +211,7 @@ def unsure_periodic(seen: Seen, cfg: MonitorConfig) -> bool:
     """A periodic vote in an engine transient less sure than ``transient_periodic_p``: a transient seen
     through a pressure's dynamics can pass for a slow oscillation."""
     return bool(seen.cls == FaultClass.periodic_disturbance and seen.transient
-                and seen.prob[seen.cls] < cfg.transient_periodic_p)
+                and seen.prob[seen.cls] < cfg.thresholds.transient_periodic_p)
 
 
 def holds_jump(seen: Seen, doubtful: bool, cfg: MonitorConfig) -> bool:
@@ -222,7 +222,7 @@ def holds_jump(seen: Seen, doubtful: bool, cfg: MonitorConfig) -> bool:
     begin (its training windows have their onset by 75 %): it starts a streak, or keeps one going,
     without a class, and the next hop's vote names it."""
     cls = seen.cls
-    return bool(cfg.hold_jumps and seen.abrupt and not seen.crowded and not seen.at_rail and (
+    return bool(cfg.thresholds.hold_jumps and seen.abrupt and not seen.crowded and not seen.at_rail and (
         cls == FaultClass.normal or (doubtful and cls in SLOW) or cls == FaultClass.drift
         or (cls == FaultClass.spike and not seen.sparse)))
 
@@ -263,9 +263,9 @@ def waits_for_next_vote(found: Health, seen: Seen, cfg: MonitorConfig) -> bool:
     periodic disturbance found on a vote less sure than ``periodic_latest_p`` (the CNN grows surer of a
     real oscillation as the window sees more of it; of noise it takes for one, less sure a hop later)."""
     cls, prob = seen.cls, seen.prob
-    if cls == FaultClass.spike and not seen.pulses and prob[cls] < cfg.sure_spike_p:
+    if cls == FaultClass.spike and not seen.pulses and prob[cls] < cfg.thresholds.sure_spike_p:
         return True
-    return bool(found == cls == FaultClass.periodic_disturbance and prob[cls] < cfg.periodic_latest_p)
+    return bool(found == cls == FaultClass.periodic_disturbance and prob[cls] < cfg.thresholds.periodic_latest_p)
 
 
 def hops_needed(found: Health, seen: Seen, cfg: MonitorConfig, *, lever: bool, evidence: float,
@@ -278,18 +278,18 @@ def hops_needed(found: Health, seen: Seen, cfg: MonitorConfig, *, lever: bool, e
     last); ``confirm_quick`` where a second kind of evidence agrees with the vote (the range check on
     a short, open circuit or drift; isolated pulses and a CNN ``quick_spike_p`` sure on a spike); at
     most ``confirm_bias_step`` for a bias with a jump that the residual confirms (CNN, jump, residual)."""
-    ch, cls, prob = seen.ch, seen.cls, seen.prob
+    ch, cls, prob, t = seen.ch, seen.cls, seen.prob, cfg.thresholds
     lever_wait = ch == PLA and not (found == FaultClass.bias and seen.abrupt) and not (
         lever and np.isfinite(evidence))
-    needed = cfg.confirm if found not in SLOW else cfg.confirm_lever if lever_wait else cfg.confirm_slow
+    needed = cfg.confirm if found not in SLOW else t.confirm_lever if lever_wait else cfg.confirm_slow
     if found == FaultClass.periodic_disturbance and not seen.lined:
-        needed = max(needed, cfg.confirm_periodic_unlined)
+        needed = max(needed, t.confirm_periodic_unlined)
     if found == cls and ((found in QUICK and seen.at_rail) or (
-            found == FaultClass.spike and seen.pulses and prob[cls] >= cfg.quick_spike_p)):
-        needed = cfg.confirm_quick
+            found == FaultClass.spike and seen.pulses and prob[cls] >= t.quick_spike_p)):
+        needed = t.confirm_quick
     if (found == cls == FaultClass.bias and uses_residual(ch, lever) and seen.abrupt
             and np.isfinite(evidence) and not doubtful):
-        needed = min(needed, cfg.confirm_bias_step)
+        needed = min(needed, t.confirm_bias_step)
     return needed
 
 
@@ -299,8 +299,8 @@ def held_spike_waits(found: Health, seen: Seen, cfg: MonitorConfig, *, held: boo
     the vote is the pulse check's, the pulses are strong, or the CNN is as sure as for a quick spike
     (``quick_spike_p`` with pulses, else ``sure_spike_p``): a periodic disturbance's first crests
     (the CNN less sure of a spike, then periodic), a lone pulse (the CNN only half sure a hop later)."""
-    cls = seen.cls
-    sure = found == cls and seen.prob[cls] >= (cfg.quick_spike_p if seen.pulses else cfg.sure_spike_p)
+    cls, t = seen.cls, cfg.thresholds
+    sure = found == cls and seen.prob[cls] >= (t.quick_spike_p if seen.pulses else t.sure_spike_p)
     return bool(found == FaultClass.spike and held and streak - 1 < needed
                 and not (by_pulses or seen.strong or sure))
 
@@ -321,8 +321,8 @@ def misfit_channels(evidence: np.ndarray, checks: Checks, without: Callable[[int
     through the predictions that lean on it, several others (an NL drift moves T25's, P3's, T5's and
     the lever's); an engine the models were not fit to moves most of them whichever is left out."""
     over = over_need(evidence, checks)
-    if len(over) >= cfg.mismatch_channels:
+    if len(over) >= cfg.thresholds.mismatch_channels:
         left = min(len([c for c in over_need(without(k), checks) if c != k]) for k in over)
-        if left < cfg.mismatch_channels - 1:
+        if left < cfg.thresholds.mismatch_channels - 1:
             over = []
     return over

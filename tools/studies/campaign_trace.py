@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--from", dest="t0", type=float, default=0.0)
     p.add_argument("--to", dest="t1", type=float, default=float("inf"))
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="another MonitorConfig field, as in canmon campaign (repeatable)")
+                   help="another monitor setting, as in canmon campaign (repeatable)")
     a = p.parse_args(argv)
     extra = campaign.config_overrides(a.set)
     cases = campaign.make_cases(a.faults, a.hours, a.seed)
@@ -62,7 +62,7 @@ def main(argv: list[str] | None = None) -> int:
     for m in a.model or [None]:
         with Classifier.load(m) as clf:
             print(f"{m or 'shipped model'} (window {clf.window}):")
-            mon = Monitor(clf, codec, MonitorConfig(**extra), residual, on_hop=_Printer(ch, a.t0, a.t1))
+            mon = Monitor(clf, codec, MonitorConfig.of(**extra), residual, on_hop=_Printer(ch, a.t0, a.t1))
             mon.feed_arrays(ts, ids, data, np.full(len(ids), 8), zeros, zeros)
             print("  detections:", [(round(d.time - campaign.START, 2), d.channel, d.health.name)
                                     for d in mon.detections])

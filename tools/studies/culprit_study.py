@@ -43,8 +43,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=30)
     a = p.parse_args(argv)
     codec = Codec()
-    configs = {"echo check": MonitorConfig(), "by levels only": MonitorConfig(echo_by_change=False),
-               "no echo check": MonitorConfig(echo_check=False)}
+    configs = {"echo check": MonitorConfig(), "by levels only": MonitorConfig.of(echo_by_change=False),
+               "no echo check": MonitorConfig.of(echo_check=False)}
     tally: dict[str, Counter[str]] = {name: Counter() for name in configs}
     with Classifier.load() as clf:
         for seed in range(a.seeds):

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--campaign-seed", type=int, help="also run that campaign seed's flights")
     p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
     a = p.parse_args(argv)
-    threshold = MonitorConfig().periodic_line_ratio
+    threshold = MonitorConfig().thresholds.periodic_line_ratio
     synthetic(threshold)
     if a.campaign_seed is not None:
         from_campaign(a.campaign_seed, threshold, a.workers)
