@@ -8,12 +8,14 @@ the same flags: the core depends only on the frames.
 from __future__ import annotations
 
 import time
+from collections import Counter
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import can
+import numpy as np
 
 from canmon.bus.logs import LogStats, LogWriter, open_log
 from canmon.monitor import Monitor
@@ -26,6 +28,7 @@ class ReplayResult:
     wall_s: float
     span_s: float  # frame time covered by the log
     summary: dict[str, Any] = field(default_factory=dict)
+    ids_seen: dict[int, int] = field(default_factory=dict)  # arbitration ID -> frames with it, in the input
 
     @property
     def speed(self) -> float:
@@ -52,14 +55,18 @@ def replay(monitor: Monitor, path: str | Path, *, writer: LogWriter | None = Non
     t0 = time.perf_counter()
     n_out = 0
     first = last = None
+    ids: Counter[int] = Counter()
     with open_log(path) as log:
         if realtime:
             for msg in can.MessageSync(log.messages(), timestamps=True, gap=0.0):
+                ids[msg.arbitration_id] += 1
                 n_out += _emit(monitor.feed(msg), writer, on_output)
                 first = msg.timestamp if first is None else first
                 last = msg.timestamp
         else:
             for batch in log:
+                values, counts = np.unique(batch.arbitration_id, return_counts=True)
+                ids.update(dict(zip(values.tolist(), counts.tolist(), strict=True)))
                 out = monitor.feed_batch(batch)
                 n_out += _emit(out, writer, on_output)
                 if len(batch):
@@ -68,7 +75,7 @@ def replay(monitor: Monitor, path: str | Path, *, writer: LogWriter | None = Non
         stats = log.stats
     wall = time.perf_counter() - t0
     span = float(last - first) if first is not None and last is not None else 0.0
-    return ReplayResult(stats, n_out, wall, span, monitor.summary())
+    return ReplayResult(stats, n_out, wall, span, monitor.summary(), dict(ids))
 
 
 def _emit(out: list[can.Message], writer: LogWriter | None,

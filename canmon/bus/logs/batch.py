@@ -50,7 +50,8 @@ class FrameBatch:
 
     ``data`` is (n, width), zero-padded, width = max(8, longest frame). ``dlc`` of a remote frame is
     the requested length (its data row is zeros). ``line_number`` is 1-based (0: no lines, e.g. BLF).
-    ``malformed``, ``skipped`` and ``lines`` account for the chunk's lines that gave no frame.
+    ``malformed``, ``skipped`` and ``lines`` account for the chunk's lines that gave no frame;
+    ``first_skipped`` is the first skipped line that is not blank, where the reader keeps it.
     """
 
     timestamp: Float64Array
@@ -69,6 +70,7 @@ class FrameBatch:
     malformed: list[BadLine] = field(default_factory=list)
     skipped: int = 0
     lines: int = 0
+    first_skipped: BadLine | None = None
 
     _FLAGS = (
         "is_extended", "is_remote", "is_error", "is_fd", "bitrate_switch", "error_state_indicator", "is_rx",
@@ -169,6 +171,7 @@ class FrameBatch:
             malformed=[bad for b in batches for bad in b.malformed],
             skipped=sum(b.skipped for b in batches),
             lines=sum(b.lines for b in batches),
+            first_skipped=next((b.first_skipped for b in batches if b.first_skipped is not None), None),
         )
 
     def _take(self, order: npt.NDArray[np.intp]) -> FrameBatch:
@@ -178,13 +181,14 @@ class FrameBatch:
             **rows,
             dlc=self.dlc[order], data=self.data[order], channel=self.channel[order],
             line_number=self.line_number[order], malformed=self.malformed, skipped=self.skipped,
-            lines=self.lines,
+            lines=self.lines, first_skipped=self.first_skipped,
         )  # fmt: skip
 
 
 @dataclass
 class LogStats:
-    """Counts of one log read so far. ``malformed`` keeps the first ``max_records`` bad lines."""
+    """Counts of one log read so far. ``malformed`` keeps the first ``max_records`` bad lines,
+    ``first_skipped`` the first skipped line that is not blank (where the reader keeps it)."""
 
     path: str
     format: str
@@ -194,12 +198,15 @@ class LogStats:
     malformed_count: int = 0
     malformed: list[BadLine] = field(default_factory=list)
     max_records: int = 10_000
+    first_skipped: BadLine | None = None
 
     def add(self, batch: FrameBatch) -> None:
         """Count one batch."""
         self.lines += batch.lines
         self.frames += len(batch)
         self.skipped += batch.skipped
+        if self.first_skipped is None:
+            self.first_skipped = batch.first_skipped
         self.malformed_count += len(batch.malformed)
         room = self.max_records - len(self.malformed)
         if room > 0:

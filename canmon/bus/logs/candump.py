@@ -251,6 +251,7 @@ def _parse_chunk(
     frames: list[Frame] = []
     malformed: list[BadLine] = []
     skipped = 0
+    first_skipped: BadLine | None = None
     for i in np.sort(np.concatenate(slow)).tolist():
         raw = buf[starts[i] : ends[i]]
         text = raw.decode("utf-8", errors="replace")
@@ -267,6 +268,8 @@ def _parse_chunk(
             continue
         if frame is None:
             skipped += 1
+            if first_skipped is None and text.strip():
+                first_skipped = BadLine(first_line + i, "skipped", text[:TEXT_LIMIT])
         else:
             frames.append(frame)
     if frames:
@@ -276,6 +279,7 @@ def _parse_chunk(
         batch = batch._take(np.argsort(batch.line_number, kind="stable"))
     batch.line_number = batch.line_number + first_line
     batch.malformed, batch.skipped, batch.lines = malformed, skipped, n_lines
+    batch.first_skipped = first_skipped
     return batch
 
 

@@ -1,0 +1,104 @@
+"""``canmon replay`` through canmon.cli.main on logs it cannot (fully) use: real log files written
+here, the real DBC and model."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import can
+import pytest
+
+from canmon.bus.logs import open_writer
+from canmon.cli import main
+from canmon.sim.emulator import Emulator
+from canmon.sim.scenario import parse_scenario
+
+SCENARIO = {"seed": 8, "manoeuvre": {"kind": "steps"},
+            "faults": [{"channel": "T5", "class": "open_circuit", "start_s": 4.0}]}
+
+
+def flight_frames(seconds: float = 6.0) -> list[can.Message]:
+    return Emulator(parse_scenario(SCENARIO), start_time=100.0).step(int(seconds * 100))
+
+
+def write_log(path: Path, frames: list[can.Message]) -> Path:
+    with open_writer(path) as w:
+        w.write_messages(frames)
+    return path
+
+
+def car_frames(n: int = 600) -> list[can.Message]:
+    """A car's traffic: none of canmon's IDs."""
+    ids = (0x1A0, 0x2B0, 0x3C5)
+    return [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=ids[i % 3], is_extended_id=False,
+                        data=bytes([i % 256] * 8), channel="can0") for i in range(n)]
+
+
+def replay(tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    rc = main(["replay", str(log), "--output", str(tmp_path / "flags.log")])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_an_empty_log_is_an_error_naming_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "empty.log"
+    log.write_bytes(b"")
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1
+    assert err.strip() == (f"canmon replay: error: log '{log}' holds no usable canmon sensor frame "
+                           "(EngineSensors1 0x100, EngineSensors2 0x101, EngineSensors3 0x102): 0 lines read, "
+                           "0 frames (0 lines skipped, 0 malformed); the file is empty")
+
+
+def test_binary_garbage_is_an_error_quoting_the_first_line(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "garbage.log"
+    log.write_bytes(bytes(range(256)) * 40)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1 and len(err.strip().splitlines()) == 1, err
+    assert re.search(rf"log '{re.escape(str(log))}' holds no usable canmon sensor frame .*: 41 lines read, "
+                     r"0 frames \(0 lines skipped, 41 malformed\); first line not read as a frame: line 1: "
+                     r"control character or binary data in line", err), err
+
+
+def test_a_car_log_without_canmon_ids_is_an_error_naming_the_ids_seen(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = write_log(tmp_path / "car.log", car_frames())
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert "600 lines read, 600 frames (0 lines skipped, 0 malformed)" in err
+    assert err.strip().endswith("; IDs seen: 0x1A0 x200, 0x2B0 x200, 0x3C5 x200"), err
+
+
+def test_sensor_ids_with_nothing_valid_are_an_error_saying_why(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    frames = [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=0x101, is_extended_id=False,
+                          data=bytes(range(1, 9)), channel="can0") for i in range(300)]
+    log = write_log(tmp_path / "bad-crc.log", frames)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert err.strip().endswith("IDs seen: 0x101 x300; 300 frames carry a sensor ID, none accepted "
+                                "(crc errors 300)"), err
+
+
+def test_a_log_with_some_sensor_frames_warns_with_the_counts(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    clean = write_log(tmp_path / "clean.log", flight_frames())
+    mixed = write_log(tmp_path / "mixed.log", sorted(flight_frames() + car_frames(), key=lambda m: m.timestamp))
+    with mixed.open("a") as f:
+        f.write("a line of notes\n(101.0) can0 100#ZZ\n")
+    rc, out, err = replay(tmp_path, clean, capsys)
+    assert rc == 0 and "warning" not in err, err
+    clean_flags = (tmp_path / "flags.log").read_text()
+    rc, out, err = replay(tmp_path, mixed, capsys)
+    assert rc == 0, err
+    assert ("canmon replay: warning: " + f"{mixed}: 1800 of 2400 frames in 2402 lines used as sensor frames; "
+            "not used: 1 lines skipped, 1 malformed, 600 frames not canmon's sensor frames "
+            "(IDs: 0x1A0 x200, 0x2B0 x200, 0x3C5 x200)") in err, err
+    # the good frames gave the same flags as without the car's traffic
+
+    def health(text: str) -> list[str]:
+        return [line for line in text.splitlines() if " 180#" in line]
+
+    assert health((tmp_path / "flags.log").read_text()) == health(clean_flags) != []
