@@ -31,3 +31,29 @@ def no_leaked_virtual_buses() -> Iterator[None]:
 
 def virtual_bus(channel: str, **kwargs: object) -> can.BusABC:
     return can.Bus(interface="virtual", channel=channel, **kwargs)
+
+
+def candump_screen_lines(msgs: list[can.Message], timing: str) -> list[str]:
+    """The frames as ``candump -t<timing> -x`` prints them on screen (can-utils' candump.c and lib.c)."""
+    out, first, last = [], None, None
+    for m in msgs:
+        micros = round(m.timestamp * 1e6)
+        first = micros if first is None else first
+        since = {"a": micros, "z": micros - first, "d": micros - (micros if last is None else last)}[timing]
+        last = micros
+        sec, usec = divmod(since, 1_000_000)
+        ts = f"({sec:010d}.{usec:06d})" if timing == "a" else f"({sec:03d}.{usec:06d})"
+        can_id = f"{m.arbitration_id:08X}" if m.is_extended_id else f"     {m.arbitration_id:03X}"
+        extra = (f"{'RX' if m.is_rx else 'TX'} {'B' if m.bitrate_switch else '-'} "
+                 f"{'E' if m.error_state_indicator else '-'}")
+        if m.is_remote_frame:
+            body = f"[{m.dlc}]  remote request"
+        elif m.is_fd:
+            body = f"[{len(m.data):02d}] " + "".join(f" {b:02X}" for b in m.data)
+        else:
+            body = f"[{len(m.data)}] " + "".join(f" {b:02X}" for b in m.data)
+            if len(m.data) <= 8:
+                body += " " * (3 * (8 - len(m.data)) + 3) + "'" + "".join(
+                    chr(b) if 0x1F < b < 0x7F else "." for b in m.data) + "'"
+        out.append(f"{ts}  {m.channel}  {extra}  {can_id}  {body}")
+    return out

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import can
 import pytest
+from conftest import candump_screen_lines
 
 from canmon.bus.logs import open_writer
 from canmon.cli import main
@@ -102,3 +103,49 @@ def test_a_log_with_some_sensor_frames_warns_with_the_counts(tmp_path: Path,
         return [line for line in text.splitlines() if " 180#" in line]
 
     assert health((tmp_path / "flags.log").read_text()) == health(clean_flags) != []
+
+
+def health_payloads(flags: Path) -> list[str]:
+    return [line.split()[-1] for line in flags.read_text().splitlines() if " 180#" in line]
+
+
+@pytest.mark.parametrize("timing", ["a", "z", "d"])
+def test_a_flight_recorded_with_candump_t_gives_the_flags_of_its_minus_l_log(
+        tmp_path: Path, timing: str, capsys: pytest.CaptureFixture[str]) -> None:
+    frames = flight_frames()
+    rc, _, err = replay(tmp_path, write_log(tmp_path / "minus-l.log", frames), capsys)
+    assert rc == 0, err
+    expected = (tmp_path / "flags.log").read_text()
+    expected_health = health_payloads(tmp_path / "flags.log")
+    screen = tmp_path / f"t{timing}.log"
+    screen.write_text("\n".join(candump_screen_lines(frames, timing)) + "\n")
+    rc, out, err = replay(tmp_path, screen, capsys)
+    assert rc == 0 and "warning" not in err, err
+    assert f"{screen}: 1800 frames in 1800 lines (0 skipped, 0 malformed)" in out
+    if timing == "a":
+        assert (tmp_path / "flags.log").read_text() == expected
+    else:  # times from 0 instead of 100 s: the same flags
+        assert health_payloads(tmp_path / "flags.log") == expected_health != []
+
+
+def test_plain_candump_output_is_refused_saying_what_to_record(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "plain.log"
+    log.write_text("  can0  101   [8]  01 02 03 04 05 06 07 08\n" * 3000)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert ("3000 lines read, 0 frames (0 lines skipped, 3000 malformed); first line not read as a frame: "
+            "line 1: candump output without timestamps: the monitor needs each frame's time; record with "
+            "'candump -L can0 > flight.log' (or 'candump -l can0') or 'candump -ta can0 > flight.log': "
+            "'  can0  101   [8]  01 02 03 04 05 06 07 08'") in err, err
+
+
+def test_candump_ta_lines_of_foreign_data_are_read_and_refused_as_such(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "ta.log"
+    log.write_text("".join(f"(1700000000.{i * 10000:06d})  can0  101   [8]  01 02 03 04 05 06 07 08\n"
+                           for i in range(100)))
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert "100 lines read, 100 frames (0 lines skipped, 0 malformed); IDs seen: 0x101 x100; 100 frames carry " \
+           "a sensor ID, none accepted (crc errors 100)" in err, err

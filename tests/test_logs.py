@@ -11,6 +11,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import candump_screen_lines
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -427,3 +428,62 @@ def test_random_lines_never_raise_and_are_accounted_for(
     assert good_at <= set(frames.line_number.tolist())
     slow = FrameBatch.concatenate(list(_iter_chunks(io.BytesIO(data), chunk_lines, fast=False)))
     same_batches(frames, slow)
+
+
+# --- candump's screen output (-ta, -tz, -td; none) -------------------------------------------------------
+
+
+@pytest.mark.parametrize(("timing", "chunk_lines"), [("a", 3), ("a", 65536), ("z", 3), ("z", 65536),
+                                                     ("d", 100), ("d", 65536)])
+def test_candump_screen_output_with_timestamps_reads_as_its_minus_l_log(
+        tmp_path: Path, timing: str, chunk_lines: int) -> None:
+    """-td's deltas are summed across chunks; -tz is told from -td on the first chunk (a few lines do)."""
+    msgs = random_messages(300, seed=5, remote=True) + uniform_messages(50)
+    msgs.sort(key=lambda m: m.timestamp)
+    minus_l = read_log(write(tmp_path / "frames.log", msgs), chunk_lines=chunk_lines)
+    screen = tmp_path / f"screen-t{timing}.log"
+    screen.write_text("\n".join(candump_screen_lines(msgs, timing)) + "\n")
+    got = read_log(screen, chunk_lines=chunk_lines)
+    assert (got.stats.lines, got.stats.frames, got.stats.malformed_count) == (350, 350, 0), got.stats.summary()
+    if timing == "a":
+        same_batches(got.frames, minus_l.frames)
+    else:  # the same frames, their times counted from the first frame
+        shifted = minus_l.frames._take(np.arange(350))
+        shifted.timestamp = np.round((shifted.timestamp - shifted.timestamp[0]) * 1e6) / 1e6
+        same_batches(got.frames, shifted)
+    assert got.frames.channel.tolist() == minus_l.frames.channel.tolist()
+
+
+def test_candump_screen_output_of_a_steady_bus_with_td_is_summed(tmp_path: Path) -> None:
+    """-td lines of one frame every 10 ms never go back: the repeated gap says they are deltas."""
+    msgs = uniform_messages(40)
+    path = tmp_path / "steady.log"
+    path.write_text("\n".join(candump_screen_lines(msgs, "d")) + "\n")
+    got = read_log(path).frames
+    assert np.allclose(got.timestamp, np.arange(40) * 0.01, atol=1e-9, rtol=0)
+
+
+def test_candump_screen_output_without_timestamps_is_malformed_saying_what_to_record(tmp_path: Path) -> None:
+    path = tmp_path / "plain.log"
+    lines = [line.split(")", 1)[1] for line in candump_screen_lines(uniform_messages(20), "a")]
+    path.write_text("# recorded with candump can0\n" + "\n".join(lines) + "\n")
+    result = read_log(path)
+    assert (result.stats.frames, result.stats.skipped, result.stats.malformed_count) == (0, 1, 20)
+    assert {b.reason for b in result.stats.malformed} == {logs.candump_line.NO_TIMESTAMP}
+    assert "candump -L" in logs.candump_line.NO_TIMESTAMP and "candump -ta" in logs.candump_line.NO_TIMESTAMP
+
+
+@pytest.mark.parametrize(("line", "reason"), [
+    ("(2023-11-14 22:13:20.000000)  can0  101   [8]  01 02 03 04 05 06 07 08", "candump -tA's local date"),
+    ("(1700000000.000000)  can0  101   [8]  01 02 03", "length 8 needs 8 data bytes"),
+    ("(1700000000.000000)  can0  1011  [2]  01 02", "3 (standard) or 8 (extended) hex digits"),
+    ("(1700000000.000000)  can0  101   [9]  01 02 03 04 05 06 07 08 09", "9 data bytes (max 8)"),
+    ("(1700000000.000000)  can0  101   [2]  01 02 03", "unexpected text '03' after the data"),
+    ("(1700000000.000000)  can0  101   [2]  0G 02", "needs 2 data bytes as hex pairs"),
+])
+def test_bad_candump_screen_lines_are_malformed_with_the_reason(tmp_path: Path, line: str, reason: str) -> None:
+    path = tmp_path / "bad.log"
+    path.write_text(f"{line}\n(1700000000.000001)  can0  102   [1]  05\n")
+    result = read_log(path)
+    assert result.frames.line_number.tolist() == [2] and payloads(result.frames) == [b"\x05"]
+    assert [b.line_number for b in result.stats.malformed] == [1] and reason in result.stats.malformed[0].reason

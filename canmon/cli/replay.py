@@ -27,7 +27,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", type=Path, help="the log to replay")
+    p.add_argument("input", type=Path, help="the log to replay (.log: 'candump -L', or candump's screen output "
+                                            "with -ta, -tz or -td timestamps)")
     add_monitor_arguments(p)
     p.add_argument("--output", type=Path, help="write the monitor's frames here (default: INPUT stem + "
                                                "'.flags.log', candump format; the suffix picks the format)")

@@ -3,8 +3,8 @@
 Reading yields `FrameBatch`es, numpy arrays over one chunk of frames that convert to and from
 `can.Message`:
 
-* ``.log`` / ``.log.gz`` (``candump -L``): canmon's reader (`candump`, with the per-line grammar in
-  `candump_line`).
+* ``.log`` / ``.log.gz`` (``candump -L``, or candump's screen output with ``-ta`` / ``-tz`` / ``-td``
+  timestamps): canmon's reader (`candump`, with the per-line grammar in `candump_line`).
 * ``.asc``, ``.blf``, ``.trc``, ``.csv``, ``.mf4``, ``.db`` (and ``.gz`` of ``.asc``, ``.trc``,
   ``.csv``, ``.blf``): python-can's readers, batched (`pycan`).
 

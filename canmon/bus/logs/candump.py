@@ -1,5 +1,8 @@
 """The ``candump -L`` reader (``.log``, ``.log.gz``): whole chunks of lines parsed with numpy.
 
+candump's screen output with timestamps (``candump -ta``, ``-tz``, ``-td``) is read line by line
+(`canmon.bus.logs.candump_line`); `_RelativeTimes` tells ``-tz`` from ``-td``.
+
 canmon parses candump itself because python-can's reader is about 35x slower per line
 (tools/bench/bench_logs.py) and rejects lines can-utils accepts (dotted data, raw DLC, ``DROPCOUNT``).
 
@@ -193,12 +196,47 @@ def _gather(arr: npt.NDArray[np.uint8], starts: npt.NDArray[np.int64], length: i
     return arr[starts[:, None] + np.arange(length)]
 
 
+class _RelativeTimes:
+    """Places candump ``-tz`` and ``-td`` screen lines in time, once per file.
+
+    Both print the first frame as 0 and the seconds as ``%03lu``; ``-tz`` counts from the first
+    frame, ``-td`` from the line before. The first chunk with such lines decides: times that go
+    backwards, or that all repeat one gap after the first, are ``-td``'s deltas (summed in whole
+    microseconds); times that never go back are ``-tz``'s, used as they are. A first chunk of
+    only two or three such lines may be too few to tell (the default chunk is 65,536 lines).
+    """
+
+    def __init__(self) -> None:
+        self.delta: bool | None = None
+        self._micros = 0
+
+    def place(self, frames: list[Frame]) -> list[Frame]:
+        relative = [round(f.timestamp * 1e6) for f in frames if f.relative]
+        if not relative:
+            return frames
+        if self.delta is None:
+            steps = relative[1:]
+            backwards = any(b < a for a, b in zip(relative, steps))
+            self.delta = backwards or (len(steps) >= 2 and len(set(steps)) == 1)
+        if not self.delta:
+            return frames
+        out = []
+        for f in frames:
+            if f.relative:
+                self._micros += round(f.timestamp * 1e6)
+                f = f._replace(timestamp=self._micros / 1e6)
+            out.append(f)
+        return out
+
+
 def _parse_chunk(
-    buf: bytes, newlines: npt.NDArray[np.intp], first_line: int, at_eof: bool, fast: bool = True
+    buf: bytes, newlines: npt.NDArray[np.intp], first_line: int, at_eof: bool, fast: bool = True,
+    times: _RelativeTimes | None = None,
 ) -> FrameBatch:
     """Parse whole lines in ``buf`` (``newlines``: positions of b"\\n"); a last line may lack one at EOF.
 
-    ``fast=False`` parses every line with the per-line parser (the reference for the numpy path).
+    ``fast=False`` parses every line with the per-line parser (the reference for the numpy path);
+    ``times`` places candump ``-td`` / ``-tz`` lines (a new one per call where None).
     """
     arr = np.frombuffer(buf, dtype=np.uint8)
     starts = np.concatenate(([0], newlines + 1)).astype(np.int64)
@@ -273,7 +311,7 @@ def _parse_chunk(
         else:
             frames.append(frame)
     if frames:
-        parts.append(frames_to_batch(frames))
+        parts.append(frames_to_batch((times or _RelativeTimes()).place(frames)))
     batch = parts[0] if len(parts) == 1 else FrameBatch.concatenate(parts)
     if len(parts) > 1:
         batch = batch._take(np.argsort(batch.line_number, kind="stable"))
@@ -291,6 +329,7 @@ def _iter_chunks(stream: IO[bytes], chunk_lines: int, fast: bool = True) -> Iter
     size = count = 0
     first_line, eof = 1, False
     read_error: str | None = None
+    times = _RelativeTimes()
     while True:
         while count < chunk_lines and not eof:
             try:
@@ -318,7 +357,7 @@ def _iter_chunks(stream: IO[bytes], chunk_lines: int, fast: bool = True) -> Iter
         at_eof = eof and size == 0
         if not buf and read_error is None:
             return
-        batch = _parse_chunk(buf, newlines, first_line, at_eof, fast)
+        batch = _parse_chunk(buf, newlines, first_line, at_eof, fast, times)
         first_line += batch.lines
         if at_eof and read_error is not None:
             batch.malformed.append(BadLine(first_line, read_error))

@@ -7,6 +7,16 @@ BRS=1, ESI=2), ``ID#<8 bytes>_X`` a classic frame with a raw DLC. Data bytes may
 ``.``. Blank lines, and lines not starting with ``(`` that hold nothing frame-like (comments,
 ``DROPCOUNT``), are skipped.
 
+candump's screen output (without ``-L``) is read too, when it has timestamps: ``(sec.usec)  iface
+ID   [len]  AA BB ...`` from ``candump -ta`` (absolute), ``-tz`` (from zero) or ``-td`` (delta to the
+line before), with ``-x``'s ``RX B E`` columns and ``-a``'s ASCII or an ``ERRORFRAME`` tail ignored;
+such a line is rewritten to its ``-L`` form and parsed as one. Its `Frame` says ``relative`` where
+the seconds have fewer than 10 digits (``-tz``, ``-td``; ``-ta`` prints 10): the reader decides
+which of the two the file holds (`canmon.bus.logs.candump`). A screen line without a timestamp
+(plain ``candump can0``) is malformed: the monitor needs each frame's time, and the line order alone
+would hide the very gaps (lost frames, silent sensors) it is there to see. Record with ``candump -L``
+(or ``-l``) or ``candump -ta`` instead.
+
 This is the reference grammar: `canmon.bus.logs.candump` parses the common fixed-width lines with
 numpy and every other line here, and its tests check that both give the same frames.
 """
@@ -28,6 +38,7 @@ __all__ = [
     "CAN_SFF_MASK",
     "FD_MAX_LEN",
     "Frame",
+    "NO_TIMESTAMP",
     "MalformedLine",
     "frames_to_batch",
     "parse_line",
@@ -50,6 +61,22 @@ _FRAME_TOKEN: Final = re.compile(r"(?:^|[\s)])[0-9A-Fa-f]{3}(?:[0-9A-Fa-f]{5})?#
 _COMMENT_STARTS: Final = ("#", ";", "//")
 _REMOTE: Final = re.compile(r"[Rr](?:([0-8])(?:(?<=8)_[0-9A-Fa-f])?)?")
 _HEX_DIGITS: Final = frozenset("0123456789abcdefABCDEF")
+# candump's screen line: "(ts)  iface  [RX|TX B|- E|-]  ID  [len] or [nn] or {X}  data  ['ascii'|ERRORFRAME]"
+_SCREEN: Final = re.compile(
+    r"(?:\((?P<ts>[^()]*)\)[ \t]+)?(?P<iface>[^\s(]\S*)[ \t]+"
+    r"(?:(?P<dir>[RT]X)[ \t]+(?P<brs>[B-])[ \t]+(?P<esi>[E-])[ \t]+)?"
+    r"(?P<id>\S+)[ \t]+(?:\[(?P<len>[^\]]*)\]|\{(?P<raw>[^}]*)\})(?P<rest>.*)"
+)
+_SCREEN_ID: Final = re.compile(r"[0-9A-Fa-f]{3}|[0-9A-Fa-f]{8}")
+_SCREEN_LEN: Final = re.compile(r"[0-9]{1,2}")
+_BYTE: Final = re.compile(r"[0-9A-Fa-f]{2}")
+_DATE_TIMESTAMP: Final = re.compile(r"[0-9]{4}-[0-9]{2}-[0-9]{2} [0-9:]+\.[0-9]+")
+#: Why a screen line without a timestamp is not read, and what to record instead.
+NO_TIMESTAMP: Final = (
+    "candump output without timestamps: the monitor needs each frame's time; "
+    "record with 'candump -L can0 > flight.log' (or 'candump -l can0') or 'candump -ta can0 > flight.log'"
+)
+_ABSOLUTE_DIGITS: Final = 10  # candump -ta prints the seconds as %010lu; -td and -tz as %03lu
 
 
 class MalformedLine(Exception):
@@ -72,6 +99,7 @@ class Frame(NamedTuple):
     dlc: int
     data: bytes
     channel: str
+    relative: bool = False  # candump -td or -tz: the reader places it in time
 
 
 def _parse_timestamp(text: str) -> float:
@@ -103,6 +131,10 @@ def parse_line(text: str, line: int) -> Frame | None:
     t = text.strip(" \t")
     if not t:
         return None
+    if ("[" in t or "{" in t) and not t.startswith(_COMMENT_STARTS):
+        screen = _parse_screen_line(t, line)
+        if screen is not None:
+            return screen
     if t[0] != "(":
         if t.startswith(_COMMENT_STARTS) or _FRAME_TOKEN.search(t) is None:
             return None  # comment to canplayer (DROPCOUNT, free text)
@@ -158,6 +190,57 @@ def parse_line(text: str, line: int) -> Frame | None:
             raise MalformedLine(f"raw DLC suffix {rest[-2:]!r} needs 8 data bytes and one hex digit")
         dlc = len(data)
     return Frame(line, timestamp, can_id, extended, remote, error, fd, brs, esi, rx, dlc, data, fields[1])
+
+
+def _parse_screen_line(t: str, line: int) -> Frame | None:
+    """A line of candump's screen output (see the module's docstring); None where it is not one."""
+    m = _SCREEN.fullmatch(t)
+    if m is None:
+        return None
+    ts, can_id, length, raw = m.group("ts"), m.group("id"), m.group("len"), m.group("raw")
+    if ts is None:
+        if _SCREEN_ID.fullmatch(can_id) and (length is None or _SCREEN_LEN.fullmatch(length)):
+            raise MalformedLine(NO_TIMESTAMP)
+        return None  # free text with brackets: a comment to canplayer
+    if _DATE_TIMESTAMP.fullmatch(ts):
+        raise MalformedLine(f"timestamp ({ts[:30]}) is candump -tA's local date; record with -ta "
+                            "(seconds since the epoch), -tz or -L")
+    seconds = ts.partition(".")[0]
+    if _SCREEN_ID.fullmatch(can_id) is None:
+        raise MalformedLine(f"ID {can_id[:12]!r} must have 3 (standard) or 8 (extended) hex digits")
+    fd = False
+    if raw is not None:  # candump -8: {X}, the raw DLC of a classic frame
+        if len(raw) != 1 or raw not in _HEX_DIGITS:
+            raise MalformedLine(f"raw DLC {{{raw[:4]}}} is not one hex digit")
+        n_bytes = min(int(raw, 16), CLASSIC_MAX_LEN)
+    else:
+        if _SCREEN_LEN.fullmatch(length) is None:
+            raise MalformedLine(f"length [{length[:4]}] is not 1 (classic) or 2 (CAN FD) decimal digits")
+        fd, n_bytes = len(length) == 2, int(length)
+    tokens = m.group("rest").split()
+    if tokens == ["remote", "request"]:
+        if fd:
+            raise MalformedLine("a CAN FD frame cannot be a remote request")
+        frame = f"{can_id}#R{n_bytes}"
+    else:
+        data = tokens[:n_bytes]
+        if len(data) < n_bytes or not all(_BYTE.fullmatch(b) for b in data):
+            raise MalformedLine(f"length {n_bytes} needs {n_bytes} data bytes as hex pairs, got "
+                                f"{' '.join(tokens[:n_bytes])[:30]!r}")
+        tail = tokens[n_bytes:]
+        if tail and not (tail[0][0] in "'`" or tail == ["ERRORFRAME"]):
+            raise MalformedLine(f"unexpected text {' '.join(tail)[:20]!r} after the data")
+        if fd:
+            flags = (CANFD_BRS if m.group("brs") == "B" else 0) | (CANFD_ESI if m.group("esi") == "E" else 0)
+            frame = f"{can_id}##{flags:X}{''.join(data)}"
+        else:
+            frame = f"{can_id}#{''.join(data)}"
+            if raw is not None and int(raw, 16) > CLASSIC_MAX_LEN:
+                frame += f"_{raw}"
+    direction = {"RX": " R", "TX": " T", None: ""}[m.group("dir")]
+    parsed = parse_line(f"({ts}) {m.group('iface')} {frame}{direction}", line)
+    assert parsed is not None  # a '(' line with a frame is a frame or malformed
+    return parsed._replace(relative=len(seconds) < _ABSOLUTE_DIGITS)
 
 
 def frames_to_batch(frames: list[Frame]) -> FrameBatch:
