@@ -1,13 +1,15 @@
 """Helpers shared by subcommands: arguments defined when a command runs, python-can's own bus flags,
-signals."""
+output paths checked before a run, signals."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import os
 import signal
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from canmon.errors import CanmonError
@@ -57,6 +59,28 @@ def define_arguments(parser: argparse.ArgumentParser, define: Callable[[argparse
         parser.define_later(define)
     else:
         define(parser)
+
+
+def output_path(path: Path, flag: str) -> Path:
+    """Check, before a run, that ``path`` (given with ``flag``) can be written: its folder is created
+    where missing; a folder in its place or an unwritable folder is a `CanmonError` naming both."""
+    if path.is_dir():
+        raise CanmonError(f"{flag} '{path}' is a folder; give a file name")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CanmonError(f"cannot create the folder of {flag} '{path}': {e.strerror or e}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise CanmonError(f"cannot write {flag} '{path}': folder '{path.parent}' is not writable")
+    return path
+
+
+def write_output(path: Path, text: str, flag: str) -> None:
+    """Write ``text`` to ``path`` (given with ``flag``); an I/O error is a `CanmonError` naming both."""
+    try:
+        path.write_text(text)
+    except OSError as e:
+        raise CanmonError(f"writing {flag} '{path}' failed: {e.strerror or e}") from None
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,7 +7,14 @@ import contextlib
 import sys
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
+from canmon.cli._common import (
+    add_bus_arguments,
+    define_arguments,
+    open_bus,
+    output_path,
+    stop_on_signals,
+    write_output,
+)
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 
 
@@ -33,6 +40,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_writer
 
     monitor = build_monitor(args)
+    for path, flag in ((args.log, "--log"), (args.report, "--report")):
+        if path is not None:
+            output_path(path, flag)  # its folder made now, not after the run
     open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
@@ -70,7 +80,8 @@ def _do_monitor(args: argparse.Namespace) -> int:
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
     if args.report:
-        args.report.write_text(json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str))
+        write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
+                     "--report")
     return 0
 
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from canmon.cli._common import define_arguments
+from canmon.cli._common import define_arguments, output_path, write_output
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 from canmon.errors import CanmonError
 
@@ -41,7 +41,11 @@ def _do_replay(args: argparse.Namespace) -> int:
     from canmon.bus.replay import replay
 
     monitor = build_monitor(args)
-    output = args.output or args.input.with_name(args.input.name.split(".")[0] + ".flags.log")
+    # the folders of the paths given are made now, not after the run (the default goes beside the input)
+    output = output_path(args.output, "--output") if args.output else \
+        args.input.with_name(args.input.name.split(".")[0] + ".flags.log")
+    if args.report:
+        output_path(args.report, "--report")
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(output))
         result = replay(monitor, args.input, writer=writer, realtime=args.realtime)
@@ -49,7 +53,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     unusable = _no_sensor_frame(result, monitor)
     if unusable is not None:
         if args.report:
-            args.report.write_text(json.dumps(result.report(), indent=2, default=str))
+            write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
         raise CanmonError(unusable)
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
           f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
@@ -74,7 +78,7 @@ def _do_replay(args: argparse.Namespace) -> int:
         print(mismatch_line(monitor))
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
-        args.report.write_text(json.dumps(result.report(), indent=2, default=str))
+        write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
         print(f"wrote {args.report}")
     return 0
 
