@@ -1,9 +1,12 @@
 """What every command shares (canmon.cli._common and canmon.cli.main): output paths checked before a
-run. Through canmon.cli.main with real log files, the real DBC and model, and python-can's virtual bus."""
+run, a closed stdout. Through canmon.cli.main (or ``python -m canmon``) with real log files, the real
+DBC and model, and python-can's virtual bus."""
 
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -51,3 +54,32 @@ def test_a_report_path_that_is_a_folder_fails_before_the_run(tmp_path: Path, fli
     err = capsys.readouterr().err.strip()
     assert err == f"canmon replay: error: --report '{tmp_path}' is a folder; give a file name"
     assert not output.exists()  # nothing was run
+
+
+# --- a closed stdout (`canmon replay x.log | head -1`) -----------------------------------------------------
+
+
+def _with_stdout_closed(argv: list[str]) -> tuple[int, str]:
+    """Run ``python -m canmon ARGV`` with its stdout's reader gone before it writes a byte."""
+    proc = subprocess.Popen([sys.executable, "-m", "canmon", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()
+    err = proc.stderr.read()
+    return proc.wait(timeout=120), err
+
+
+def test_replay_into_a_closed_pipe_ends_quietly_with_its_files_written(tmp_path: Path, flight: Path) -> None:
+    report, output = tmp_path / "r.json", tmp_path / "flags.log"
+    rc, err = _with_stdout_closed(["replay", str(flight), "--report", str(report), "--output", str(output)])
+    assert (rc, err) == (141, "")
+    assert json.loads(report.read_text())["input"]["frames"] == 900 and " 180#" in output.read_text()
+
+
+
+def test_monitor_into_a_closed_pipe_stops_quietly_with_its_report_written(tmp_path: Path) -> None:
+    report = tmp_path / "r.json"
+    rc, err = _with_stdout_closed(["monitor", "-c", "closed-stdout", "--no-table", "--duration", "30", "--report",
+                                   str(report)])
+    assert rc == 141 and "Traceback" not in err, err
+    assert json.loads(report.read_text())["live"]["wall_s"] < 20  # it stopped at the first line it could not print

@@ -5,7 +5,7 @@ when it runs, and its arguments are defined when it is used (:class:`~canmon.cli
 so ``canmon --help``, ``canmon <cmd> --help`` and ``canmon info`` start quickly (tests/test_startup.py).
 
 Tracebacks only with ``--debug``; a :class:`CanmonError` prints one line and exits 1; Ctrl-C
-exits 130 without a traceback.
+exits 130 without a traceback; a closed stdout (``| head -1``) ends quietly with 141 (`EXIT_BROKEN_PIPE`).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import sys
 from collections.abc import Sequence
 
 from canmon import __version__
-from canmon.cli._common import CommandParser
+from canmon.cli._common import EXIT_BROKEN_PIPE, CommandParser, stdout_to_devnull
 from canmon.errors import CanmonError
 
 # subcommand modules under canmon.cli, in the order `canmon --help` lists them
@@ -43,9 +43,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(argv)  # argparse's own output (--help) ignores a closed stdout
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, not as a traceback at the interpreter's exit
+        return code
+    except BrokenPipeError:  # stdout's reader went away (`canmon replay x.log | head -1`)
+        if args.debug:
+            raise
+        stdout_to_devnull()
+        return EXIT_BROKEN_PIPE
     except CanmonError as e:
         if args.debug:
             raise

@@ -1,12 +1,14 @@
 """Helpers shared by subcommands: arguments defined when a command runs, python-can's own bus flags,
-output paths checked before a run, signals."""
+output paths checked before a run, a closed stdout, signals."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import io
 import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
@@ -16,6 +18,23 @@ from canmon.errors import CanmonError
 
 if TYPE_CHECKING:
     import can
+
+#: The status after stdout's reader closed the pipe: 128 + SIGPIPE, what a shell reports for a C tool
+#: (`yes | head -1`), so that `set -o pipefail` sees the output was cut; the run itself had finished
+#: (what it writes to files is complete: the replay's report is written before its summary is printed).
+EXIT_BROKEN_PIPE = 141
+
+
+def stdout_to_devnull() -> None:
+    """Point stdout at /dev/null, so the interpreter's last flush of what was left does not fail too."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, io.UnsupportedOperation):  # not a file (a test's capture)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
 
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNELS = {"virtual": "canmon", "socketcan": "vcan0"}

@@ -8,10 +8,12 @@ import sys
 from pathlib import Path
 
 from canmon.cli._common import (
+    EXIT_BROKEN_PIPE,
     add_bus_arguments,
     define_arguments,
     open_bus,
     output_path,
+    stdout_to_devnull,
     stop_on_signals,
     write_output,
 )
@@ -67,9 +69,16 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
         said: list[bool] = []
         shown = update
+        pipe_closed: list[bool] = []
 
         def update_and_tell() -> None:
-            shown()
+            try:
+                shown()
+            except BrokenPipeError:  # `canmon monitor | head`: stop as after Ctrl-C, the log and report kept
+                stdout_to_devnull()
+                pipe_closed.append(True)
+                stop.set()
+                return
             if monitor.decider.mismatch is not None and not said:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
@@ -82,7 +91,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
     if args.report:
         write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
                      "--report")
-    return 0
+    return EXIT_BROKEN_PIPE if pipe_closed else 0
 
 
 def _names() -> tuple[str, ...]:

@@ -50,10 +50,10 @@ def _do_replay(args: argparse.Namespace) -> int:
         writer = stack.enter_context(open_writer(output))
         result = replay(monitor, args.input, writer=writer, realtime=args.realtime)
     s = result.stats
+    if args.report:  # before anything is printed: a closed stdout must not lose it
+        write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
     unusable = _no_sensor_frame(result, monitor)
     if unusable is not None:
-        if args.report:
-            write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
         raise CanmonError(unusable)
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
           f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
@@ -78,7 +78,6 @@ def _do_replay(args: argparse.Namespace) -> int:
         print(mismatch_line(monitor))
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
-        write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
         print(f"wrote {args.report}")
     return 0
 
