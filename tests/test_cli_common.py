@@ -83,3 +83,55 @@ def test_monitor_into_a_closed_pipe_stops_quietly_with_its_report_written(tmp_pa
                                    str(report)])
     assert rc == 141 and "Traceback" not in err, err
     assert json.loads(report.read_text())["live"]["wall_s"] < 20  # it stopped at the first line it could not print
+
+
+# --- counts and durations out of range: argparse's own error, naming the flag --------------------------
+
+OUT_OF_RANGE = [
+    (["replay", "x.log"], "--confirm", "0", "must be an integer >= 1"),
+    (["replay", "x.log"], "--confirm", "-3", "must be an integer >= 1"),
+    (["replay", "x.log"], "--hop", "0", "must be a finite number > 0"),
+    (["replay", "x.log"], "--hop", "nan", "must be a finite number > 0"),
+    (["monitor"], "--hop", "-0.25", "must be a finite number > 0"),
+    (["monitor"], "--duration", "0", "must be a finite number > 0"),
+    (["emulate"], "--duration", "-1", "must be a finite number > 0"),
+    (["emulate"], "--seed", "-1", "must be an integer >= 0"),
+    (["demo"], "--speed", "inf", "must be a finite number > 0"),
+    (["campaign"], "--faults", "-3", "must be an integer >= 0"),
+    (["campaign"], "--hours", "-1", "must be a finite number >= 0"),
+    (["campaign"], "--workers", "0", "must be an integer >= 1"),
+    (["campaign"], "--batch", "0", "must be an integer >= 1"),
+    (["campaign"], "--confirm", "two", "must be an integer >= 1"),
+    (["hil", "s.toml"], "--load-fps", "-5", "must be a finite number >= 0"),
+    (["hil", "s.toml"], "--ready-timeout", "0", "must be a finite number > 0"),
+    (["dataset", "o.npz"], "--per-class", "0", "must be an integer >= 1"),
+    (["dataset", "o.npz"], "--window", "-256", "must be an integer >= 1"),
+    (["train"], "--epochs", "0", "must be an integer >= 1"),
+    (["evaluate"], "--test-per-class", "0", "must be an integer >= 1"),
+    (["learn", "a.log", "--out", "b"], "--workers", "0", "must be an integer >= 1"),
+    (["learn", "a.log", "--out", "b"], "--false-alarms-per-hour", "0", "must be a finite number > 0"),
+    (["learn", "a.log", "--out", "b"], "--min-hours", "-0.5", "must be a finite number >= 0"),
+    (["learn", "a.log", "--out", "b"], "--validation-faults", "0", "must be an integer >= 1"),
+]
+
+
+@pytest.mark.parametrize(("argv", "flag", "value", "rule"), OUT_OF_RANGE,
+                         ids=[f"{a[0]} {f} {v}" for a, f, v, _ in OUT_OF_RANGE])
+def test_a_count_or_duration_out_of_range_is_a_usage_error_naming_the_flag(
+        argv: list[str], flag: str, value: str, rule: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, flag, value])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == f"canmon {argv[0]}: error: argument {flag}: {rule}, got {value!r}", err
+
+
+@pytest.mark.parametrize(("argv", "expected"), [
+    (["campaign", "--faults", "0", "--hours", "0", "--seed", "0"], {"faults": 0, "hours": 0.0, "seed": 0}),
+    (["replay", "x.log", "--confirm", "1", "--hop", "0.05"], {"confirm": 1, "hop": 0.05}),
+])
+def test_the_edges_of_the_ranges_are_taken(argv: list[str], expected: dict[str, object]) -> None:
+    from canmon.cli import build_parser
+
+    args = vars(build_parser().parse_args(argv))
+    assert {k: args[k] for k in expected} == expected

@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Any
 
 from canmon.cli._defaults import CONFIRM, HOP_S
 from canmon.cli._model import add_model_argument, resolve_model
+from canmon.cli._types import positive_float, positive_int
 
 if TYPE_CHECKING:
     from canmon.monitor import Monitor
@@ -21,9 +22,9 @@ def add_monitor_arguments(p: argparse.ArgumentParser) -> None:
                    help="analytical-redundancy model, .npz with its .json card (default: the bundle's)")
     g.add_argument("--no-residual", action="store_true",
                    help="decide bias/drift without the residual model (the engine-transient gate only)")
-    g.add_argument("--hop", type=float,
+    g.add_argument("--hop", type=positive_float,
                    help=f"seconds between classifications, a multiple of 0.05 (default: {HOP_S})")
-    g.add_argument("--confirm", type=int,
+    g.add_argument("--confirm", type=positive_int,
                    help=f"consecutive faulty hops that confirm a fault (default: {CONFIRM})")
 
 

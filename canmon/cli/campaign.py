@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from canmon.cli._common import define_arguments
+from canmon.cli._types import nonnegative_float, nonnegative_int, positive_float, positive_int
 from canmon.paths import ROOT
 
 RESULTS = ROOT / "docs" / "results.md"
@@ -28,15 +29,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> argparse.ArgumentParser:
     p.add_argument("--healthy", type=Path, nargs="+", metavar="LOG",
                    help="inject the faults into these healthy recordings of an engine instead of simulated flights, "
                         "and take their whole length as the fault-free hours (--hours caps them)")
-    p.add_argument("--faults", type=int, default=1008)
-    p.add_argument("--hours", type=float, default=10.0)
-    p.add_argument("--seed", type=int, default=2026)
-    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--faults", type=nonnegative_int, default=1008)
+    p.add_argument("--hours", type=nonnegative_float, default=10.0)
+    p.add_argument("--seed", type=nonnegative_int, default=2026)
+    p.add_argument("--workers", type=positive_int, default=os.cpu_count() or 1)
     p.add_argument("--model", help="model bundle folder, or an ONNX file (default: the shipped bundle)")
     p.add_argument("--residual", help="residual model file (default: the shipped one; --set residual=0: none)")
-    p.add_argument("--hop", type=float, default=0.25)
-    p.add_argument("--confirm", type=int, default=2)
-    p.add_argument("--batch", type=int, default=48, help="flights simulated together")
+    p.add_argument("--hop", type=positive_float, default=0.25)
+    p.add_argument("--confirm", type=positive_int, default=2)
+    p.add_argument("--batch", type=positive_int, default=48, help="flights simulated together")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="another MonitorConfig field, e.g. --set transient_channels=3 (repeatable)")
     p.add_argument("--json", type=Path, help="write the summary here (default: docs/campaign.json, unless --no-write)")

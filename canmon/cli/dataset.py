@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from canmon.cli._common import define_arguments
+from canmon.cli._types import nonnegative_int, positive_int
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -16,9 +17,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", type=Path, help="output .npz file")
-    p.add_argument("--per-class", type=int, default=500, help="windows per class (default: 500, the paper's)")
-    p.add_argument("--window", type=int, default=256, help="window length in samples at 100 Hz (default: 256)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--per-class", type=positive_int, default=500, help="windows per class (default: 500, the paper's)")
+    p.add_argument("--window", type=positive_int, default=256, help="window length in samples at 100 Hz (default: 256)")
+    p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--residual", type=Path, metavar="NPZ",
                    help="residual model whose residuals each window records (default: the shipped one)")
     p.add_argument("--no-residual", action="store_true",

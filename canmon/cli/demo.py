@@ -9,6 +9,7 @@ from pathlib import Path
 
 from canmon.cli._common import define_arguments
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor
+from canmon.cli._types import positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -20,7 +21,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_monitor_arguments(p)
     p.add_argument("--out", type=Path, default=Path("out"), help="folder for the log, report and timeline")
-    p.add_argument("--speed", type=float, default=20.0, help="x real time (default: 20)")
+    p.add_argument("--speed", type=positive_float, default=20.0, help="x real time (default: 20)")
     p.add_argument("--realtime", action="store_true", help="run at real time (60 s)")
     p.add_argument("--no-table", action="store_true", help="no live table")
 

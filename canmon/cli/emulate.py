@@ -10,6 +10,7 @@ from pathlib import Path
 
 from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
 from canmon.cli._defaults import ENGINES
+from canmon.cli._types import nonnegative_int, positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -25,8 +26,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
     p.add_argument("--engine", choices=ENGINES,
                    help="engine model, overriding the scenario's 'engine' (default: the scenario's, else turboshaft)")
-    p.add_argument("--duration", type=float, help="seconds to run (default: the scenario's; forever if none)")
-    p.add_argument("--seed", type=int, help="random seed (default: the scenario's)")
+    p.add_argument("--duration", type=positive_float, help="seconds to run (default: the scenario's; forever if none)")
+    p.add_argument("--seed", type=nonnegative_int, help="random seed (default: the scenario's)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true", default=True,
                       help="pace to the wall clock, drift-free (default)")

@@ -6,6 +6,7 @@ import argparse
 from pathlib import Path
 
 from canmon.cli._common import define_arguments
+from canmon.cli._types import positive_int
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +26,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, help="production INT8 model (default: the shipped one)")
     p.add_argument("--results", type=Path, help="markdown output (default: docs/results.md)")
     p.add_argument("--figures", type=Path, help="figure folder (default: docs/figures)")
-    p.add_argument("--test-per-class", type=int, default=2000, help="large test set size (default: 2000)")
+    p.add_argument("--test-per-class", type=positive_int, default=2000, help="large test set size (default: 2000)")
     p.add_argument(
         "--minirocket-python", type=Path, help="Python with aeon (default: build/aeon-venv/bin/python)"
     )

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from canmon.cli._common import define_arguments
+from canmon.cli._types import nonnegative_int
 from canmon.errors import CanmonError
 
 if TYPE_CHECKING:
@@ -22,7 +23,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", type=Path, nargs="?", default=Path("docs/figures/conditions.png"))
     p.add_argument("--channel", default="T45", help="channel to show (default: T45)")
-    p.add_argument("--seed", type=int, default=3)
+    p.add_argument("--seed", type=nonnegative_int, default=3)
 
 
 def conditions(channel: str, seed: int, duration_s: float = 6.0, onset_s: float = 2.0) -> dict[str, np.ndarray]:

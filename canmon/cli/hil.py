@@ -11,6 +11,7 @@ from pathlib import Path
 
 from canmon.cli._common import define_arguments
 from canmon.cli._model import add_model_argument
+from canmon.cli._types import nonnegative_float, positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -34,10 +35,10 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dbc", type=Path, help="DBC file for the monitor (default: the packaged one)")
     p.add_argument("--monitor-arg", action="append", default=[], metavar="ARG",
                    help="pass ARG on to 'canmon monitor' (repeatable), e.g. --monitor-arg=--confirm=3")
-    p.add_argument("--load-fps", type=float,
+    p.add_argument("--load-fps", type=nonnegative_float,
                    help="extra frames/s of an unknown id (0x7F0) from the harness, to load the bus "
                         "(default: the scenario's [bus] load_fps, else 0)")
-    p.add_argument("--ready-timeout", type=float, default=90.0,
+    p.add_argument("--ready-timeout", type=positive_float, default=90.0,
                    help="seconds to wait for a process to come up (default: 90)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress lines, only the table")
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from canmon.cli._common import define_arguments
 from canmon.cli._defaults import LEARN
+from canmon.cli._types import nonnegative_float, nonnegative_int, positive_float, positive_int
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -26,15 +27,16 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     d = LEARN  # canmon.learn.fit.LearnConfig's defaults
     p.add_argument("logs", nargs="+", type=Path, metavar="LOG", help="healthy recordings of the engine")
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="the bundle folder to write")
-    p.add_argument("--seed", type=int, default=d["seed"], help=f"seed of the split, the fits and the injected "
-                                                              f"faults (default {d['seed']})")
-    p.add_argument("--workers", type=int, default=d["workers"], help=f"processes and threads (default {d['workers']})")
-    p.add_argument("--false-alarms-per-hour", type=float, default=d["false_alarms_per_hour"],
+    p.add_argument("--seed", type=nonnegative_int, default=d["seed"],
+                   help=f"seed of the split, the fits and the injected faults (default {d['seed']})")
+    p.add_argument("--workers", type=positive_int, default=d["workers"],
+                   help=f"processes and threads (default {d['workers']})")
+    p.add_argument("--false-alarms-per-hour", type=positive_float, default=d["false_alarms_per_hour"],
                    help=f"the false-alarm rate the thresholds are set for (default {d['false_alarms_per_hour']})")
-    p.add_argument("--validation-faults", type=int, default=d["validation_faults"],
+    p.add_argument("--validation-faults", type=positive_int, default=d["validation_faults"],
                    help=f"faults injected into the held-out recordings for the report "
                         f"(default {d['validation_faults']})")
-    p.add_argument("--min-hours", type=float, default=d["min_hours"],
+    p.add_argument("--min-hours", type=nonnegative_float, default=d["min_hours"],
                    help=f"refuse with fewer usable hours than this (default {d['min_hours']})")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
 

@@ -18,6 +18,7 @@ from canmon.cli._common import (
     write_output,
 )
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
+from canmon.cli._types import positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -30,7 +31,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     add_monitor_arguments(p)
     p.add_argument("--log", type=Path, help="record input and output frames (.log candump, .asc, .blf ...)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--duration", type=positive_float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--report", type=Path, help="write a JSON report at the end")
     p.add_argument("--no-table", action="store_true", help="no live table, one line per state change")
 

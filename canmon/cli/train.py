@@ -7,6 +7,7 @@ import argparse
 from pathlib import Path
 
 from canmon.cli._common import define_arguments
+from canmon.cli._types import nonnegative_int, positive_int
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -23,9 +24,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
         help="training windows per class (default: 500 for paper and rbf, "
         "as in the paper, split 70/30 by run; 6000 for production)",
     )
-    p.add_argument("--epochs", type=int, help="maximum epochs (early stopping on validation accuracy)")
-    p.add_argument("--window", type=int, default=256, help="window length in samples (default: 256)")
-    p.add_argument("--seed", type=int, default=0, help="torch/numpy seed")
+    p.add_argument("--epochs", type=positive_int, help="maximum epochs (early stopping on validation accuracy)")
+    p.add_argument("--window", type=positive_int, default=256, help="window length in samples (default: 256)")
+    p.add_argument("--seed", type=nonnegative_int, default=0, help="torch/numpy seed")
     p.add_argument(
         "--out", type=Path, default=Path("build/train"), help="output folder (default: build/train)"
     )
