@@ -56,6 +56,24 @@ def test_a_report_path_that_is_a_folder_fails_before_the_run(tmp_path: Path, fli
     assert not output.exists()  # nothing was run
 
 
+def test_emulate_makes_the_folder_of_its_log(tmp_path: Path, channel_name: str,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.chdir(tmp_path)  # a fresh folder: no out/
+    assert main(["emulate", "-c", channel_name, "--fast", "--duration", "0.5", "-q", "--log", "out/flight.log"]) == 0
+    assert len((tmp_path / "out" / "flight.log").read_text().splitlines()) == 150
+
+
+def test_figure_writes_into_the_current_folder_by_default_and_says_where(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("matplotlib")
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "docs" / "figures").mkdir(parents=True)  # as in the repository: its figure must stay untouched
+    assert main(["figure"]) == 0
+    assert (tmp_path / "conditions.png").read_bytes().startswith(b"\x89PNG")
+    assert not (tmp_path / "docs" / "figures" / "conditions.png").exists()
+    assert capsys.readouterr().out.strip() == f"wrote {tmp_path.resolve() / 'conditions.png'}"
+
+
 # --- a closed stdout (`canmon replay x.log | head -1`) -----------------------------------------------------
 
 

@@ -8,7 +8,7 @@ import sys
 import time
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
+from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, output_path, stop_on_signals
 from canmon.cli._defaults import ENGINES
 from canmon.cli._types import nonnegative_int, positive_float
 
@@ -49,6 +49,8 @@ def _do_emulate(args: argparse.Namespace) -> int:
     duration = args.duration if args.duration is not None else scenario.duration_s
     if args.duration is None and args.scenario is None:
         duration = None  # the built-in scenario runs until stopped
+    if args.log:
+        output_path(args.log, "--log")  # its folder made now (out/flight.log in a fresh folder)
     emulator = Emulator(scenario, seed=args.seed)
     say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
     t0 = time.perf_counter()

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from canmon.cli._common import define_arguments
+from canmon.cli._common import define_arguments, output_path
 from canmon.cli._types import nonnegative_int
 from canmon.errors import CanmonError
 
@@ -21,7 +21,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("output", type=Path, nargs="?", default=Path("docs/figures/conditions.png"))
+    p.add_argument("output", type=Path, nargs="?", default=Path("conditions.png"),
+                   help="the PNG to write (default: conditions.png in the current folder; the one in the docs "
+                        "is made with docs/figures/conditions.png)")
     p.add_argument("--channel", default="T45", help="channel to show (default: T45)")
     p.add_argument("--seed", type=nonnegative_int, default=3)
 
@@ -60,6 +62,7 @@ def _do_figure(args: argparse.Namespace) -> int:
         import matplotlib.pyplot as plt
     except ImportError:
         raise CanmonError("canmon figure needs matplotlib: pip install 'canmon[train]'") from None
+    output_path(args.output, "output")
     data = conditions(ch.name, args.seed)
     fig, axes = plt.subplots(len(data), 1, figsize=(8, 12), sharex=True)
     for ax, (name, y) in zip(axes, data.items()):
@@ -70,7 +73,9 @@ def _do_figure(args: argparse.Namespace) -> int:
         ax.set_title(name.replace("_", " "), fontsize=9, loc="left")
     axes[-1].set_xlabel("time (s); fault onset at the dotted line")
     fig.tight_layout()
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.output, dpi=110)
-    print(f"wrote {args.output}")
+    try:
+        fig.savefig(args.output, dpi=110)
+    except OSError as e:
+        raise CanmonError(f"writing output '{args.output}' failed: {e.strerror or e}") from None
+    print(f"wrote {args.output.resolve()}")
     return 0
