@@ -79,7 +79,7 @@ def test_sensor_ids_with_nothing_valid_are_an_error_saying_why(tmp_path: Path,
     log = write_log(tmp_path / "bad-crc.log", frames)
     rc, _, err = replay(tmp_path, log, capsys)
     assert rc == 1, err
-    assert err.strip().endswith("IDs seen: 0x101 x300; 300 frames carry a sensor ID, none accepted "
+    assert err.strip().endswith("IDs seen: 0x101 EngineSensors2 x300; 300 frames carry a sensor ID, none accepted "
                                 "(crc errors 300)"), err
 
 
@@ -92,6 +92,12 @@ def test_a_log_with_some_sensor_frames_warns_with_the_counts(tmp_path: Path,
     rc, out, err = replay(tmp_path, clean, capsys)
     assert rc == 0 and "warning" not in err, err
     clean_flags = (tmp_path / "flags.log").read_text()
+    with_comments = tmp_path / "comments.log"
+    with_comments.write_text("# recorded on the test bench\n" + clean.read_text() + "\n")
+    rc, out, err = replay(tmp_path, with_comments, capsys)
+    assert rc == 0 and "warning" not in err and "(2 skipped, 0 malformed)" in out, err  # comments are no loss
+    rc, out, err = replay(tmp_path, write_log(tmp_path / "clean.asc", flight_frames()), capsys)
+    assert rc == 0 and "warning" not in err and "skipped, 0 malformed" in out, err  # nor is an ASC header
     rc, out, err = replay(tmp_path, mixed, capsys)
     assert rc == 0, err
     assert ("canmon replay: warning: " + f"{mixed}: 1800 of 2400 frames in 2402 lines used as sensor frames; "
@@ -147,5 +153,15 @@ def test_candump_ta_lines_of_foreign_data_are_read_and_refused_as_such(
                            for i in range(100)))
     rc, _, err = replay(tmp_path, log, capsys)
     assert rc == 1, err
-    assert "100 lines read, 100 frames (0 lines skipped, 0 malformed); IDs seen: 0x101 x100; 100 frames carry " \
-           "a sensor ID, none accepted (crc errors 100)" in err, err
+    assert ("100 lines read, 100 frames (0 lines skipped, 0 malformed); IDs seen: 0x101 EngineSensors2 x100; "
+            "100 frames carry a sensor ID, none accepted (crc errors 100)") in err, err
+
+
+def test_a_log_of_only_canmon_output_frames_is_an_error_naming_them(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    rc, _, err = replay(tmp_path, write_log(tmp_path / "flight.log", flight_frames()), capsys)
+    assert rc == 0, err
+    flags = tmp_path / "only-flags.log"
+    (tmp_path / "flags.log").rename(flags)
+    rc, _, err = replay(tmp_path, flags, capsys)
+    assert rc == 1 and re.search(r"IDs seen: 0x180 SensorHealth x\d+, 0x181 MonitorStatus x\d+$", err.strip()), err

@@ -86,10 +86,11 @@ def _id_text(can_id: int) -> str:
     return f"0x{can_id:03X}" if can_id <= 0x7FF else f"0x{can_id:08X}"
 
 
-def _ids_seen(ids: dict[int, int]) -> str:
-    """The most frequent IDs with their counts: '0x101 x3000, 0x1A0 x20 (and 4 more)'."""
+def _ids_seen(ids: dict[int, int], names: dict[int, str]) -> str:
+    """The most frequent IDs with their counts, canmon's by name: '0x180 SensorHealth x200, 0x1A0 x20
+    (and 4 more)'."""
     top = sorted(ids.items(), key=lambda kv: (-kv[1], kv[0]))
-    text = ", ".join(f"{_id_text(i)} x{n}" for i, n in top[:_IDS_SHOWN])
+    text = ", ".join(f"{_id_text(i)}{' ' + names[i] if i in names else ''} x{n}" for i, n in top[:_IDS_SHOWN])
     return text + (f" (and {len(top) - _IDS_SHOWN} more)" if len(top) > _IDS_SHOWN else "")
 
 
@@ -97,6 +98,10 @@ def _sensor_ids(monitor: Monitor) -> dict[int, str]:
     from canmon.bus.codec import SENSOR_MESSAGES
 
     return {monitor.codec.frame_ids[name]: name for name in SENSOR_MESSAGES}
+
+
+def _canmon_ids(monitor: Monitor) -> dict[int, str]:
+    return {i: name for name, i in monitor.codec.frame_ids.items()}
 
 
 def _no_sensor_frame(result: ReplayResult, monitor: Monitor) -> str | None:
@@ -116,7 +121,7 @@ def _no_sensor_frame(result: ReplayResult, monitor: Monitor) -> str | None:
         text += f"; first line not read as a frame: {first}"
     if not result.ids_seen:
         return text + "; no frame read"
-    text += f"; IDs seen: {_ids_seen(result.ids_seen)}"
+    text += f"; IDs seen: {_ids_seen(result.ids_seen, _canmon_ids(monitor))}"
     with_sensor_id = sum(n for i, n in result.ids_seen.items() if i in sensors)
     if with_sensor_id:
         rejected = {"crc errors": c.crc_errors, "dlc errors": c.dlc_errors, "range errors": c.range_errors,
@@ -128,15 +133,16 @@ def _no_sensor_frame(result: ReplayResult, monitor: Monitor) -> str | None:
 
 
 def _unused_input(result: ReplayResult, monitor: Monitor) -> str | None:
-    """A line of counts when the log held sensor frames and also lines or frames the monitor did not use."""
+    """A line of counts when the log held sensor frames and also malformed lines or frames that are not
+    canmon's. Skipped lines alone say nothing (an ASC header, a comment): they are only counted."""
     c, s = monitor.counters, result.stats
     foreign = c.unknown_ids + c.ignored
-    if not (s.skipped or s.malformed_count or foreign):
+    if not (s.malformed_count or foreign):
         return None
     text = (f"{s.path}: {c.sensor_frames} of {s.frames} frames in {s.lines} lines used as sensor frames; "
             f"not used: {s.skipped} lines skipped, {s.malformed_count} malformed")
     if foreign:
-        known = set(monitor.codec.frame_ids.values())
+        known = _canmon_ids(monitor)
         others = {i: n for i, n in result.ids_seen.items() if i not in known}
-        text += f", {foreign} frames not canmon's sensor frames (IDs: {_ids_seen(others)})"
+        text += f", {foreign} frames not canmon's sensor frames (IDs: {_ids_seen(others, known)})"
     return text
