@@ -165,3 +165,15 @@ def test_a_log_of_only_canmon_output_frames_is_an_error_naming_them(tmp_path: Pa
     (tmp_path / "flags.log").rename(flags)
     rc, _, err = replay(tmp_path, flags, capsys)
     assert rc == 1 and re.search(r"IDs seen: 0x180 SensorHealth x\d+, 0x181 MonitorStatus x\d+$", err.strip()), err
+
+
+@pytest.mark.parametrize("name", ["missing.log", "notes.txt"])
+def test_a_log_that_cannot_be_opened_fails_leaving_no_empty_output(tmp_path: Path, name: str,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / name
+    if name.endswith(".txt"):
+        log.write_text("not a log\n")
+    assert main(["replay", str(log)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("canmon replay: error: cannot ") and str(log) in err, err
+    assert not list(tmp_path.glob("*.flags.log"))

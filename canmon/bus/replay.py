@@ -17,7 +17,7 @@ from typing import Any
 import can
 import numpy as np
 
-from canmon.bus.logs import LogStats, LogWriter, open_log
+from canmon.bus.logs import LogFile, LogStats, LogWriter, open_log
 from canmon.monitor import Monitor
 
 
@@ -50,13 +50,14 @@ class ReplayResult:
         }
 
 
-def replay(monitor: Monitor, path: str | Path, *, writer: LogWriter | None = None, realtime: bool = False,
-           on_output: Callable[[list[can.Message]], None] | None = None) -> ReplayResult:
+def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | None = None,
+           realtime: bool = False, on_output: Callable[[list[can.Message]], None] | None = None) -> ReplayResult:
+    """Feed the log at ``path`` (or a `LogFile` opened already, not yet read) to ``monitor``."""
     t0 = time.perf_counter()
     n_out = 0
     first = last = None
     ids: Counter[int] = Counter()
-    with open_log(path) as log:
+    with path if isinstance(path, LogFile) else open_log(path) as log:
         if realtime:
             for msg in can.MessageSync(log.messages(), timestamps=True, gap=0.0):
                 ids[msg.arbitration_id] += 1

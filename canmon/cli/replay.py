@@ -37,7 +37,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _do_replay(args: argparse.Namespace) -> int:
-    from canmon.bus.logs import open_writer
+    from canmon.bus.logs import open_log, open_writer
     from canmon.bus.replay import replay
 
     monitor = build_monitor(args)
@@ -47,8 +47,9 @@ def _do_replay(args: argparse.Namespace) -> int:
     if args.report:
         output_path(args.report, "--report")
     with contextlib.ExitStack() as stack:
+        log = stack.enter_context(open_log(args.input))  # a log that cannot be opened leaves no empty output
         writer = stack.enter_context(open_writer(output))
-        result = replay(monitor, args.input, writer=writer, realtime=args.realtime)
+        result = replay(monitor, log, writer=writer, realtime=args.realtime)
     s = result.stats
     if args.report:  # before anything is printed: a closed stdout must not lose it
         write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
