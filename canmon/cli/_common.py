@@ -1,19 +1,40 @@
 """Helpers shared by subcommands: arguments defined when a command runs, python-can's own bus flags,
-signals."""
+output paths checked before a run, a closed stdout, signals."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import io
+import os
 import signal
+import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from canmon.errors import CanmonError
 
 if TYPE_CHECKING:
     import can
+
+#: The status after stdout's reader closed the pipe: 128 + SIGPIPE, what a shell reports for a C tool
+#: (`yes | head -1`), so that `set -o pipefail` sees the output was cut; the run itself had finished
+#: (what it writes to files is complete: the replay's report is written before its summary is printed).
+EXIT_BROKEN_PIPE = 141
+
+
+def stdout_to_devnull() -> None:
+    """Point stdout at /dev/null, so the interpreter's last flush of what was left does not fail too."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, ValueError, io.UnsupportedOperation):  # not a file (a test's capture)
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, fd)
+    os.close(devnull)
+
 
 DEFAULT_INTERFACE = "virtual"
 DEFAULT_CHANNELS = {"virtual": "canmon", "socketcan": "vcan0"}
@@ -57,6 +78,28 @@ def define_arguments(parser: argparse.ArgumentParser, define: Callable[[argparse
         parser.define_later(define)
     else:
         define(parser)
+
+
+def output_path(path: Path, flag: str) -> Path:
+    """Check, before a run, that ``path`` (given with ``flag``) can be written: its folder is created
+    where missing; a folder in its place or an unwritable folder is a `CanmonError` naming both."""
+    if path.is_dir():
+        raise CanmonError(f"{flag} '{path}' is a folder; give a file name")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CanmonError(f"cannot create the folder of {flag} '{path}': {e.strerror or e}") from None
+    if not os.access(path.parent, os.W_OK):
+        raise CanmonError(f"cannot write {flag} '{path}': folder '{path.parent}' is not writable")
+    return path
+
+
+def write_output(path: Path, text: str, flag: str) -> None:
+    """Write ``text`` to ``path`` (given with ``flag``); an I/O error is a `CanmonError` naming both."""
+    try:
+        path.write_text(text)
+    except OSError as e:
+        raise CanmonError(f"writing {flag} '{path}' failed: {e.strerror or e}") from None
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:

@@ -7,8 +7,18 @@ import contextlib
 import sys
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, stop_on_signals
+from canmon.cli._common import (
+    EXIT_BROKEN_PIPE,
+    add_bus_arguments,
+    define_arguments,
+    open_bus,
+    output_path,
+    stdout_to_devnull,
+    stop_on_signals,
+    write_output,
+)
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
+from canmon.cli._types import positive_float
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -21,7 +31,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
     add_monitor_arguments(p)
     p.add_argument("--log", type=Path, help="record input and output frames (.log candump, .asc, .blf ...)")
-    p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--duration", type=positive_float, help="stop after this many seconds (default: until Ctrl-C)")
     p.add_argument("--report", type=Path, help="write a JSON report at the end")
     p.add_argument("--no-table", action="store_true", help="no live table, one line per state change")
 
@@ -33,6 +43,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_writer
 
     monitor = build_monitor(args)
+    for path, flag in ((args.log, "--log"), (args.report, "--report")):
+        if path is not None:
+            output_path(path, flag)  # its folder made now, not after the run
     open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
@@ -57,9 +70,16 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
         said: list[bool] = []
         shown = update
+        pipe_closed: list[bool] = []
 
         def update_and_tell() -> None:
-            shown()
+            try:
+                shown()
+            except BrokenPipeError:  # `canmon monitor | head`: stop as after Ctrl-C, the log and report kept
+                stdout_to_devnull()
+                pipe_closed.append(True)
+                stop.set()
+                return
             if monitor.decider.mismatch is not None and not said:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
@@ -70,8 +90,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
     if args.report:
-        args.report.write_text(json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str))
-    return 0
+        write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
+                     "--report")
+    return EXIT_BROKEN_PIPE if pipe_closed else 0
 
 
 def _names() -> tuple[str, ...]:

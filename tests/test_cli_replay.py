@@ -1,0 +1,179 @@
+"""``canmon replay`` through canmon.cli.main on logs it cannot (fully) use: real log files written
+here, the real DBC and model."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import can
+import pytest
+from conftest import candump_screen_lines
+
+from canmon.bus.logs import open_writer
+from canmon.cli import main
+from canmon.sim.emulator import Emulator
+from canmon.sim.scenario import parse_scenario
+
+SCENARIO = {"seed": 8, "manoeuvre": {"kind": "steps"},
+            "faults": [{"channel": "T5", "class": "open_circuit", "start_s": 4.0}]}
+
+
+def flight_frames(seconds: float = 6.0) -> list[can.Message]:
+    return Emulator(parse_scenario(SCENARIO), start_time=100.0).step(int(seconds * 100))
+
+
+def write_log(path: Path, frames: list[can.Message]) -> Path:
+    with open_writer(path) as w:
+        w.write_messages(frames)
+    return path
+
+
+def car_frames(n: int = 600) -> list[can.Message]:
+    """A car's traffic: none of canmon's IDs."""
+    ids = (0x1A0, 0x2B0, 0x3C5)
+    return [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=ids[i % 3], is_extended_id=False,
+                        data=bytes([i % 256] * 8), channel="can0") for i in range(n)]
+
+
+def replay(tmp_path: Path, log: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    rc = main(["replay", str(log), "--output", str(tmp_path / "flags.log")])
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def test_an_empty_log_is_an_error_naming_the_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "empty.log"
+    log.write_bytes(b"")
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1
+    assert err.strip() == (f"canmon replay: error: log '{log}' holds no usable canmon sensor frame "
+                           "(EngineSensors1 0x100, EngineSensors2 0x101, EngineSensors3 0x102): 0 lines read, "
+                           "0 frames (0 lines skipped, 0 malformed); the file is empty")
+
+
+def test_binary_garbage_is_an_error_quoting_the_first_line(tmp_path: Path,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "garbage.log"
+    log.write_bytes(bytes(range(256)) * 40)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1 and len(err.strip().splitlines()) == 1, err
+    assert re.search(rf"log '{re.escape(str(log))}' holds no usable canmon sensor frame .*: 41 lines read, "
+                     r"0 frames \(0 lines skipped, 41 malformed\); first line not read as a frame: line 1: "
+                     r"control character or binary data in line", err), err
+
+
+def test_a_car_log_without_canmon_ids_is_an_error_naming_the_ids_seen(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = write_log(tmp_path / "car.log", car_frames())
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert "600 lines read, 600 frames (0 lines skipped, 0 malformed)" in err
+    assert err.strip().endswith("; IDs seen: 0x1A0 x200, 0x2B0 x200, 0x3C5 x200"), err
+
+
+def test_sensor_ids_with_nothing_valid_are_an_error_saying_why(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    frames = [can.Message(timestamp=100.0 + i * 0.01, arbitration_id=0x101, is_extended_id=False,
+                          data=bytes(range(1, 9)), channel="can0") for i in range(300)]
+    log = write_log(tmp_path / "bad-crc.log", frames)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert err.strip().endswith("IDs seen: 0x101 EngineSensors2 x300; 300 frames carry a sensor ID, none accepted "
+                                "(crc errors 300)"), err
+
+
+def test_a_log_with_some_sensor_frames_warns_with_the_counts(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    clean = write_log(tmp_path / "clean.log", flight_frames())
+    mixed = write_log(tmp_path / "mixed.log", sorted(flight_frames() + car_frames(), key=lambda m: m.timestamp))
+    with mixed.open("a") as f:
+        f.write("a line of notes\n(101.0) can0 100#ZZ\n")
+    rc, out, err = replay(tmp_path, clean, capsys)
+    assert rc == 0 and "warning" not in err, err
+    clean_flags = (tmp_path / "flags.log").read_text()
+    with_comments = tmp_path / "comments.log"
+    with_comments.write_text("# recorded on the test bench\n" + clean.read_text() + "\n")
+    rc, out, err = replay(tmp_path, with_comments, capsys)
+    assert rc == 0 and "warning" not in err and "(2 skipped, 0 malformed)" in out, err  # comments are no loss
+    rc, out, err = replay(tmp_path, write_log(tmp_path / "clean.asc", flight_frames()), capsys)
+    assert rc == 0 and "warning" not in err and "skipped, 0 malformed" in out, err  # nor is an ASC header
+    rc, out, err = replay(tmp_path, mixed, capsys)
+    assert rc == 0, err
+    assert ("canmon replay: warning: " + f"{mixed}: 1800 of 2400 frames in 2402 lines used as sensor frames; "
+            "not used: 1 lines skipped, 1 malformed, 600 frames not canmon's sensor frames "
+            "(IDs: 0x1A0 x200, 0x2B0 x200, 0x3C5 x200)") in err, err
+    # the good frames gave the same flags as without the car's traffic
+
+    def health(text: str) -> list[str]:
+        return [line for line in text.splitlines() if " 180#" in line]
+
+    assert health((tmp_path / "flags.log").read_text()) == health(clean_flags) != []
+
+
+def health_payloads(flags: Path) -> list[str]:
+    return [line.split()[-1] for line in flags.read_text().splitlines() if " 180#" in line]
+
+
+@pytest.mark.parametrize("timing", ["a", "z", "d"])
+def test_a_flight_recorded_with_candump_t_gives_the_flags_of_its_minus_l_log(
+        tmp_path: Path, timing: str, capsys: pytest.CaptureFixture[str]) -> None:
+    frames = flight_frames()
+    rc, _, err = replay(tmp_path, write_log(tmp_path / "minus-l.log", frames), capsys)
+    assert rc == 0, err
+    expected = (tmp_path / "flags.log").read_text()
+    expected_health = health_payloads(tmp_path / "flags.log")
+    screen = tmp_path / f"t{timing}.log"
+    screen.write_text("\n".join(candump_screen_lines(frames, timing)) + "\n")
+    rc, out, err = replay(tmp_path, screen, capsys)
+    assert rc == 0 and "warning" not in err, err
+    assert f"{screen}: 1800 frames in 1800 lines (0 skipped, 0 malformed)" in out
+    if timing == "a":
+        assert (tmp_path / "flags.log").read_text() == expected
+    else:  # times from 0 instead of 100 s: the same flags
+        assert health_payloads(tmp_path / "flags.log") == expected_health != []
+
+
+def test_plain_candump_output_is_refused_saying_what_to_record(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "plain.log"
+    log.write_text("  can0  101   [8]  01 02 03 04 05 06 07 08\n" * 3000)
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert ("3000 lines read, 0 frames (0 lines skipped, 3000 malformed); first line not read as a frame: "
+            "line 1: candump output without timestamps: the monitor needs each frame's time; record with "
+            "'candump -L can0 > flight.log' (or 'candump -l can0') or 'candump -ta can0 > flight.log': "
+            "'  can0  101   [8]  01 02 03 04 05 06 07 08'") in err, err
+
+
+def test_candump_ta_lines_of_foreign_data_are_read_and_refused_as_such(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "ta.log"
+    log.write_text("".join(f"(1700000000.{i * 10000:06d})  can0  101   [8]  01 02 03 04 05 06 07 08\n"
+                           for i in range(100)))
+    rc, _, err = replay(tmp_path, log, capsys)
+    assert rc == 1, err
+    assert ("100 lines read, 100 frames (0 lines skipped, 0 malformed); IDs seen: 0x101 EngineSensors2 x100; "
+            "100 frames carry a sensor ID, none accepted (crc errors 100)") in err, err
+
+
+def test_a_log_of_only_canmon_output_frames_is_an_error_naming_them(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    rc, _, err = replay(tmp_path, write_log(tmp_path / "flight.log", flight_frames()), capsys)
+    assert rc == 0, err
+    flags = tmp_path / "only-flags.log"
+    (tmp_path / "flags.log").rename(flags)
+    rc, _, err = replay(tmp_path, flags, capsys)
+    assert rc == 1 and re.search(r"IDs seen: 0x180 SensorHealth x\d+, 0x181 MonitorStatus x\d+$", err.strip()), err
+
+
+@pytest.mark.parametrize("name", ["missing.log", "notes.txt"])
+def test_a_log_that_cannot_be_opened_fails_leaving_no_empty_output(tmp_path: Path, name: str,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / name
+    if name.endswith(".txt"):
+        log.write_text("not a log\n")
+    assert main(["replay", str(log)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("canmon replay: error: cannot ") and str(log) in err, err
+    assert not list(tmp_path.glob("*.flags.log"))
