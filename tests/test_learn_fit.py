@@ -104,3 +104,24 @@ def test_learn_will_not_overwrite_a_folder_that_is_no_bundle(tmp_path: Path) -> 
     with pytest.raises(LearnError, match="not empty and holds no bundle"):
         learn([tmp_path / "x.log"], tmp_path / "mine", LearnConfig(progress=False))
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep me"
+
+
+def test_from_six_recordings_whole_recordings_are_held_out() -> None:
+    from canmon.learn.fit import SPLIT_BY_FILE_MIN, _split
+
+    # 8 recordings of 3 blocks each, shuffled as _blocks shuffles them
+    rng = np.random.default_rng(0)
+    blocks = [(f, k * 100, (k + 1) * 100) for f in range(8) for k in range(3)]
+    order = rng.permutation(len(blocks))
+    blocks = [blocks[i] for i in order]
+    source = [f"flight{b[0]}.log" for b in blocks]
+    assert len(set(source)) >= SPLIT_BY_FILE_MIN
+    parts = _split(blocks, 0.15, 0.15, source)
+    files = [{b[0] for b in part} for part in parts]
+    assert all(files) and not (files[0] & files[1] or files[0] & files[2] or files[1] & files[2])
+    assert sum(len(p) for p in parts) == len(blocks)  # nothing lost
+    # fewer recordings: time blocks, a recording's blocks shared out
+    few = [(b[0] % 2, b[1], b[2]) for b in blocks]
+    parts = _split(few, 0.15, 0.15, [f"flight{b[0]}.log" for b in few])
+    assert all(parts) and sum(len(p) for p in parts) == len(few)
+    assert {b[0] for b in parts[1]} & {b[0] for b in parts[0]}

@@ -1,7 +1,8 @@
 """``canmon learn``: fit a model bundle to an engine from its own healthy recordings.
 
     recordings (any log format) -> aligned 100 Hz segments, screened (canmon.learn.recordings, screening)
-      -> split by time: train / calibration / validation blocks (no window crosses two)
+      -> split: train / calibration / validation, whole recordings where there are 6 or more, else
+         5 min blocks by time (no window crosses two)
       -> the residual model, each channel from the others (canmon.train.residual), its card's tails
          on the calibration blocks
       -> the CNN, fine-tuned from the shipped one on windows cut from the train blocks, the six
@@ -44,6 +45,7 @@ __all__ = ["LearnConfig", "LearnError", "LearnResult", "learn"]
 
 CNN_NAME = "cnn"  # the learned CNN's files: cnn-int8.onnx (+ .json) and cnn-fp32.onnx (+ .json)
 BLOCK_S = 300.0  # the recordings are split by time in blocks of this length (a window never spans two)
+SPLIT_BY_FILE_MIN = 6  # recordings from which whole recordings, not time blocks, are held out
 MIN_BLOCK_S = 60.0  # a segment's last piece shorter than this joins its neighbour, or goes where it is
 
 
@@ -96,17 +98,28 @@ def _blocks(screened: Screened, rng: np.random.Generator) -> list[tuple[int, int
     return [out[k] for k in order]
 
 
-def _split(blocks: list[tuple[int, int, int]], cal: float, val: float) -> tuple[list, list, list]:
-    """Blocks to train / calibration / validation by their share of the time (each at least one block)."""
-    total = sum(b - a for _, a, b in blocks)
+def _split(blocks: list[tuple[int, int, int]], cal: float, val: float,
+           source: Sequence[str] | None = None) -> tuple[list, list, list]:
+    """Blocks to train / calibration / validation by their share of the time (each at least one block).
+    Given each block's recording (``source``) and at least SPLIT_BY_FILE_MIN recordings, whole
+    recordings are shared out instead: the calibration and the validation then judge flights the fit
+    never saw (their flight conditions, their days), as the bundle meets them in service; blocks of the
+    same flight in the fit and the calibration would make the calibration too kind."""
+    units: list[list[tuple[int, int, int]]] = [[b] for b in blocks]
+    if source is not None and len(set(source)) >= SPLIT_BY_FILE_MIN:
+        by_file: dict[str, list[tuple[int, int, int]]] = {}
+        for blk, src in zip(blocks, source):
+            by_file.setdefault(src, []).append(blk)
+        units = list(by_file.values())  # in the order the (shuffled) blocks first name each file
+    total = sum(b - a for u in units for _, a, b in u)
     parts: list[list[tuple[int, int, int]]] = [[], [], []]
     want = [total * (1 - cal - val), total * cal, total * val]
     have = [0.0, 0.0, 0.0]
-    for i, blk in enumerate(blocks):
-        # the validation and the calibration get a block each first, then each block goes where the most is missing
+    for i, unit in enumerate(units):
+        # the validation and the calibration get a unit each first, then each unit goes where the most is missing
         k = (2, 1)[i] if i < 2 else int(np.argmax([w - h for w, h in zip(want, have)]))
-        parts[k].append(blk)
-        have[k] += blk[2] - blk[1]
+        parts[k] += unit
+        have[k] += sum(b - a for _, a, b in unit)
     return parts[0], parts[1], parts[2]
 
 
@@ -161,14 +174,19 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
         say(f"not in the recordings: {', '.join(n for n, a in zip(NAMES, absent) if a)}: "
             "not available in the bundle, the others fit without them")
     rng = np.random.default_rng(cfg.seed)
-    train_b, cal_b, val_b = _split(_blocks(screened, rng), cfg.calibration_share, cfg.validation_share)
+    blocks = _blocks(screened, rng)
+    source = [screened.segments[i].source for i, _, _ in blocks]
+    train_b, cal_b, val_b = _split(blocks, cfg.calibration_share, cfg.validation_share, source)
+    by_file = len(set(source)) >= SPLIT_BY_FILE_MIN
     if not train_b or not cal_b or not val_b:
         raise LearnError(f"the usable data ({hours:.2f} h) splits into too few {BLOCK_S:g} s blocks for a fit, a "
                          "calibration and a validation: record longer stretches without gaps")
     train, train_sig = _arrays(screened, train_b)
     cal, cal_sig = _arrays(screened, cal_b)
     val, val_sig = _arrays(screened, val_b)
-    say(f"split by time: fit {_hours(train):.2f} h, calibration {_hours(cal):.2f} h, validation {_hours(val):.2f} h")
+    how = "recording" if by_file else "time"
+    say(f"split by {how}: fit {_hours(train):.2f} h, calibration {_hours(cal):.2f} h, "
+        f"validation {_hours(val):.2f} h")
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
