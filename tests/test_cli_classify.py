@@ -155,3 +155,23 @@ def test_dataset_command_records_the_residuals(tmp_path: Path, capsys) -> None:
     alone = Dataset.load(out)
     assert alone.residual is None
     np.testing.assert_array_equal(alone.x, ds.x)  # the same windows either way
+
+
+def test_canmon_dataset_then_canmon_classify(tmp_path: Path, capsys) -> None:
+    # the project's own tools chain: the dataset's windows are the shipped model's length and its
+    # channel indices are read as channels
+    f = tmp_path / "d.npz"
+    assert main(["dataset", str(f), "--per-class", "2", "--seed", "3"]) == 0
+    with np.load(f) as z:
+        assert z["x"].shape[1] == SHIPPED_WINDOW and np.issubdtype(z["channel"].dtype, np.integer)
+    capsys.readouterr()
+    assert main(["classify", str(f)]) == 0
+    assert len([line for line in capsys.readouterr().out.splitlines() if line.strip()]) >= 2 * len(CLASS_NAMES)
+
+
+def test_classify_refuses_a_channel_index_out_of_range(tmp_path: Path, capsys, windows) -> None:
+    x, _, _ = windows
+    f = tmp_path / "bad.npz"
+    np.savez(f, x=x[:3], channel=np.array([0, 9, 2], np.int8))
+    assert main(["classify", str(f)]) == 1
+    assert "row 1: unknown channel 9" in capsys.readouterr().err

@@ -22,7 +22,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
-        "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names; "
+        "input", type=Path, help=".npz with x (n, W) in physical units and channel (n,) channel names or indices; "
         "optionally residual (n, W): each window's residual in units of its channel's range (NaN: not known), "
         "which the shipped model classifies better with (canmon.redundancy.planes.window_residuals)"
     )
@@ -58,9 +58,14 @@ def read_windows(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]
         )
     idx = np.empty(len(names), np.intp)
     for i, name in enumerate(names.tolist()):
-        if str(name) not in INDEX:
-            raise InputError(f"row {i}: unknown channel {name!r}: expected one of {', '.join(NAMES)}")
-        idx[i] = INDEX[str(name)]
+        # a name, or an index in channel order (canmon dataset writes indices)
+        if isinstance(name, (int, np.integer)) and not isinstance(name, bool) and 0 <= int(name) < len(NAMES):
+            idx[i] = int(name)
+        elif str(name) in INDEX:
+            idx[i] = INDEX[str(name)]
+        else:
+            raise InputError(f"row {i}: unknown channel {name!r}: expected one of {', '.join(NAMES)} "
+                             f"or an index 0-{len(NAMES) - 1}")
     if residual is not None and residual.shape != x.shape:
         raise InputError(f"{path}: residual has shape {residual.shape}: expected {x.shape}, like x")
     return x, idx, residual

@@ -18,7 +18,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("output", type=Path, help="output .npz file")
     p.add_argument("--per-class", type=positive_int, default=500, help="windows per class (default: 500, the paper's)")
-    p.add_argument("--window", type=positive_int, default=256, help="window length in samples at 100 Hz (default: 256)")
+    p.add_argument("--window", type=positive_int,
+                   help="samples a window at 100 Hz (default: the shipped model's, which canmon classify reads)")
     p.add_argument("--seed", type=nonnegative_int, default=0)
     p.add_argument("--residual", type=Path, metavar="NPZ",
                    help="residual model whose residuals each window records (default: the shipped one)")
@@ -34,6 +35,10 @@ def _do_dataset(args: argparse.Namespace) -> int:
     from canmon.sim.dataset import simulate_windows
 
     model = None if args.no_residual else ResidualModel.load(args.residual)
+    if args.window is None:
+        from canmon.classifier import DEFAULT_MODEL, read_card
+
+        args.window = int(read_card(DEFAULT_MODEL)["window"])
     ds = simulate_windows(args.per_class, window=args.window, seed=args.seed, residual_model=model)
     ds.save(args.output)
     counts = np.bincount(ds.label, minlength=len(CLASS_NAMES))
