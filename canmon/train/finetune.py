@@ -29,7 +29,6 @@ import onnx
 import torch
 from onnx import numpy_helper
 from torch import nn
-from torch.nn import functional as F
 from tqdm import tqdm
 
 from canmon.classifier import Classifier
@@ -41,7 +40,7 @@ from canmon.redundancy.residual import STEP
 from canmon.sim.dataset import Dataset
 from canmon.train import export as ex
 from canmon.train.data import features
-from canmon.train.fit import TrainConfig, dataset_info, evaluate, lr_at, predict_logits
+from canmon.train.fit import TrainConfig, dataset_info, evaluate, lr_at, predict_logits, run_epoch
 from canmon.train.metrics import Scores
 from canmon.train.nets import ConvBlock, NetConfig, ProductionCNN, n_params
 
@@ -256,28 +255,15 @@ def finetune(
         if freeze_bn:
             _freeze_batchnorm(net)
         order = rng.permutation(len(xtr))
-        run_loss, run_correct, seen = 0.0, 0, 0
-        for b in range(steps_per_epoch):
-            idx = order[b * batch_size : (b + 1) * batch_size]
-            xb, yb = torch.from_numpy(xtr[idx]), torch.from_numpy(ytr[idx])
-            for g in opt.param_groups:
-                g["lr"] = lr_at(step, total, 0, cfg)
-            logits = net(xb)
-            loss = F.cross_entropy(logits, yb)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            run_loss += float(loss.detach()) * len(idx)
-            run_correct += int((logits.argmax(1) == yb).sum())
-            seen += len(idx)
+        step, train_loss, train_acc = run_epoch(net, opt, xtr, ytr, order, batch_size, steps_per_epoch, step,
+                                                lambda k: lr_at(k, total, 0, cfg))
         val_loss, val_acc = evaluate(net, xva, yva)
-        history["train_loss"].append(run_loss / max(seen, 1))
-        history["train_acc"].append(run_correct / max(seen, 1))
+        history["train_loss"].append(train_loss)
+        history["train_acc"].append(train_acc)
         history["val_loss"].append(val_loss)
         history["val_acc"].append(val_acc)
         history["lr"].append(opt.param_groups[0]["lr"])
-        bar.set_postfix(loss=f"{run_loss / max(seen, 1):.3f}", val_acc=f"{val_acc:.4f}")
+        bar.set_postfix(loss=f"{train_loss:.3f}", val_acc=f"{val_acc:.4f}")
         if val_acc > best_acc:
             best_acc, best_epoch = val_acc, epoch
             best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}

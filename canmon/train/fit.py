@@ -124,6 +124,29 @@ def evaluate(net: nn.Module, x: np.ndarray, y: np.ndarray) -> tuple[float, float
     return float(F.cross_entropy(logits, t)), float((logits.argmax(1) == t).float().mean())
 
 
+
+def run_epoch(net: nn.Module, opt: torch.optim.Optimizer, xtr: np.ndarray, ytr: np.ndarray, order: np.ndarray,
+              batch_size: int, steps: int, step: int, lr_of: Callable[[int], float],
+              label_smoothing: float = 0.0) -> tuple[int, float, float]:
+    """One epoch: ``steps`` minibatches of ``batch_size`` in ``order``, the learning rate ``lr_of(step)``
+    at each; -> (the step count after it, the epoch's mean training loss, its training accuracy)."""
+    run_loss, run_correct, seen = 0.0, 0, 0
+    for b in range(steps):
+        idx = order[b * batch_size : (b + 1) * batch_size]
+        xb, yb = torch.from_numpy(xtr[idx]), torch.from_numpy(ytr[idx])
+        for g in opt.param_groups:
+            g["lr"] = lr_of(step)
+        logits = net(xb)
+        loss = F.cross_entropy(logits, yb, label_smoothing=label_smoothing)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        step += 1
+        run_loss += float(loss.detach()) * len(idx)
+        run_correct += int((logits.argmax(1) == yb).sum())
+        seen += len(idx)
+    return step, run_loss / max(seen, 1), run_correct / max(seen, 1)
+
 def fit(
     cfg: TrainConfig, splits: Splits, *, train_x: np.ndarray | None = None, val_x: np.ndarray | None = None,
     on_epoch: Callable[[int, nn.Module], None] | None = None,
@@ -180,28 +203,15 @@ def fit(
     for epoch in bar:
         net.train()
         order = rng.permutation(len(xtr))
-        run_loss, run_correct, seen = 0.0, 0, 0
-        for b in range(steps_per_epoch):
-            idx = order[b * cfg.batch_size : (b + 1) * cfg.batch_size]
-            xb, yb = torch.from_numpy(xtr[idx]), torch.from_numpy(ytr[idx])
-            for g in opt.param_groups:
-                g["lr"] = lr_at(step, total, warmup, cfg)
-            logits = net(xb)
-            loss = F.cross_entropy(logits, yb, label_smoothing=cfg.label_smoothing)
-            opt.zero_grad(set_to_none=True)
-            loss.backward()
-            opt.step()
-            step += 1
-            run_loss += float(loss.detach()) * len(idx)
-            run_correct += int((logits.argmax(1) == yb).sum())
-            seen += len(idx)
+        step, train_loss, train_acc = run_epoch(net, opt, xtr, ytr, order, cfg.batch_size, steps_per_epoch, step,
+                                                lambda k: lr_at(k, total, warmup, cfg), cfg.label_smoothing)
         val_loss, val_acc = evaluate(net, xva, yva)
-        history["train_loss"].append(run_loss / seen)
-        history["train_acc"].append(run_correct / seen)
+        history["train_loss"].append(train_loss)
+        history["train_acc"].append(train_acc)
         history["val_loss"].append(val_loss)
         history["val_acc"].append(val_acc)
         history["lr"].append(opt.param_groups[0]["lr"])
-        bar.set_postfix(loss=f"{run_loss / seen:.3f}", val_acc=f"{val_acc:.4f}")
+        bar.set_postfix(loss=f"{train_loss:.3f}", val_acc=f"{val_acc:.4f}")
         if on_epoch is not None:
             on_epoch(epoch, net)
         if val_acc > best_acc:
