@@ -67,6 +67,9 @@ def test_learn_writes_a_bundle_the_monitor_loads_and_replays_with(learned, tmp_p
     card = json.loads(b.cnn_card.read_text())
     assert card["residual"]["lever"] == "residual" and card["window"] == 512
     assert any("validation on held-out recordings" in s for s in said)
+    rcard = json.loads(b.residual.with_suffix(".json").read_text())
+    assert set(rcard["nuisance"]) >= {"directions", "scale", "energy"}  # found or not, said in the card
+    assert any("move in together" in s or "moving together" in s for s in said)
     out = tmp_path / "flags.log"
     assert main(["replay", str(logs[1]), "--model", str(bundle), "--output", str(out)]) == 0
     assert out.stat().st_size > 0

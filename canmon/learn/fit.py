@@ -38,6 +38,7 @@ from canmon.errors import CanmonError
 from canmon.learn.recordings import Recordings, read_recordings
 from canmon.learn.screening import Screened, screen
 from canmon.redundancy.kinds import RESIDUAL_LEVER
+from canmon.redundancy.nuisance import BLOCK_SAMPLES, Nuisance
 from canmon.redundancy.residual import HISTORY
 from canmon.redundancy.stats import noise_sigma
 
@@ -200,6 +201,7 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
                                epochs=cfg.residual_epochs, hidden=cfg.residual_hidden, seed=cfg.seed + 1,
                                absent=absent, progress=cfg.progress, threads=1)
     residual_file = tmp / "canmon-residual.npz"
+    model = _fit_nuisance(model, train, absent, residual_file, say)
     t = stage("residual model", t)
 
     # -- the CNN
@@ -250,6 +252,41 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
         say(line)
     say(f"wrote the bundle {out} ({seconds / 60:.1f} min): canmon replay LOG --model {out}")
     return LearnResult(out, validation, seconds, stages)
+
+
+def residual_block_means(model: Any, segments: Sequence[np.ndarray], block: int = BLOCK_SAMPLES) -> np.ndarray:
+    """The residual model's mean residual (units of R) over each ``block`` samples of each segment that has
+    the history for them: (n, 9)."""
+    out = []
+    for seg in segments:
+        for a in range(HISTORY - 1, len(seg) - block + 1, block):
+            r = model.residuals(np.asarray(seg[a - HISTORY + 1 : a + block], np.float64)[None], block)[0]
+            out.append(r.mean(axis=0))
+    return np.array(out).reshape(-1, len(NAMES))
+
+
+def _fit_nuisance(model: Any, train: list[np.ndarray], absent: np.ndarray, residual_file: Path,
+                  say: Callable[[str], None]) -> Any:
+    """The directions the fit's residuals move in together (:class:`~canmon.redundancy.nuisance.Nuisance`:
+    an input no channel measures, such as the flight condition), written into the residual card;
+    -> the model loaded again with them."""
+    from canmon.redundancy.residual import ResidualModel
+
+    used = ~np.asarray(absent, bool)
+    used[NAMES.index("PLA")] = False  # the lever leads the engine: its residual in a move is its own
+    nui = Nuisance.fit(residual_block_means(model, train), model.tail_r[0], used)
+    if nui.energy:
+        shares = ", ".join(f"{e:.0%}" for e in nui.energy)
+        main = " ".join(f"{n} {v:+.2f}" for n, v in zip(NAMES, nui.directions[0]) if abs(v) >= 0.1)
+        say(f"  residuals moving together in the fit's healthy data: {len(nui.energy)} direction(s), {shares} of "
+            f"their energy ({main}); taken out of each channel's evidence")
+    else:
+        say("  no direction the fit's healthy residuals move in together")
+    card_path = residual_file.with_suffix(".json")
+    card = json.loads(card_path.read_text())
+    card["nuisance"] = nui.to_card()
+    card_path.write_text(json.dumps(card, indent=2) + "\n")
+    return ResidualModel.load(residual_file)
 
 
 def _write(folder: Path, parts: dict[str, dict[str, Any]], channels: dict[str, str], fit: dict[str, Any]) -> None:

@@ -216,6 +216,8 @@ class ResidualEvidence:
         if len(full):
             h = short[full]
             r = self.model.mean_residuals(h, self._hop_samples, left_out)  # (g, 9), units of R
+            if self.model.nuisance is not None:  # each channel's share of what the others show moving together
+                r = self.model.nuisance.remove(r, left_out)
             sigma = noise_in_r(h)  # (g, 9)
             out[full] = np.where(left_out, np.nan, r / sigma)
             if lever and self._lever_history and not left_out[PLA]:

@@ -31,6 +31,7 @@ import numpy as np
 from canmon.channels import LO, NAMES, RANGE
 from canmon.errors import ModelError
 from canmon.paths import MODELS_DIR
+from canmon.redundancy.nuisance import Nuisance
 
 __all__ = ["DEFAULT_RESIDUAL", "EDGES", "HISTORY", "STEP", "ResidualModel", "bin_features", "normalised",
            "window_points"]
@@ -120,6 +121,13 @@ class ResidualModel:
                 raise ModelError(f"residual model card {where}: absent channel {name!r} is not one of "
                                  f"{', '.join(NAMES)}")
             self._absent[NAMES.index(name)] = True
+        # the directions its healthy residuals move in together (a bundle canmon learn fits; None: none)
+        try:
+            self.nuisance = Nuisance.from_card(card.get("nuisance"))
+        except (KeyError, TypeError, ValueError) as e:
+            where = path.with_suffix(".json") if path is not None else "(in memory)"
+            raise ModelError(f"residual model card {where}: nuisance is not {N_CH} channels' directions "
+                             f"({e})") from None
         # split the first layer: the bins of every channel, and the one-hot rows (a bias per target)
         self._w1_bins = self.w["w1"][: N_CH * nb].reshape(N_CH, nb, -1)
         self._w1_target = self.w["w1"][N_CH * nb : N_CH * nb + N_CH] + self.w["b1"]
