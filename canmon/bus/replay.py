@@ -3,6 +3,9 @@
 Reading is batched (``canmon.bus.logs``), the core is fed whole batches (its fast path); with
 ``realtime`` the frames are paced by python-can's ``MessageSync`` and fed one by one. Both give
 the same flags: the core depends only on the frames.
+
+`no_sensor_frame` and `unused_input` say what a log held that the monitor could not use; ``canmon
+replay`` prints them, and ``canmon replay`` of several logs (`canmon.fleet`) puts the first in a failed row.
 """
 
 from __future__ import annotations
@@ -17,8 +20,11 @@ from typing import Any
 import can
 import numpy as np
 
+from canmon.bus.codec import SENSOR_MESSAGES
 from canmon.bus.logs import LogFile, LogStats, LogWriter, open_log
 from canmon.monitor import Monitor
+
+_IDS_SHOWN = 8  # most frequent IDs named in a message about the input
 
 
 @dataclass
@@ -87,3 +93,68 @@ def _emit(out: list[can.Message], writer: LogWriter | None,
     if on_output is not None and out:
         on_output(out)
     return len(out)
+
+
+def id_text(can_id: int) -> str:
+    """An arbitration ID as candump writes it: 3 hex digits, 8 for an extended one."""
+    return f"0x{can_id:03X}" if can_id <= 0x7FF else f"0x{can_id:08X}"
+
+
+def ids_seen_text(ids: dict[int, int], names: dict[int, str]) -> str:
+    """The most frequent IDs with their counts, canmon's by name: '0x180 SensorHealth x200, 0x1A0 x20
+    (and 4 more)'."""
+    top = sorted(ids.items(), key=lambda kv: (-kv[1], kv[0]))
+    text = ", ".join(f"{id_text(i)}{' ' + names[i] if i in names else ''} x{n}" for i, n in top[:_IDS_SHOWN])
+    return text + (f" (and {len(top) - _IDS_SHOWN} more)" if len(top) > _IDS_SHOWN else "")
+
+
+def sensor_ids(monitor: Monitor) -> dict[int, str]:
+    return {monitor.codec.frame_ids[name]: name for name in SENSOR_MESSAGES}
+
+
+def canmon_ids(monitor: Monitor) -> dict[int, str]:
+    return {i: name for name, i in monitor.codec.frame_ids.items()}
+
+
+def no_sensor_frame(result: ReplayResult, monitor: Monitor) -> str | None:
+    """What the log held, when the monitor accepted none of its frames as a sensor frame; else None."""
+    c, s = monitor.counters, result.stats
+    if c.sensor_frames:
+        return None
+    sensors = sensor_ids(monitor)
+    wanted = ", ".join(f"{name} {id_text(i)}" for i, name in sorted(sensors.items()))
+    text = (f"log '{s.path}' holds no usable canmon sensor frame ({wanted}): {s.lines} lines read, "
+            f"{s.frames} frames ({s.skipped} lines skipped, {s.malformed_count} malformed)")
+    if s.lines == 0 and s.frames == 0:
+        return text + "; the file is empty"
+    unread = [b for b in (s.malformed[0] if s.malformed else None, s.first_skipped) if b is not None]
+    if unread:
+        first = min(unread, key=lambda b: b.line_number)
+        text += f"; first line not read as a frame: {first}"
+    if not result.ids_seen:
+        return text + "; no frame read"
+    text += f"; IDs seen: {ids_seen_text(result.ids_seen, canmon_ids(monitor))}"
+    with_sensor_id = sum(n for i, n in result.ids_seen.items() if i in sensors)
+    if with_sensor_id:
+        rejected = {"crc errors": c.crc_errors, "dlc errors": c.dlc_errors, "range errors": c.range_errors,
+                    "duplicates": c.duplicates, "bad timestamps": c.bad_timestamps,
+                    "extended, remote, error or FD frames": c.ignored}
+        why = ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
+        text += f"; {with_sensor_id} frames carry a sensor ID, none accepted ({why or 'none counted'})"
+    return text
+
+
+def unused_input(result: ReplayResult, monitor: Monitor) -> str | None:
+    """A line of counts when the log held sensor frames and also malformed lines or frames that are not
+    canmon's. Skipped lines alone say nothing (an ASC header, a comment): they are only counted."""
+    c, s = monitor.counters, result.stats
+    foreign = c.unknown_ids + c.ignored
+    if not (s.malformed_count or foreign):
+        return None
+    text = (f"{s.path}: {c.sensor_frames} of {s.frames} frames in {s.lines} lines used as sensor frames; "
+            f"not used: {s.skipped} lines skipped, {s.malformed_count} malformed")
+    if foreign:
+        known = canmon_ids(monitor)
+        others = {i: n for i, n in result.ids_seen.items() if i not in known}
+        text += f", {foreign} frames not canmon's sensor frames (IDs: {ids_seen_text(others, known)})"
+    return text

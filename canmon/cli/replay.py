@@ -7,17 +7,10 @@ import contextlib
 import json
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from canmon.cli._common import define_arguments, output_path, write_output
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 from canmon.errors import CanmonError
-
-if TYPE_CHECKING:
-    from canmon.bus.replay import ReplayResult
-    from canmon.monitor import Monitor
-
-_IDS_SHOWN = 8  # most frequent IDs named in a message about the input
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -38,7 +31,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 
 def _do_replay(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_log, open_writer
-    from canmon.bus.replay import replay
+    from canmon.bus.replay import no_sensor_frame, replay, unused_input
 
     monitor = build_monitor(args)
     # the folders of the paths given are made now, not after the run (the default goes beside the input)
@@ -53,7 +46,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     s = result.stats
     if args.report:  # before anything is printed: a closed stdout must not lose it
         write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
-    unusable = _no_sensor_frame(result, monitor)
+    unusable = no_sensor_frame(result, monitor)
     if unusable is not None:
         raise CanmonError(unusable)
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
@@ -63,7 +56,7 @@ def _do_replay(args: argparse.Namespace) -> int:
     if s.malformed_count > 10:
         print(f"  ... {s.malformed_count - 10} more malformed lines (see --report)", file=sys.stderr)
     c = monitor.counters
-    warning = _unused_input(result, monitor)
+    warning = unused_input(result, monitor)
     if warning is not None:
         print(f"canmon replay: warning: {warning}", file=sys.stderr)
     print(f"frames accepted {c.sensor_frames}, crc errors {c.crc_errors}, dlc errors {c.dlc_errors}, "
@@ -81,69 +74,3 @@ def _do_replay(args: argparse.Namespace) -> int:
     if args.report:
         print(f"wrote {args.report}")
     return 0
-
-
-def _id_text(can_id: int) -> str:
-    return f"0x{can_id:03X}" if can_id <= 0x7FF else f"0x{can_id:08X}"
-
-
-def _ids_seen(ids: dict[int, int], names: dict[int, str]) -> str:
-    """The most frequent IDs with their counts, canmon's by name: '0x180 SensorHealth x200, 0x1A0 x20
-    (and 4 more)'."""
-    top = sorted(ids.items(), key=lambda kv: (-kv[1], kv[0]))
-    text = ", ".join(f"{_id_text(i)}{' ' + names[i] if i in names else ''} x{n}" for i, n in top[:_IDS_SHOWN])
-    return text + (f" (and {len(top) - _IDS_SHOWN} more)" if len(top) > _IDS_SHOWN else "")
-
-
-def _sensor_ids(monitor: Monitor) -> dict[int, str]:
-    from canmon.bus.codec import SENSOR_MESSAGES
-
-    return {monitor.codec.frame_ids[name]: name for name in SENSOR_MESSAGES}
-
-
-def _canmon_ids(monitor: Monitor) -> dict[int, str]:
-    return {i: name for name, i in monitor.codec.frame_ids.items()}
-
-
-def _no_sensor_frame(result: ReplayResult, monitor: Monitor) -> str | None:
-    """What the log held, when the monitor accepted none of its frames as a sensor frame; else None."""
-    c, s = monitor.counters, result.stats
-    if c.sensor_frames:
-        return None
-    sensors = _sensor_ids(monitor)
-    wanted = ", ".join(f"{name} {_id_text(i)}" for i, name in sorted(sensors.items()))
-    text = (f"log '{s.path}' holds no usable canmon sensor frame ({wanted}): {s.lines} lines read, "
-            f"{s.frames} frames ({s.skipped} lines skipped, {s.malformed_count} malformed)")
-    if s.lines == 0 and s.frames == 0:
-        return text + "; the file is empty"
-    unread = [b for b in (s.malformed[0] if s.malformed else None, s.first_skipped) if b is not None]
-    if unread:
-        first = min(unread, key=lambda b: b.line_number)
-        text += f"; first line not read as a frame: {first}"
-    if not result.ids_seen:
-        return text + "; no frame read"
-    text += f"; IDs seen: {_ids_seen(result.ids_seen, _canmon_ids(monitor))}"
-    with_sensor_id = sum(n for i, n in result.ids_seen.items() if i in sensors)
-    if with_sensor_id:
-        rejected = {"crc errors": c.crc_errors, "dlc errors": c.dlc_errors, "range errors": c.range_errors,
-                    "duplicates": c.duplicates, "bad timestamps": c.bad_timestamps,
-                    "extended, remote, error or FD frames": c.ignored}
-        why = ", ".join(f"{k} {v}" for k, v in rejected.items() if v)
-        text += f"; {with_sensor_id} frames carry a sensor ID, none accepted ({why or 'none counted'})"
-    return text
-
-
-def _unused_input(result: ReplayResult, monitor: Monitor) -> str | None:
-    """A line of counts when the log held sensor frames and also malformed lines or frames that are not
-    canmon's. Skipped lines alone say nothing (an ASC header, a comment): they are only counted."""
-    c, s = monitor.counters, result.stats
-    foreign = c.unknown_ids + c.ignored
-    if not (s.malformed_count or foreign):
-        return None
-    text = (f"{s.path}: {c.sensor_frames} of {s.frames} frames in {s.lines} lines used as sensor frames; "
-            f"not used: {s.skipped} lines skipped, {s.malformed_count} malformed")
-    if foreign:
-        known = _canmon_ids(monitor)
-        others = {i: n for i, n in result.ids_seen.items() if i not in known}
-        text += f", {foreign} frames not canmon's sensor frames (IDs: {_ids_seen(others, known)})"
-    return text
