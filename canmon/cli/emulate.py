@@ -33,13 +33,16 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                       help="pace to the wall clock, drift-free (default)")
     pace.add_argument("--fast", dest="realtime", action="store_false",
                       help="as fast as possible; timestamps from simulated time")
-    p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...)")
+    p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...), and "
+                                            "the scenario and its faults beside it in LOG.scenario.json (so a "
+                                            "replay of several logs counts false alarms)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
 
 
 def _do_emulate(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_writer
     from canmon.sim.emulator import Emulator, run
+    from canmon.sim.groundtruth import write_sidecar
     from canmon.sim.scenario import Scenario, load_scenario
 
     if args.scenario:
@@ -64,6 +67,9 @@ def _do_emulate(args: argparse.Namespace) -> int:
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,
                     log=writer.write if writer else None, stop=stop, on_event=say)
     wall = time.perf_counter() - t0
+    if args.log:  # the faults the run put on the channels: the scenario's and those obeyed from the bus
+        write_sidecar(args.log, scenario=scenario.name, engine=scenario.engine, seed=emulator.sim.seed,
+                      start_time=emulator.start_time, faults=emulator.sim.faults)
     say(f"sent {stats.frames_sent} frames ({stats.samples / 100:.2f} s simulated) in {wall:.2f} s"
         f" = {stats.frames_sent / max(wall, 1e-9):,.0f} frames/s; commands obeyed {stats.commands}"
         + (f", rejected {len(stats.rejected_commands)}" if stats.rejected_commands else "")
