@@ -1,6 +1,6 @@
 # canmon: two commands for a fresh machine.
 #   make demo   set up .venv (runtime + matplotlib for the timeline) and run the demo
-#   make test   set up .venv (runtime + train + dev extras) and run lint, types and tests
+#   make test   set up .venv (runtime + train + dev + fleet extras) and run lint, types and tests
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -14,7 +14,7 @@ $(VENV)/.runtime: pyproject.toml constraints.txt
 	touch $@
 
 $(VENV)/.dev: $(VENV)/.runtime
-	$(PIP) -e '.[train,dev]'
+	$(PIP) -e '.[train,dev,fleet]'
 	touch $@
 
 venv: $(VENV)/.runtime

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -56,6 +57,18 @@ def build_monitor(args: argparse.Namespace) -> Monitor:
         from canmon.errors import CanmonError
 
         raise CanmonError(str(e)) from None
+
+
+MONITOR_FLAGS = ("dbc", "model", "residual", "no_residual", "hop", "confirm")  # what build_monitor reads
+
+
+def monitor_builder(args: argparse.Namespace) -> Callable[[], Monitor]:
+    """`build_monitor` bound to the monitor flags of ``args`` alone: a picklable callable that builds the
+    same monitor in another process or on another machine (`canmon.fleet`)."""
+    import functools
+
+    flags = argparse.Namespace(**{k: getattr(args, k, None) for k in MONITOR_FLAGS})
+    return functools.partial(build_monitor, flags)
 
 
 def mismatch_line(monitor: Monitor) -> str:

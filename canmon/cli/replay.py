@@ -1,4 +1,4 @@
-"""``canmon replay``: run the monitor over a recorded log."""
+"""``canmon replay``: run the monitor over a recorded log, or over many (a fleet: `canmon.fleet`)."""
 
 from __future__ import annotations
 
@@ -9,27 +9,59 @@ import sys
 from pathlib import Path
 
 from canmon.cli._common import define_arguments, output_path, write_output
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line, monitor_builder
+from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
+
+FLEET_EPILOG = (
+    "A fleet: with several logs (or any of --jobs, --cluster, --fleet-out) each log is replayed by a fresh "
+    "monitor, the same as alone, and is one row: frames, errors, each channel's first flag (class and time), "
+    "false alarms where the log has a scenario sidecar (written by 'canmon emulate --log'), wall time, ok or "
+    "failed with the error. A log that fails is a failed row, never a failed fleet. No per-log files are "
+    "written (--output, --report and --realtime are for one log replayed alone). Exit status: 0 when at least "
+    "one log was replayed, 1 when every log failed (or the monitor, the cluster or --fleet-out cannot be set up).")
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("replay", help="run the monitor over a recorded log (.log .asc .blf .trc .csv .mf4, .gz)")
+    p = sub.add_parser("replay", help="run the monitor over recorded logs (.log .asc .blf .trc .csv .mf4, .gz)",
+                       epilog=FLEET_EPILOG)
     p.set_defaults(func=_do_replay)
     define_arguments(p, _add_arguments)
 
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("input", type=Path, help="the log to replay (.log: 'candump -L', or candump's screen output "
-                                            "with -ta, -tz or -td timestamps)")
+    p.add_argument("input", type=Path, nargs="+", metavar="LOG",
+                   help="the log to replay (.log: 'candump -L', or candump's screen output with -ta, -tz or -td "
+                        "timestamps); several logs: a fleet (see below)")
     add_monitor_arguments(p)
     p.add_argument("--output", type=Path, help="write the monitor's frames here (default: INPUT stem + "
                                                "'.flags.log', candump format; the suffix picks the format)")
     p.add_argument("--report", type=Path, help="write a JSON report")
     p.add_argument("--realtime", action="store_true", help="pace the frames by their timestamps")
+    g = p.add_argument_group("fleet (several logs)")
+    where = g.add_mutually_exclusive_group()
+    where.add_argument("--jobs", type=positive_int, metavar="N",
+                       help="replay the logs in N local processes (default: 1, in this process)")
+    where.add_argument("--cluster", metavar="ADDRESS",
+                       help="replay the logs on the workers of a running Dask scheduler (tcp://HOST:PORT); its "
+                            "workers must read the logs at the paths given; needs Dask, the optional extra: "
+                            "pip install 'canmon[fleet]'")
+    g.add_argument("--fleet-out", type=Path, metavar="PATH.csv",
+                   help="write one CSV row per log here, and the fleet's JSON summary beside it (PATH.json)")
+
+
+def _is_fleet(args: argparse.Namespace) -> bool:
+    return len(args.input) > 1 or args.jobs is not None or args.cluster is not None or args.fleet_out is not None
 
 
 def _do_replay(args: argparse.Namespace) -> int:
+    if _is_fleet(args):
+        return _do_fleet(args)
+    args.input = args.input[0]
+    return _replay_alone(args)
+
+
+def _replay_alone(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_log, open_writer
     from canmon.bus.replay import no_sensor_frame, replay, unused_input
 
@@ -73,4 +105,51 @@ def _do_replay(args: argparse.Namespace) -> int:
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
         print(f"wrote {args.report}")
+    return 0
+
+
+def _do_fleet(args: argparse.Namespace) -> int:
+    import time
+
+    from canmon.fleet import csv_text, run_fleet, summary
+
+    alone = [flag for flag, given in (("--output", args.output), ("--report", args.report),
+                                      ("--realtime", args.realtime)) if given]
+    if alone:
+        raise CanmonError(f"{', '.join(alone)} {'is' if len(alone) == 1 else 'are'} for one log replayed alone; "
+                          f"with several logs (or --jobs, --cluster, --fleet-out) use --fleet-out PATH.csv for "
+                          "one row per log, or replay each log by itself")
+    out = args.fleet_out
+    if out is not None:
+        if out.suffix.lower() != ".csv":
+            raise CanmonError(f"--fleet-out '{out}' must end in .csv (its JSON summary goes beside it)")
+        output_path(out, "--fleet-out")
+    make_monitor = monitor_builder(args)
+    make_monitor()  # a bad --model, --dbc ... is one error now, not a failed row per log
+    jobs = args.jobs or 1
+    where = f"on the Dask cluster at {args.cluster}" if args.cluster else f"in {jobs} process{'es' * (jobs > 1)}"
+    print(f"replaying {len(args.input)} log{'s' * (len(args.input) > 1)} {where}", file=sys.stderr, flush=True)
+    t0 = time.perf_counter()
+    rows = run_fleet(args.input, make_monitor, jobs=jobs, cluster=args.cluster,
+                     on_row=lambda r: print(f"  {r.status}: {r.log} ({r.wall_s:.1f} s)", file=sys.stderr, flush=True))
+    wall = time.perf_counter() - t0
+    doc = summary(rows, jobs=jobs, cluster=args.cluster, wall_s=wall)
+    if out is not None:  # before anything is printed: a closed stdout must not lose them
+        write_output(out, csv_text(rows), "--fleet-out")
+        write_output(out.with_suffix(".json"), json.dumps(doc, indent=2) + "\n", "--fleet-out")
+    width = max(len(r.log) for r in rows)
+    print(f"{'log':{width}s}  {'status':6s} {'frames':>9s} {'errors':>6s} {'false alarms':>12s} {'wall s':>7s}  "
+          "first flags")
+    for r in rows:
+        flags = ", ".join(f"{ch} {cls} {t:.2f}" for ch, (cls, t) in r.first_flags.items()) or "-"
+        fa = "-" if r.false_alarms is None else str(r.false_alarms)
+        frames, errors = ("-", "-") if not r.ok else (f"{r.frames:,}", str(r.errors))
+        print(f"{r.log:{width}s}  {r.status:6s} {frames:>9s} {errors:>6s} {fa:>12s} {r.wall_s:7.2f}  "
+              f"{flags if r.ok else r.error}")
+    failed = doc["failed"]
+    print(f"{len(rows)} logs: {doc['ok']} ok, {failed} failed; {wall:.1f} s wall {where}")
+    if out is not None:
+        print(f"wrote {out} and {out.with_suffix('.json')}")
+    if failed == len(rows):
+        raise CanmonError(f"every log failed ({failed} of {len(rows)})")
     return 0
