@@ -29,6 +29,8 @@ BENCHES = [
     ("Emulator timing", ["tools/bench/measure_emulator.py", "--seconds", "20"]),
     ("Inference: INT8 vs fp32, batch 1 and 9", ["tools/bench/bench_inference.py"]),
     ("Replay: x real time for a one-hour nine-channel log", ["tools/bench/bench_replay.py", "--seconds", "3600"]),
+    ("Fleet: 8 one-hour logs, 2 workers vs 1 (canmon replay --jobs)",
+     ["tools/bench/bench_fleet.py", "--logs", "8", "--hours", "1"]),
     ("Live: CPU share at 300 frames/s (nine channels), peak RSS", ["tools/bench/measure_live.py", "--seconds", "30"]),
     ("Scale: channels one core can monitor in real time", ["tools/bench/bench_scale.py"]),
     ("Saturated bus: 8,000 frames/s, the monitor consuming", ["tools/bench/saturated_bus.py", "--seconds", "30"]),
