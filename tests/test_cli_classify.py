@@ -74,7 +74,10 @@ def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, w
     shutil.copyfile(card_path_for(DEFAULT_MODEL), other.with_suffix(".json"))
     f = _write(tmp_path / "w.npz", x[:3], names[:3])
     assert main(["classify", str(f), "--model", str(other), "--probabilities"]) == 0
-    for line in capsys.readouterr().out.splitlines():
+    header, *rows = capsys.readouterr().out.splitlines()
+    assert header.split() == ["class", *CLASS_NAMES]  # the columns named, in the model's order
+    assert len(rows) == 3
+    for line in rows:
         name, *probs = line.split()
         assert name in CLASS_NAMES and len(probs) == 7
         assert abs(sum(map(float, probs)) - 1.0) < 1e-3

@@ -28,7 +28,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_model_argument(p)
     p.add_argument(
-        "--probabilities", action="store_true", help="print the class probabilities after the name"
+        "--probabilities", action="store_true",
+        help="print the class probabilities after the name, under a header row naming the classes"
     )
 
 
@@ -78,6 +79,8 @@ def _do_classify(args: argparse.Namespace) -> int:
     x, ch, residual = read_windows(args.input)
     with Classifier.load(resolve_model(args.model).cnn) as clf:
         cls, prob = clf.classify(x, ch, residual=residual if clf.needs_residual else None)
+        if args.probabilities:  # which column is which class: the model's own order, from its card
+            print("class " + " ".join(clf.classes))
         for k, p in zip(cls, prob):
             line = clf.classes[int(k)]
             if args.probabilities:
