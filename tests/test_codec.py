@@ -234,21 +234,33 @@ def test_health_round_trip(codec: Codec) -> None:
         codec.encode_health([0, 9, 0, 0, 0, 0, 0, 0, 0])
 
 
-def test_status_counts_roll_over(codec: Codec) -> None:
-    frame = codec.encode_status(MonitorState.degraded, 65536 + 5, 70000, 3, 256 + 2, counter=15)
+def test_status_frame_count_rolls_over_and_error_counts_saturate(codec: Codec) -> None:
+    frame = codec.encode_status(MonitorState.degraded, 65536 + 5, 70000, 3, 3336, counter=15)
     name, sig = codec.decode(frame)
     assert name == "MonitorStatus"
     assert sig == {
         "MonitorStatus_State": 2,
         "MonitorStatus_Counter": 15,
-        "FramesReceived": 5,
-        "CrcErrors": 70000 - 65536,
+        "FramesReceived": 5,  # a running frame count: receivers take differences modulo 2^16
+        "CrcErrors": 65535,  # held at the signal's maximum, not 70000 mod 65536
         "CounterErrors": 3,
-        "Timeouts": 2,
+        "Timeouts": 255,  # 3,336 timeouts: 255, not 3,336 mod 256 = 8
     }
     assert codec.decode(frame, choices=True)[1]["MonitorStatus_State"] == "degraded"
+    assert codec.decode(codec.encode_status(MonitorState.running, timeouts=254))[1]["Timeouts"] == 254
     with pytest.raises(InputError, match="CrcErrors = -1 is negative"):
         codec.encode_status(MonitorState.running, crc_errors=-1)
+
+
+def test_status_counts_saturate_at_the_dbc_maximum(tmp_path: Path) -> None:
+    # the limit is the DBC's, read through cantools: a DBC that gives Timeouts [0|200] holds it at 200
+    dbc = tmp_path / "engine.dbc"
+    text = DEFAULT_DBC.read_text()
+    assert ' SG_ Timeouts : 56|8@1+ (1,0) [0|255] "" HIL' in text
+    dbc.write_text(text.replace(' SG_ Timeouts : 56|8@1+ (1,0) [0|255]', ' SG_ Timeouts : 56|8@1+ (1,0) [0|200]'))
+    other = Codec(load_dbc(dbc))
+    assert other.status_limit("Timeouts") == 200 and other.status_limit("FramesReceived") is None
+    assert other.decode(other.encode_status(MonitorState.running, timeouts=3336))[1]["Timeouts"] == 200
 
 
 commands = st.builds(

@@ -162,7 +162,8 @@ def test_health_and_status_layout(db: cantools.database.can.Database) -> None:
         "CounterErrors": (40, 16),
         "Timeouts": (56, 8),
     }
-    assert all("rolls over" in (status.get_signal_by_name(n).comment or "") for n in list(layout)[2:])
+    assert "rolls over" in (status.get_signal_by_name("FramesReceived").comment or "")
+    assert all("saturating: held at" in (status.get_signal_by_name(n).comment or "") for n in list(layout)[3:])
 
 
 def test_fault_inject_layout(db: cantools.database.can.Database) -> None:

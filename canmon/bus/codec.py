@@ -68,6 +68,10 @@ E2E_MESSAGES: tuple[str, ...] = (*SENSOR_MESSAGES, HEALTH_MESSAGE)
 ALL_CHANNELS = 255  # FaultClear / MonitorReset: every channel
 
 STATUS_COUNTS: tuple[str, ...] = ("FramesReceived", "CrcErrors", "CounterErrors", "Timeouts")
+# MonitorStatus counts that roll over (a running frame count: receivers take differences modulo the
+# field's width, hil.soak checks it); the error counts saturate at their signal's maximum in the DBC
+# instead, so that a receiver never reads 3,336 timeouts as 8 (3,336 mod 256)
+STATUS_ROLLING: tuple[str, ...] = ("FramesReceived",)
 FAULT_FIELDS: dict[str, str] = {  # FaultCommand field -> FaultInject signal
     "channel": "FaultInject_Channel",
     "fault": "FaultInject_Class",
@@ -480,7 +484,8 @@ class Codec:
         *,
         timestamp: float = 0.0,
     ) -> can.Message:
-        """One ``MonitorStatus`` frame; the counts are running totals, sent modulo their width."""
+        """One ``MonitorStatus`` frame; the counts are running totals: ``FramesReceived`` sent modulo its
+        width, the error counts held at their signal's maximum once they reach it (:meth:`status_limit`)."""
         state = MonitorState(state)
         msg = self._by_name[STATUS_MESSAGE]
         counts = dict(
@@ -490,9 +495,20 @@ class Codec:
         for name, value in counts.items():
             if value < 0:
                 raise InputError(f"{STATUS_MESSAGE}: {name} = {value} is negative")
-            sig[name] = int(value) % (1 << msg.get_signal_by_name(name).length)  # rolls over by design
+            limit = self.status_limit(name)
+            sig[name] = int(value) % (1 << msg.get_signal_by_name(name).length) if limit is None \
+                else min(int(value), limit)
         sig[counter_signal(STATUS_MESSAGE)] = self._counter(STATUS_MESSAGE, counter)
         return self._encode_strict(STATUS_MESSAGE, sig, timestamp)
+
+    def status_limit(self, name: str) -> int | None:
+        """The most a ``MonitorStatus`` error count can carry: its signal's maximum in the DBC (the
+        field's width where the DBC gives no range); None for a count that rolls over."""
+        if name in STATUS_ROLLING:
+            return None
+        sig = self._by_name[STATUS_MESSAGE].get_signal_by_name(name)
+        width = (1 << sig.length) - 1
+        return width if sig.maximum is None else min(int(sig.maximum), width)
 
     def encode_fault_inject(self, cmd: FaultCommand, *, timestamp: float = 0.0) -> can.Message:
         """A FaultCommand -> one ``FaultInject`` frame (values quantised to the signal factors)."""

@@ -53,6 +53,7 @@ NODES = {
 CRC_COMMENT = "AUTOSAR E2E profile 2 CRC-8H2F over bytes 1..7 and the data id (frame id & 0xFF)"
 COUNTER_COMMENT = "AUTOSAR E2E profile 2 counter: +1 mod 16 with every transmission of this message"
 ROLLING = "rolls over by design: receivers take differences modulo 2^{bits}"
+SATURATING = "the count so far, saturating: held at {hi} (read: at least {hi}) once it gets there"
 
 
 @dataclass
@@ -149,15 +150,15 @@ def layout() -> list[Msg]:
         Sig(f"{STATUS_MESSAGE}_State", 0, 4, "HIL", "monitor state", hi=Decimal(max(states)), choices=states),
         Sig(counter_signal(STATUS_MESSAGE), 4, 4, "HIL", "+1 mod 16 with every transmission", hi=Decimal(15)),
         Sig("FramesReceived", 8, 16, "HIL", "sensor frames received, " + ROLLING.format(bits=16)),
-        Sig("CrcErrors", 24, 16, "HIL", "sensor frames with a bad E2E CRC, " + ROLLING.format(bits=16)),
+        Sig("CrcErrors", 24, 16, "HIL", "sensor frames with a bad E2E CRC, " + SATURATING.format(hi=65535)),
         Sig(
             "CounterErrors",
             40,
             16,
             "HIL",
-            "E2E counter jumps (lost or repeated frames), " + ROLLING.format(bits=16),
+            "E2E counter jumps (lost or repeated frames), " + SATURATING.format(hi=65535),
         ),
-        Sig("Timeouts", 56, 8, "HIL", "sensor message timeouts, " + ROLLING.format(bits=8)),
+        Sig("Timeouts", 56, 8, "HIL", "sensor message timeouts, " + SATURATING.format(hi=255)),
     ]
     out.append(Msg(STATUS_ID, STATUS_MESSAGE, "MON", "monitor state and error counts", sigs, STATUS_CYCLE_MS))
 

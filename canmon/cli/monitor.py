@@ -6,6 +6,7 @@ import argparse
 import contextlib
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from canmon.cli._common import (
     EXIT_BROKEN_PIPE,
@@ -19,6 +20,9 @@ from canmon.cli._common import (
 )
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 from canmon.cli._types import positive_float
+
+if TYPE_CHECKING:
+    from canmon.monitor import Monitor
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -41,6 +45,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
     from canmon.bus.live import run_live
     from canmon.bus.logs import open_writer
+    from canmon.monitor.status import status_counts
 
     monitor = build_monitor(args)
     for path, flag in ((args.log, "--log"), (args.report, "--report")):
@@ -64,8 +69,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
             def update() -> None:
                 now = [h.name for h in monitor.health]
                 if now != last:
-                    print(f"t={monitor.clock:.2f} " + " ".join(f"{n}={h}" for n, h in zip(_names(), now)),
-                          flush=True)
+                    print(state_line(monitor), flush=True)
                     last[:] = now
 
         said: list[bool] = []
@@ -89,13 +93,19 @@ def _do_monitor(args: argparse.Namespace) -> int:
                          duration_s=args.duration)
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
+    print(f"status counts: {status_counts(monitor.codec, monitor.counters)}", file=sys.stderr)
     if args.report:
         write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
                      "--report")
     return EXIT_BROKEN_PIPE if pipe_closed else 0
 
 
-def _names() -> tuple[str, ...]:
+def state_line(monitor: Monitor) -> str:
+    """One line of every channel's health, after the frame time it holds at ('t=1800000012.35 PLA=normal
+    ...'); no time before the first frame (the monitor's clock is -inf then)."""
+    import math
+
     from canmon.channels import NAMES
 
-    return NAMES
+    when = f"t={monitor.clock:.2f} " if math.isfinite(monitor.clock) else ""
+    return when + " ".join(f"{n}={h.name}" for n, h in zip(NAMES, monitor.health))

@@ -48,6 +48,23 @@ def status_frame(codec: Codec, state: MonitorState, counts: tuple[int, int, int]
                                timeouts=timeouts, timestamp=b)
 
 
+def status_counts(codec: Codec, counters: Counters) -> str:
+    """The counts ``MonitorStatus`` carries, as they truly are (for the terminal), each error count that
+    went past what its signal holds marked with what the bus got: 'timeouts 3336 (MonitorStatus: 255,
+    its maximum)'."""
+    true = {"FramesReceived": counters.frames,
+            "CrcErrors": counters.crc_errors + counters.dlc_errors + counters.range_errors,
+            "CounterErrors": counters.counter_errors + counters.duplicates, "Timeouts": counters.timeouts}
+    label = {"FramesReceived": "frames received", "CrcErrors": "rejected (crc, dlc, range)",
+             "CounterErrors": "counter errors", "Timeouts": "timeouts"}
+    parts = []
+    for name, value in true.items():
+        limit = codec.status_limit(name)
+        held = f" (MonitorStatus: {limit}, its maximum)" if limit is not None and value > limit else ""
+        parts.append(f"{label[name]} {value}{held}")
+    return ", ".join(parts)
+
+
 MISMATCH_ADVICE = "this model does not fit this engine: run canmon learn on its healthy recordings"
 
 
