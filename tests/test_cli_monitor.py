@@ -2,10 +2,16 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import can
 import pytest
 
 from canmon.bus.codec import Codec
+from canmon.bus.config import DEFAULT_ORIGIN, BusChoice
 from canmon.classifier import Classifier
+from canmon.cli import build_parser, main
+from canmon.cli._common import bus_choice, open_bus
 from canmon.cli.monitor import state_line
 from canmon.monitor import Monitor
 from canmon.monitor.intake import Counters
@@ -38,3 +44,71 @@ def test_status_counts_are_the_true_counts_and_say_where_the_bus_held_them() -> 
     assert line == ("frames received 70000, rejected (crc, dlc, range) 3, counter errors 5, "
                     "timeouts 3336 (MonitorStatus: 255, its maximum)")
     assert "maximum" not in status_counts(Codec(), Counters(timeouts=255))
+
+
+# --- which bus: python-can's own config resolution -------------------------------------------------------
+
+CAN_VARIABLES = ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG")
+
+
+@pytest.fixture
+def home(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A HOME of its own, no python-can variable set: ~/.canrc is what the test writes there."""
+    if Path("/etc/can.conf").exists():
+        pytest.skip("/etc/can.conf on this machine names a bus")
+    monkeypatch.setenv("HOME", str(tmp_path))
+    for name in CAN_VARIABLES:
+        monkeypatch.delenv(name, raising=False)
+    return tmp_path
+
+
+def _canrc(home: Path, channel: str) -> None:
+    (home / ".canrc").write_text(f"[default]\ninterface = virtual\nchannel = {channel}\n")
+
+
+def _choice(*argv: str) -> BusChoice:  # the bus `canmon emulate ARGV` would open
+    return bus_choice(build_parser().parse_args(["emulate", *argv]))
+
+
+def test_the_bus_is_found_as_python_can_finds_it(home: Path, monkeypatch: pytest.MonkeyPatch,
+                                                  channel_name: str) -> None:
+    c = _choice()
+    assert (c.name, c.where()) == ("virtual:canmon", f"from {DEFAULT_ORIGIN}")  # nothing names a bus
+    assert _choice("-i", "socketcan").name == "socketcan:vcan0"
+    _canrc(home, channel_name)
+    c = _choice()
+    assert (c.name, c.where()) == (f"virtual:{channel_name}", "from ~/.canrc")
+    # it is the bus ~/.canrc names: a plain python-can client of that channel hears what is sent on it
+    with open_bus(c) as bus, can.Bus(interface="virtual", channel=channel_name) as other:
+        bus.send(can.Message(arbitration_id=0x123, data=b"\x01", is_extended_id=False))
+        heard = other.recv(2.0)
+    assert heard is not None and heard.arbitration_id == 0x123
+    # python-can's order: its variables before its files, the command line before both
+    monkeypatch.setenv("CAN_CHANNEL", "from-env")
+    c = _choice()
+    assert (c.name, c.where()) == ("virtual:from-env", "interface from ~/.canrc, channel from CAN_CHANNEL")
+    c = _choice("-c", "from-flag")
+    assert (c.name, c.where()) == ("virtual:from-flag", "interface from ~/.canrc, channel from -c/--channel")
+    monkeypatch.setenv("CAN_INTERFACE", "virtual")
+    assert _choice().where() == "interface from CAN_INTERFACE, channel from CAN_CHANNEL"
+
+
+def test_emulate_opens_the_canrc_bus_and_says_so(home: Path, channel_name: str,
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    _canrc(home, channel_name)
+    assert main(["emulate", "--duration", "0.05", "--fast"]) == 0
+    assert f"on virtual:{channel_name} (from ~/.canrc)" in capsys.readouterr().err  # was "Virtual bus channel canmon"
+
+
+def test_a_monitor_that_hears_nothing_says_so_once(home: Path, channel_name: str,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    from canmon.bus.live import NO_FRAMES_S
+
+    _canrc(home, channel_name)
+    assert main(["monitor", "--duration", str(NO_FRAMES_S + 1.5), "--no-table"]) == 0
+    out, err = capsys.readouterr()
+    assert f"monitoring virtual:{channel_name} (from ~/.canrc)" in err
+    warning = f"no frames on virtual:{channel_name} in {NO_FRAMES_S:g} s; is the emulator on the same bus?"
+    assert err.count(warning) == 1, err
+    assert "virtual bus is in-process only" in err and "docs/hil.md" in err
+    assert "frames in 0, out 0" in err and "inf" not in out

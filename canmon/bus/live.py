@@ -23,6 +23,9 @@ from canmon.errors import CanmonError
 from canmon.monitor import Monitor
 
 SILENCE_S = 0.2  # no frame at all for this long: let time pass by the wall clock
+# no frame at all for this long (wall time) and the terminal is told once: a monitor on another bus than
+# the emulator's (python-can's virtual bus is in-process only) hears nothing, and said nothing of it
+NO_FRAMES_S = 3.0
 CLOSE_TIMEOUT_S = 2.0  # a bus that takes longer to shut down is left behind (marked shut down)
 
 
@@ -59,6 +62,16 @@ class _Collector(can.Listener):
         while (m := self.reader.get_message(0.0)) is not None:
             out.append(m)
         return out
+
+
+def silence_warning(name: str, interface: str) -> str:
+    """What the terminal is told when the bus ``name`` ('virtual:canmon') brought no frame in NO_FRAMES_S."""
+    text = f"no frames on {name} in {NO_FRAMES_S:g} s; is the emulator on the same bus?"
+    if interface == "virtual":
+        text += (" python-can's virtual bus is in-process only: a canmon emulate in another process cannot "
+                 "reach it; share a bus across processes with SocketCAN (-i socketcan -c vcan0) or "
+                 "python-can-remote (-i remote -c ws://HOST:PORT/), see docs/hil.md")
+    return text
 
 
 def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats,
@@ -106,9 +119,11 @@ def run_live(
     poll_s: float = 0.05,
     backoff_s: tuple[float, float] = (0.5, 10.0),
     duration_s: float | None = None,
+    silence_warning: str | None = None,
 ) -> LiveStats:
     """Monitor the bus ``open_bus()`` gives until ``stop`` is set (or ``duration_s``); ``on_event``
-    hears each bus failure, retry and reopen as it happens (they are kept in ``LiveStats.events``)."""
+    hears each bus failure, retry and reopen as it happens (they are kept in ``LiveStats.events``),
+    and ``silence_warning`` once, the first time no frame came for ``NO_FRAMES_S``."""
     stats = LiveStats()
 
     def event(text: str) -> None:
@@ -120,6 +135,7 @@ def run_live(
     delay = backoff_s[0]
     last_frame_wall = time.monotonic()
     last_frame_clock: float | None = None
+    warned = silence_warning is None
     while not stop.is_set():
         try:
             bus = open_bus()
@@ -167,6 +183,10 @@ def run_live(
                     out = monitor.advance_to(last_frame_clock + time.monotonic() - last_frame_wall)
                 else:
                     out = []
+                if not warned and time.monotonic() - last_frame_wall >= NO_FRAMES_S:
+                    assert silence_warning is not None
+                    event(silence_warning)
+                    warned = True
                 _send(bus, out, stats, log)
                 if on_update is not None:
                     on_update()

@@ -19,6 +19,8 @@ from canmon.errors import CanmonError
 if TYPE_CHECKING:
     import can
 
+    from canmon.bus.config import BusChoice
+
 #: The status after stdout's reader closed the pipe: 128 + SIGPIPE, what a shell reports for a C tool
 #: (`yes | head -1`), so that `set -o pipefail` sees the output was cut; the run itself had finished
 #: (what it writes to files is complete: the replay's report is written before its summary is printed).
@@ -34,10 +36,6 @@ def stdout_to_devnull() -> None:
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, fd)
     os.close(devnull)
-
-
-DEFAULT_INTERFACE = "virtual"
-DEFAULT_CHANNELS = {"virtual": "canmon", "socketcan": "vcan0"}
 
 
 class CommandParser(argparse.ArgumentParser):
@@ -103,29 +101,36 @@ def write_output(path: Path, text: str, flag: str) -> None:
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
-    """python-can's -i/-c/-b (and --fd, --bus-kwargs ...) flags, default interface ``virtual``."""
+    """python-can's -i/-c/-b (and --fd, --bus-kwargs ...) flags; without -i, the bus python-can's
+    config names (CAN_INTERFACE, ~/.canrc ...), else ``virtual:canmon`` (canmon.bus.config)."""
     import can.cli
 
     can.cli.add_bus_arguments(parser)
 
 
-def open_bus(args: argparse.Namespace, **kwargs: Any) -> can.BusABC:
-    """The bus the flags name; ``virtual`` by default, ``vcan0`` by default for socketcan."""
-    import can.cli
+# the namespace's python-can bus flags (can.cli.create_bus_from_namespace reads the same ones)
+_BUS_FLAGS = ("channel", "interface", "bitrate", "fd", "data_bitrate", "can_filters", "timing")
 
-    ns = argparse.Namespace(**vars(args))
-    if "interface" not in ns:
-        ns.interface = DEFAULT_INTERFACE
-    if "channel" not in ns and ns.interface in DEFAULT_CHANNELS:
-        ns.channel = DEFAULT_CHANNELS[ns.interface]
-    where = f"interface={ns.interface!r} channel={getattr(ns, 'channel', None)!r}"
+
+def bus_choice(args: argparse.Namespace, **kwargs: Any) -> BusChoice:
+    """The bus the flags name, else python-can's config, else canmon's default, with where it came from."""
+    from canmon.bus.config import resolve_bus
+
+    given: dict[str, Any] = {"single_handle": True, **kwargs}
+    given.update({k: getattr(args, k) for k in _BUS_FLAGS if k in args})
+    given.update(getattr(args, "bus_kwargs", None) or {})
+    return resolve_bus(given)
+
+
+def open_bus(choice: BusChoice) -> can.BusABC:
+    """Open the bus ``choice`` names; a failure is a `CanmonError` naming the bus and where it came from."""
+    import can
+
+    where = f"interface={choice.interface!r} channel={choice.channel!r}"
     try:
-        return can.cli.create_bus_from_namespace(ns, **kwargs)
-    except argparse.ArgumentError as e:
-        cause = e.__cause__ or e
-        raise CanmonError(f"cannot open bus {where}: {cause}") from None
+        return can.Bus(**choice.kwargs)
     except Exception as e:  # whatever the interface raises (refused connection, missing driver, ...)
-        raise CanmonError(f"cannot open bus {where}: {type(e).__name__}: {e}") from e
+        raise CanmonError(f"cannot open bus {where}: {type(e).__name__}: {e} (bus {choice.where()})") from e
 
 
 @contextlib.contextmanager

@@ -8,7 +8,14 @@ import sys
 import time
 from pathlib import Path
 
-from canmon.cli._common import add_bus_arguments, define_arguments, open_bus, output_path, stop_on_signals
+from canmon.cli._common import (
+    add_bus_arguments,
+    bus_choice,
+    define_arguments,
+    open_bus,
+    output_path,
+    stop_on_signals,
+)
 from canmon.cli._defaults import ENGINES
 from canmon.cli._types import nonnegative_int, positive_float
 
@@ -53,12 +60,14 @@ def _do_emulate(args: argparse.Namespace) -> int:
         output_path(args.log, "--log")  # its folder made now (out/flight.log in a fresh folder)
     emulator = Emulator(scenario, seed=args.seed)
     say = (lambda s: None) if args.quiet else (lambda s: print(s, file=sys.stderr))
+    choice = bus_choice(args)
     t0 = time.perf_counter()
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
-        bus = stack.enter_context(open_bus(args))
+        bus = stack.enter_context(open_bus(choice))
         stop = stack.enter_context(stop_on_signals())
-        say(f"emulating '{scenario.name}' ({scenario.engine}, seed {emulator.sim.seed}) on {bus.channel_info}, "
+        say(f"emulating '{scenario.name}' ({scenario.engine}, seed {emulator.sim.seed}) on {choice.name} "
+            f"({choice.where()}), "
             f"{'realtime' if args.realtime else 'fast'}, "
             f"{'until stopped' if duration is None else f'{duration:g} s'}")
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from canmon.cli._common import (
     EXIT_BROKEN_PIPE,
     add_bus_arguments,
+    bus_choice,
     define_arguments,
     open_bus,
     output_path,
@@ -43,7 +44,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 def _do_monitor(args: argparse.Namespace) -> int:
     import json
 
-    from canmon.bus.live import run_live
+    from canmon.bus.live import run_live, silence_warning
     from canmon.bus.logs import open_writer
     from canmon.monitor.status import status_counts
 
@@ -51,7 +52,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
     for path, flag in ((args.log, "--log"), (args.report, "--report")):
         if path is not None:
             output_path(path, flag)  # its folder made now, not after the run
-    open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
+    choice = bus_choice(args)
+    open_bus(choice).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
+    print(f"monitoring {choice.name} ({choice.where()})", file=sys.stderr, flush=True)
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
         stop = stack.enter_context(stop_on_signals())
@@ -88,9 +91,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
 
-        stats = run_live(monitor, lambda: open_bus(args), stop=stop, log=writer.write if writer else None,
+        stats = run_live(monitor, lambda: open_bus(choice), stop=stop, log=writer.write if writer else None,
                          on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),
-                         duration_s=args.duration)
+                         duration_s=args.duration, silence_warning=silence_warning(choice.name, choice.interface))
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
     print(f"status counts: {status_counts(monitor.codec, monitor.counters)}", file=sys.stderr)
