@@ -11,6 +11,7 @@ import threading
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from canmon.bus.codec import Codec
@@ -66,7 +67,10 @@ def test_live_on_a_virtual_bus_then_replay_gives_the_same_flags(classifier: Clas
     assert stats.frames_in == 2400 and stats.bus_failures == 0
     assert [d.channel for d in monitor.detections] == ["T5"] and monitor.detections[0].health.name == "open_circuit"
     live_flags = _flags(heard)
-    assert live_flags and live_flags == _flags(read_log(log_path).frames.to_messages())
+    recorded = read_log(log_path).frames
+    assert live_flags and live_flags == _flags(recorded.to_messages())
+    # in time order: the monitor's frames (stamped with their tick's time) go before the frames heard after it
+    assert (np.diff(recorded.timestamp) >= 0).all()
     # the replay of the recorded log gives the same output, bit for bit, the live runner's silence
     # at the end included (its own frames in the log carry the times the wall clock gave it)
     out: list[can.Message] = []

@@ -6,12 +6,14 @@ the bus falls silent the runner lets frame time pass by the wall clock (``Monito
 ``signal_lost`` still shows. When the bus fails, the runner
 reports it (``MonitorStatus_State = bus_error``, an event), closes it, and reopens it with
 exponential backoff, then resumes. Closing a failed bus never raises or hangs the runner
-(python-can-remote's close handshake with a server that died does both).
+(python-can-remote's close handshake with a server that died does both). The log it is given gets
+the frames in time order: each of the monitor's frames before the frames heard after its time.
 """
 
 from __future__ import annotations
 
 import contextlib
+import heapq
 import threading
 import time
 from collections.abc import Callable
@@ -74,17 +76,25 @@ def silence_warning(name: str, interface: str) -> str:
     return text
 
 
-def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats,
-          log: Callable[[can.Message], None] | None) -> None:
-    """Put the monitor's frames on the bus (a failed send is counted, not fatal) and in the log."""
+def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats) -> None:
+    """Put the monitor's frames on the bus (a failed send is counted, not fatal)."""
     for m in frames:
         try:
             bus.send(m)
             stats.frames_out += 1
         except can.CanError:
             stats.send_errors += 1
-        if log is not None:
-            log(m)
+
+
+def _record(log: Callable[[can.Message], None] | None, heard: list[can.Message], sent: list[can.Message]) -> None:
+    """Log a batch's frames in time order: the monitor's frames carry the frame time of the tick that
+    made them, earlier than the batch's last frames (at 20x real time a batch holds 1 s of frames). The
+    frames heard keep their arrival order; each of the monitor's goes before the first frame heard after
+    its time (after those of the same time)."""
+    if log is None:
+        return
+    for m in heapq.merge(heard, sent, key=lambda m: m.timestamp):
+        log(m)
 
 
 def _shutdown(bus: can.BusABC, event: Callable[[str], None]) -> None:
@@ -172,9 +182,6 @@ def run_live(
                     stats.frames_in += len(frames)
                     last_frame_wall = time.monotonic()
                     last_frame_clock = None
-                    if log is not None:
-                        for f in frames:
-                            log(f)
                     out = monitor.feed(frames)
                 elif time.monotonic() - last_frame_wall > SILENCE_S:
                     # silence: frame time follows the wall clock, so timeouts still show
@@ -187,7 +194,8 @@ def run_live(
                     assert silence_warning is not None
                     event(silence_warning)
                     warned = True
-                _send(bus, out, stats, log)
+                _send(bus, out, stats)
+                _record(log, frames, out)
                 if on_update is not None:
                     on_update()
             # stopping: take what already arrived (in the reader and in the bus queue), then end
@@ -197,10 +205,9 @@ def run_live(
                 rest.append(late)
             if rest:
                 stats.frames_in += len(rest)
-                for f in rest:
-                    if log is not None:
-                        log(f)
-                _send(bus, monitor.feed(rest), stats, log)
+                out = monitor.feed(rest)
+                _send(bus, out, stats)
+                _record(log, rest, out)
         except CanmonError:
             raise  # ours, not the bus's (the log cannot be written): retrying would not help
         except Exception as e:  # the bus failed: report, close, reopen with backoff

@@ -53,7 +53,12 @@ INJECTIONS = (
 
 
 class _Rig(can.Listener):
-    """Sends each injection when the emulator's frame time reaches it (a fault-insertion unit)."""
+    """Sends each injection when the emulator's frame time reaches it (a fault-insertion unit).
+
+    It hears each frame the emulator sends as the emulator sends it (the emulator's ``log``), so its
+    ``FaultInject`` goes on the bus right after the frame whose time it carries: a rig listening on a
+    bus of its own, in a thread of its own, sent it up to a batch of frames later, and demo.log held
+    frames with times before the ones already heard."""
 
     def __init__(self, bus: can.BusABC, codec: Codec, start: float) -> None:
         self.bus, self.codec, self.start = bus, codec, start
@@ -108,10 +113,9 @@ def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: 
     kwargs: dict[str, Any] = {"interface": "virtual", "channel": channel, "preserve_timestamps": True}
     with can.Bus(**kwargs) as ecu_bus, can.Bus(**kwargs) as rig_bus, open_writer(log_path) as writer:
         rig = _Rig(rig_bus, codec, start)
-        rig_notifier = can.Notifier(rig_bus, [rig])
         ecu = threading.Thread(target=run_emulator, args=(emulator, ecu_bus), daemon=True,
                                kwargs={"duration_s": DURATION_S, "realtime": True,
-                                       "speed": 1.0 if realtime else speed})
+                                       "speed": 1.0 if realtime else speed, "log": rig.on_message_received})
         # the emulator stamps frames with simulated time; at speed 1 it uses the wall clock
         if realtime:
             emulator.start_time = start
@@ -119,14 +123,16 @@ def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: 
         ecu.start()
 
         def watch() -> None:
+            # the flight's end is the end of the run: stopped at once, the runner still takes every
+            # frame sent (the virtual bus queues them before send returns), and lets no silence pass
+            # after the last one, which would turn every channel signal_lost (in the report, and in
+            # the replay of demo.log, whose last monitor frames it would carry past the flight's end)
             ecu.join()
-            stop.wait(0.3)
             stop.set()
 
         threading.Thread(target=watch, daemon=True).start()
         live = run_live(monitor, lambda: monitor_bus if not monitor_bus._is_shutdown else can.Bus(**kwargs),
                         stop=stop, log=writer.write, on_update=on_update)
-        rig_notifier.stop()
     report = {"scenario": SCENARIO, "speed": "realtime" if realtime else f"{speed:g}x",
               **evaluate(monitor, start, rig.sent),
               "monitor": monitor.summary(),
