@@ -136,6 +136,16 @@ def test_info_summarises_the_shipped_bundle(capsys) -> None:
     assert "canmon-residual.npz" in text and "all nine monitored" in text
 
 
+def test_info_summarises_a_bare_cnn_with_its_residual_model_and_training(capsys) -> None:
+    assert main(["info", "--model", str(DEFAULT_MODEL)]) == 0
+    text = capsys.readouterr().out
+    card = json.loads(card_path_for(DEFAULT_MODEL).read_text())
+    assert "(a bare CNN, not a bundle)" in text and "quantized   QDQ" in text
+    assert f"residual    {card['residual']['file']} (step {card['residual']['step']}), as trained" in text
+    assert f"trained     on {card['data']['train']['windows']} labelled windows" in text
+    assert "{" not in text and len(text.splitlines()) < 12  # a summary: the card whole only with --json
+
+
 def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:
     other = tmp_path / "m.onnx"
     shutil.copyfile(DEFAULT_MODEL, other)

@@ -51,6 +51,15 @@ def summary(choice: Any, card: dict[str, Any]) -> list[str]:
               f"input       {' x '.join(str(d) for d in card.get('input', {}).get('shape', [])[1:])} "
               f"({', '.join(spec.get('planes', []))})",
               f"quantized   {quant}"]
+    train = (card.get("data") or {}).get("train") or {}
+    if train.get("windows"):
+        acc = (card.get("metrics") or {}).get("overall")
+        lines += [f"trained     on {train['windows']} labelled windows (seed {train.get('seed', '?')})"
+                  + (f"; test accuracy {_percent(acc)}" if isinstance(acc, (int, float)) else "")]
+    if b is None:  # a bare CNN: the residual model it was trained with, from its card
+        r = card.get("residual")
+        lines += [f"residual    {r.get('file', '?')} (step {r.get('step', '?')}), as trained" if isinstance(r, dict)
+                  else "residual    none (the CNN takes no residual planes)"]
     if b is not None:
         res = b.residual.name if b.residual is not None else "none (bias and drift by the transient gate)"
         lines += [f"residual    {res}", f"lever       {b.lever.get('kind')}"]
