@@ -116,7 +116,8 @@ def run_scenario(scenario: HilScenario, workdir: Path, *, python: str = sys.exec
                                         *monitor_args], workdir)
             stack.enter_context(monitor)
             result.pids["monitor"] = monitor.pid or 0
-            monitor.wait_for_output(r"^t=", ready_timeout_s)  # its first status line: the live loop runs
+            # its first state line (no 't=' before its first frame): the live loop runs
+            monitor.wait_for_output(r"^(t=\S+ )?PLA=", ready_timeout_s)
             emulator = Child("emulator", [python, "-m", "canmon", "emulate", *bus_args, "--scenario", str(emu_file),
                                           "--log", str(workdir / "emulator.log")], workdir)
             stack.enter_context(emulator)

@@ -54,7 +54,7 @@ EMU=$!
 "$PY" "$HERE/gated.py" $GATE replay -- replay "$OUT/candump.log" --output "$OUT/replay.flags.log" \
   --report "$OUT/replay.json" $MARG > "$OUT/replay.out" 2>&1 &
 REP=$!
-waitfor "monitor ready" $MON 300 grep -q '^t=' "$OUT/monitor.out" || { cat "$OUT/monitor.err"; stop_all; exit 11; }
+waitfor "monitor ready" $MON 300 grep -Eq '^(t=[^ ]+ )?PLA=' "$OUT/monitor.out" || { cat "$OUT/monitor.err"; stop_all; exit 11; }
 say "monitor ready"
 waitfor "emulator ready" $EMU 300 test -e $GATE/emulator.ready || { cat "$OUT/emulator.err"; stop_all; exit 12; }
 waitfor "replay ready" $REP 300 test -e $GATE/replay.ready || { cat "$OUT/replay.out"; stop_all; exit 13; }
