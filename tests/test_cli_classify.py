@@ -74,7 +74,10 @@ def test_classify_with_another_model_and_probabilities(tmp_path: Path, capsys, w
     shutil.copyfile(card_path_for(DEFAULT_MODEL), other.with_suffix(".json"))
     f = _write(tmp_path / "w.npz", x[:3], names[:3])
     assert main(["classify", str(f), "--model", str(other), "--probabilities"]) == 0
-    for line in capsys.readouterr().out.splitlines():
+    header, *rows = capsys.readouterr().out.splitlines()
+    assert header.split() == ["class", *CLASS_NAMES]  # the columns named, in the model's order
+    assert len(rows) == 3
+    for line in rows:
         name, *probs = line.split()
         assert name in CLASS_NAMES and len(probs) == 7
         assert abs(sum(map(float, probs)) - 1.0) < 1e-3
@@ -131,6 +134,16 @@ def test_info_summarises_the_shipped_bundle(capsys) -> None:
     assert f"window      {SHIPPED_WINDOW} samples ({SHIPPED_WINDOW / rate:g} s at {rate} Hz)" in text
     assert "classes (" + ", ".join(CLASS_NAMES) + ")" in text
     assert "canmon-residual.npz" in text and "all nine monitored" in text
+
+
+def test_info_summarises_a_bare_cnn_with_its_residual_model_and_training(capsys) -> None:
+    assert main(["info", "--model", str(DEFAULT_MODEL)]) == 0
+    text = capsys.readouterr().out
+    card = json.loads(card_path_for(DEFAULT_MODEL).read_text())
+    assert "(a bare CNN, not a bundle)" in text and "quantized   QDQ" in text
+    assert f"residual    {card['residual']['file']} (step {card['residual']['step']}), as trained" in text
+    assert f"trained     on {card['data']['train']['windows']} labelled windows" in text
+    assert "{" not in text and len(text.splitlines()) < 12  # a summary: the card whole only with --json
 
 
 def test_info_refuses_a_stale_model(tmp_path: Path, capsys) -> None:

@@ -6,12 +6,14 @@ the bus falls silent the runner lets frame time pass by the wall clock (``Monito
 ``signal_lost`` still shows. When the bus fails, the runner
 reports it (``MonitorStatus_State = bus_error``, an event), closes it, and reopens it with
 exponential backoff, then resumes. Closing a failed bus never raises or hangs the runner
-(python-can-remote's close handshake with a server that died does both).
+(python-can-remote's close handshake with a server that died does both). The log it is given gets
+the frames in time order: each of the monitor's frames before the frames heard after its time.
 """
 
 from __future__ import annotations
 
 import contextlib
+import heapq
 import threading
 import time
 from collections.abc import Callable
@@ -23,6 +25,9 @@ from canmon.errors import CanmonError
 from canmon.monitor import Monitor
 
 SILENCE_S = 0.2  # no frame at all for this long: let time pass by the wall clock
+# no frame at all for this long (wall time) and the terminal is told once: a monitor on another bus than
+# the emulator's (python-can's virtual bus is in-process only) hears nothing, and said nothing of it
+NO_FRAMES_S = 3.0
 CLOSE_TIMEOUT_S = 2.0  # a bus that takes longer to shut down is left behind (marked shut down)
 
 
@@ -61,17 +66,35 @@ class _Collector(can.Listener):
         return out
 
 
-def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats,
-          log: Callable[[can.Message], None] | None) -> None:
-    """Put the monitor's frames on the bus (a failed send is counted, not fatal) and in the log."""
+def silence_warning(name: str, interface: str) -> str:
+    """What the terminal is told when the bus ``name`` ('virtual:canmon') brought no frame in NO_FRAMES_S."""
+    text = f"no frames on {name} in {NO_FRAMES_S:g} s; is the emulator on the same bus?"
+    if interface == "virtual":
+        text += (" python-can's virtual bus is in-process only: a canmon emulate in another process cannot "
+                 "reach it; share a bus across processes with SocketCAN (-i socketcan -c vcan0) or "
+                 "python-can-remote (-i remote -c ws://HOST:PORT/), see docs/hil.md")
+    return text
+
+
+def _send(bus: can.BusABC, frames: list[can.Message], stats: LiveStats) -> None:
+    """Put the monitor's frames on the bus (a failed send is counted, not fatal)."""
     for m in frames:
         try:
             bus.send(m)
             stats.frames_out += 1
         except can.CanError:
             stats.send_errors += 1
-        if log is not None:
-            log(m)
+
+
+def _record(log: Callable[[can.Message], None] | None, heard: list[can.Message], sent: list[can.Message]) -> None:
+    """Log a batch's frames in time order: the monitor's frames carry the frame time of the tick that
+    made them, earlier than the batch's last frames (at 20x real time a batch holds 1 s of frames). The
+    frames heard keep their arrival order; each of the monitor's goes before the first frame heard after
+    its time (after those of the same time)."""
+    if log is None:
+        return
+    for m in heapq.merge(heard, sent, key=lambda m: m.timestamp):
+        log(m)
 
 
 def _shutdown(bus: can.BusABC, event: Callable[[str], None]) -> None:
@@ -106,9 +129,11 @@ def run_live(
     poll_s: float = 0.05,
     backoff_s: tuple[float, float] = (0.5, 10.0),
     duration_s: float | None = None,
+    silence_warning: str | None = None,
 ) -> LiveStats:
     """Monitor the bus ``open_bus()`` gives until ``stop`` is set (or ``duration_s``); ``on_event``
-    hears each bus failure, retry and reopen as it happens (they are kept in ``LiveStats.events``)."""
+    hears each bus failure, retry and reopen as it happens (they are kept in ``LiveStats.events``),
+    and ``silence_warning`` once, the first time no frame came for ``NO_FRAMES_S``."""
     stats = LiveStats()
 
     def event(text: str) -> None:
@@ -120,6 +145,7 @@ def run_live(
     delay = backoff_s[0]
     last_frame_wall = time.monotonic()
     last_frame_clock: float | None = None
+    warned = silence_warning is None
     while not stop.is_set():
         try:
             bus = open_bus()
@@ -156,9 +182,6 @@ def run_live(
                     stats.frames_in += len(frames)
                     last_frame_wall = time.monotonic()
                     last_frame_clock = None
-                    if log is not None:
-                        for f in frames:
-                            log(f)
                     out = monitor.feed(frames)
                 elif time.monotonic() - last_frame_wall > SILENCE_S:
                     # silence: frame time follows the wall clock, so timeouts still show
@@ -167,7 +190,12 @@ def run_live(
                     out = monitor.advance_to(last_frame_clock + time.monotonic() - last_frame_wall)
                 else:
                     out = []
-                _send(bus, out, stats, log)
+                if not warned and time.monotonic() - last_frame_wall >= NO_FRAMES_S:
+                    assert silence_warning is not None
+                    event(silence_warning)
+                    warned = True
+                _send(bus, out, stats)
+                _record(log, frames, out)
                 if on_update is not None:
                     on_update()
             # stopping: take what already arrived (in the reader and in the bus queue), then end
@@ -177,10 +205,9 @@ def run_live(
                 rest.append(late)
             if rest:
                 stats.frames_in += len(rest)
-                for f in rest:
-                    if log is not None:
-                        log(f)
-                _send(bus, monitor.feed(rest), stats, log)
+                out = monitor.feed(rest)
+                _send(bus, out, stats)
+                _record(log, rest, out)
         except CanmonError:
             raise  # ours, not the bus's (the log cannot be written): retrying would not help
         except Exception as e:  # the bus failed: report, close, reopen with backoff

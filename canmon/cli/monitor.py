@@ -6,10 +6,12 @@ import argparse
 import contextlib
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from canmon.cli._common import (
     EXIT_BROKEN_PIPE,
     add_bus_arguments,
+    bus_choice,
     define_arguments,
     open_bus,
     output_path,
@@ -19,6 +21,9 @@ from canmon.cli._common import (
 )
 from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
 from canmon.cli._types import positive_float
+
+if TYPE_CHECKING:
+    from canmon.monitor import Monitor
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -39,14 +44,17 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
 def _do_monitor(args: argparse.Namespace) -> int:
     import json
 
-    from canmon.bus.live import run_live
+    from canmon.bus.live import run_live, silence_warning
     from canmon.bus.logs import open_writer
+    from canmon.monitor.status import status_counts
 
     monitor = build_monitor(args)
     for path, flag in ((args.log, "--log"), (args.report, "--report")):
         if path is not None:
             output_path(path, flag)  # its folder made now, not after the run
-    open_bus(args).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
+    choice = bus_choice(args)
+    open_bus(choice).shutdown()  # fail at start, with a clear message, if the bus cannot be opened
+    print(f"monitoring {choice.name} ({choice.where()})", file=sys.stderr, flush=True)
     with contextlib.ExitStack() as stack:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
         stop = stack.enter_context(stop_on_signals())
@@ -64,8 +72,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
             def update() -> None:
                 now = [h.name for h in monitor.health]
                 if now != last:
-                    print(f"t={monitor.clock:.2f} " + " ".join(f"{n}={h}" for n, h in zip(_names(), now)),
-                          flush=True)
+                    print(state_line(monitor), flush=True)
                     last[:] = now
 
         said: list[bool] = []
@@ -84,18 +91,24 @@ def _do_monitor(args: argparse.Namespace) -> int:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
 
-        stats = run_live(monitor, lambda: open_bus(args), stop=stop, log=writer.write if writer else None,
+        stats = run_live(monitor, lambda: open_bus(choice), stop=stop, log=writer.write if writer else None,
                          on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),
-                         duration_s=args.duration)
+                         duration_s=args.duration, silence_warning=silence_warning(choice.name, choice.interface))
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
+    print(f"status counts: {status_counts(monitor.codec, monitor.counters)}", file=sys.stderr)
     if args.report:
         write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
                      "--report")
     return EXIT_BROKEN_PIPE if pipe_closed else 0
 
 
-def _names() -> tuple[str, ...]:
+def state_line(monitor: Monitor) -> str:
+    """One line of every channel's health, after the frame time it holds at ('t=1800000012.35 PLA=normal
+    ...'); no time before the first frame (the monitor's clock is -inf then)."""
+    import math
+
     from canmon.channels import NAMES
 
-    return NAMES
+    when = f"t={monitor.clock:.2f} " if math.isfinite(monitor.clock) else ""
+    return when + " ".join(f"{n}={h.name}" for n, h in zip(NAMES, monitor.health))
