@@ -22,6 +22,7 @@ from canmon.redundancy.lever import LEVER_RESIDUAL  # noqa: E402
 from canmon.redundancy.planes import channel_window_residuals, window_residuals  # noqa: E402
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel  # noqa: E402
 from canmon.sim.simulation import random_flights  # noqa: E402
+from canmon.train import export as ex  # noqa: E402
 from canmon.train.data import features  # noqa: E402
 from canmon.train.finetune import (  # noqa: E402
     LOGITS_ATOL,
@@ -32,7 +33,7 @@ from canmon.train.finetune import (  # noqa: E402
     fresh_net,
     onnx_logits,
     shipped_net,
-    shipped_op_types,
+    shipped_variant,
 )
 from canmon.train.fit import predict_logits  # noqa: E402
 
@@ -181,7 +182,9 @@ def test_a_finetune_exports_a_model_the_monitor_loads(windows, spec, model, tmp_
     written = json.loads(int8.with_suffix(".json").read_text())
     assert written["residual"] == {"file": "learned-residual.npz", "sha256": model.card["sha256"], "step": STEP,
                                    "lever": LEVER_RESIDUAL}
-    assert written["quantization"]["op_types"] == shipped_op_types()
+    assert written["quantization"]["variant"] == shipped_variant().name
+    assert written["quantization"]["op_types"] == ["Conv", "Gemm", "MatMul"]
+    assert ex.check_quantization_card(written, int8) == []  # the card says what the graph quantizes
     assert written["training"]["net"]["widths"] == [16, 32, 64, 128] and written["training"]["from"] == "shipped"
     assert set(written["metrics"]["per_class"]) == set(CLASS_NAMES)
     assert "b9_ms" in written["metrics"]["latency_one_thread_features_included"]

@@ -42,9 +42,7 @@ def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
     assert not ops & {"Shape", "Gather", "Slice", "Unsqueeze"}, ops
     x = features(val, result.spec)
     expected = torch.softmax(torch.from_numpy(predict_logits(result.net, x)), 1).numpy()
-    int8 = ex.quantize_int8(
-        fp32, tmp_path / "m-int8.onnx", features(train, result.spec), op_types=("Conv", "Gemm")
-    )
+    int8 = ex.quantize_int8(fp32, tmp_path / "m-int8.onnx", features(train, result.spec))
     for path in (fp32, int8):
         card = ex.make_card(
             path, result.spec, name=path.stem, quantization={}, training={}, data={}, metrics={}
@@ -64,6 +62,52 @@ def test_tiny_production_model_exports_and_classifies(tiny, tmp_path) -> None:
     # the dynamic batch axis: a single window works too
     with Classifier.load(int8) as clf:
         assert clf.classify(val.x[:1], val.channel[:1])[1].shape == (1, 7)
+
+
+def _weights_of(path) -> tuple[dict[str, int], int]:
+    """The Conv/Gemm/MatMul node counts of an fp32 file and its weight elements (their input 1)."""
+    m = onnx.load(str(path))
+    inits = {t.name: t for t in m.graph.initializer}
+    counts = {op: sum(n.op_type == op for n in m.graph.node) for op in ex.QUANTIZED_OPS}
+    elements = sum(int(np.prod(inits[n.input[1]].dims)) for n in m.graph.node
+                   if n.op_type in ex.QUANTIZED_OPS and n.input[1] in inits)
+    return counts, elements
+
+
+@pytest.mark.parametrize("variant", [ex.Int8Variant("QDQ", "uint8"), ex.Int8Variant("QOperator", "int8")],
+                         ids=lambda v: v.name)
+def test_int8_quantizes_every_weighted_op_and_its_card_says_so(tiny, tmp_path, variant) -> None:
+    _, result, train, val = tiny
+    fp32 = ex.export_onnx(result.net, result.spec, tmp_path / "m-fp32.onnx")
+    int8 = ex.quantize_int8(fp32, tmp_path / "m-int8.onnx", features(train, result.spec), variant)
+    counts, weight_elements = _weights_of(fp32)
+    assert counts["Conv"] == 4 and counts["Gemm"] + counts["MatMul"] >= 1
+    q = ex.quantization_card(int8, variant, "the tiny set")
+    g = q["graph"]
+    assert {op: c["quantized"] for op, c in g["ops"].items()} == counts  # every one of them, none float
+    assert all(c["float"] == 0 for c in g["ops"].values())
+    assert q["op_types"] == [op for op in ex.QUANTIZED_OPS if counts[op]]
+    assert g["weights"] == {"per_channel": sum(counts.values()), "per_tensor": 0, "types": ["int8"]}
+    assert q["per_channel"] and q["activations"] == variant.activations
+    assert g["initializer_elements"]["int8"] >= weight_elements  # the weights, stored as int8
+    assert g["initializer_elements"].get("float32", 0) < weight_elements / 20  # scales and the like
+    if variant.format == "QDQ":
+        assert g["nodes"]["QuantizeLinear"] >= 1 and not {"QLinearConv", "QGemm"} & set(g["nodes"])
+    else:
+        assert g["nodes"]["QLinearConv"] == 4
+    card = {"quantization": q}
+    assert ex.check_quantization_card(card, int8) == []
+    # the check fails where card and graph disagree: the fp32 file, the old head-only claim, other types
+    assert any("left float" in p for p in ex.check_quantization_card(card, fp32))
+    assert ex.check_quantization_card({"quantization": {**q, "op_types": ["MatMul"]}}, int8)
+    other = "int8" if variant.activations == "uint8" else "uint8"
+    assert ex.check_quantization_card({"quantization": {**q, "activations": other}}, int8)
+    assert ex.check_quantization_card({"quantization": {**q, "format": "QOperator" if variant.format == "QDQ"
+                                                        else "QDQ"}}, int8)
+    # the monitor loads it, and its classes mostly agree with fp32's even for a barely trained net
+    x = features(val, result.spec)
+    p32, p8 = (ex.run_onnx(ex.session(p), x) for p in (fp32, int8))
+    assert np.abs(p32 - p8).max() < 0.5
 
 
 def test_checkpoint_carries_the_config_that_rebuilds_the_model(tiny, tmp_path) -> None:

@@ -35,7 +35,8 @@ def summary(choice: Any, card: dict[str, Any]) -> list[str]:
     rate = float(card.get("sample_rate_hz", 100.0))
     window = int(card["window"])
     q = card.get("quantization") or {}
-    quant = (f"{q.get('format', '?')}, {q.get('weights', '?')} weights, quantized ops "
+    quant = (f"{q.get('format', '?')}, {q.get('weights', '?')} weights, {q.get('activations', '?')} activations, "
+             "quantized ops "
              f"{', '.join(q.get('op_types') or []) or 'none'}" if q else "float32")
     b = choice.bundle
     lines = []

@@ -44,7 +44,7 @@ def train_command(
         from canmon.train.data import features
 
         calib = features(splits.train.subset(np.arange(min(1024, len(splits.train)))), result.spec)
-        paths.append(ex.quantize_int8(onnx_path, out / f"{model}-int8.onnx", calib, op_types=("Gemm",)))
+        paths.append(ex.quantize_int8(onnx_path, out / f"{model}-int8.onnx", calib))
     training = {
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
         "net": result.net_cfg.to_dict(),
@@ -56,7 +56,8 @@ def train_command(
             p,
             result.spec,
             name=p.stem,
-            quantization={"op_types": ["Gemm"]} if "int8" in p.name else {"format": "none"},
+            quantization=ex.quantization_card(p, ex.Int8Variant(), f"{len(calib)} training feature tensors, "
+                                              "min-max") if "int8" in p.name else {"format": "none"},
             training=training,
             data=data,
             metrics={"val_acc": max(result.history["val_acc"])},

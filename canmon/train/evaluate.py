@@ -370,18 +370,22 @@ def write_report(
             "",
             "## INT8 quantization choices (tools/build/build_model.py)",
             "",
-            "Static QDQ, per-channel signed INT8 weights, calibrated on training feature tensors. "
-            "ONNX-only latency, one thread, median ms; agreement = same class as fp32 on the large test.",
+            "Every candidate quantizes all Conv, Gemm and MatMul nodes: per-channel symmetric int8 weights, "
+            "activations calibrated min-max on training feature tensors. ONNX-only latency, one thread, median ms, "
+            "the candidates timed in turns; agreement = same class as fp32 on the large test. Rule: "
+            f"{q.get('rule', '?')}.",
             "",
-            "| quantized op types | file | batch 1 | batch 9 | agreement with fp32 | accuracy |",
-            "|---|---:|---:|---:|---:|---:|",
+            "| variant | format | activations | file | batch 1 | batch 9 | batch 9 / fp32 | agreement with fp32 "
+            "| accuracy |",
+            "|---|---|---|---:|---:|---:|---:|---:|---:|",
         ]
         for c in q["candidates"]:
-            mark = " (chosen)" if c["op_types"] == q.get("op_types") else ""
+            mark = " (chosen)" if c.get("variant") == q.get("variant") else ""
+            act = c.get("activations", "?") + (", 7-bit weights" if c.get("reduce_range") else "")
             L.append(
-                f"| {'+'.join(c['op_types']) or 'none (fp32)'}{mark} | {c['bytes'] / 1024:.0f} KB | "
-                f"{c['b1_ms']:.3f} | {c['b9_ms']:.3f} | {c['agreement'] * 100:.2f} % | "
-                f"{c['accuracy'] * 100:.2f} % |"
+                f"| {c.get('variant', '?')}{mark} | {c.get('format', '?')} | {act} | {c['bytes'] / 1024:.0f} KB | "
+                f"{c['b1_ms']:.3f} | {c['b9_ms']:.3f} | {c.get('b9_vs_fp32', float('nan')):.2f}x | "
+                f"{c['agreement'] * 100:.2f} % | {c['accuracy'] * 100:.2f} % |"
             )
     build = card.get("build", {})
     if build:

@@ -11,7 +11,8 @@ windows of that engine (``canmon.learn.windows.recorded_windows``), the export i
   decay, cosine learning rate, early stopping on validation accuracy, the residual withheld from some
   training windows), from the net given; the BatchNorms frozen in eval mode (the folded net has no
   batch statistics left to adapt, and a few thousand windows would move them more than they teach).
-- :func:`export_bundle_cnn`: fp32 ONNX, static INT8 with the shipped build's quantization choice,
+- :func:`export_bundle_cnn`: fp32 ONNX, static INT8 of every Conv, Gemm and MatMul in the shipped
+  build's variant (format, activation type),
   the model cards as ``tools/build/build_model.py`` writes them, naming the residual model the
   windows' residuals came from, with metrics on the validation windows.
 """
@@ -20,7 +21,6 @@ from __future__ import annotations
 
 import json
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +46,7 @@ from canmon.train.nets import ConvBlock, NetConfig, ProductionCNN, n_params
 
 __all__ = ["EPOCHS", "LOGITS_ATOL", "LOGITS_RTOL", "LR", "SCRATCH_LR", "SHIPPED_FP32", "SHIPPED_INT8",
            "card_net_config", "export_bundle_cnn", "finetune", "fresh_net", "net_config_of", "onnx_logits",
-           "shipped_net", "shipped_op_types"]
+           "shipped_net", "shipped_variant"]
 
 SHIPPED_FP32 = MODELS_DIR / "canmon-production-fp32.onnx"
 SHIPPED_INT8 = MODELS_DIR / "canmon-production-int8.onnx"  # its card says which op types the build quantized
@@ -278,13 +278,13 @@ def finetune(
     return net, history
 
 
-def shipped_op_types(int8_card: str | Path | dict[str, Any] | None = None) -> list[str]:
-    """The op types the shipped INT8 build quantized (its card's ``quantization.op_types``)."""
+def shipped_variant(int8_card: str | Path | dict[str, Any] | None = None) -> ex.Int8Variant:
+    """The INT8 variant the shipped build chose (its card's ``quantization.variant``)."""
     card = _card(int8_card, SHIPPED_INT8)
-    ops = card.get("quantization", {}).get("op_types")
-    if not isinstance(ops, list) or not ops:
-        raise ValueError(f"model card {card.get('name')!r}: no quantization.op_types")
-    return [str(o) for o in ops]
+    name = card.get("quantization", {}).get("variant")
+    if not isinstance(name, str):
+        raise ValueError(f"model card {card.get('name')!r}: no quantization.variant")
+    return ex.Int8Variant.from_name(name)
 
 
 def _metrics(int8: Path, fp32: Path, val: Dataset) -> dict[Path, dict[str, Any]]:
@@ -316,14 +316,17 @@ def export_bundle_cnn(
     net: nn.Module, spec: FeatureSpec, calib: Dataset, out_dir: str | Path, *, name: str,
     residual_card: dict[str, Any], lever_kind: str, val: Dataset | None = None, residual_file: str | None = None,
     training: dict[str, Any] | None = None, data: dict[str, Any] | None = None,
-    op_types: Sequence[str] | None = None,
+    variant: ex.Int8Variant | None = None,
 ) -> Path:
     """Write ``{name}-fp32.onnx`` and ``{name}-int8.onnx`` with their cards into ``out_dir``; -> the INT8 file.
 
     The fp32 file is one self-contained ONNX file, checked against the torch net (logits within
-    LOGITS_ATOL + LOGITS_RTOL on ``calib``'s windows). The INT8 file is static QDQ, per-channel, of the op types the
-    shipped INT8 card lists (``op_types`` to override), calibrated on up to CALIBRATION_WINDOWS of
-    ``calib``'s feature tensors (training windows). The cards are :func:`canmon.train.export.make_card`'s,
+    LOGITS_ATOL + LOGITS_RTOL on ``calib``'s windows). The INT8 file quantizes every Conv, Gemm and
+    MatMul (:func:`canmon.train.export.quantize_int8`: per-channel int8 weights) in the variant the
+    shipped INT8 card names (``variant`` to override), activations calibrated on up to
+    CALIBRATION_WINDOWS of ``calib``'s feature tensors (training windows); its card's quantization
+    section counts what the graph quantizes (:func:`canmon.train.export.quantization_card`). The
+    cards are :func:`canmon.train.export.make_card`'s,
     with ``residual`` = {file, sha256, step, lever} naming the residual model the windows' residuals came
     from (``residual_card``: that model's card, ``ResidualModel.card``, for its sha256; ``residual_file``
     its file name, else the card's ``file``), ``lever_kind`` the lever model's (``canmon.bundle``
@@ -346,14 +349,12 @@ def export_bundle_cnn(
     if not np.allclose(got, want, atol=LOGITS_ATOL, rtol=LOGITS_RTOL):
         raise RuntimeError(f"{fp32}: ONNX fp32 and torch logits differ by {float(np.abs(got - want).max()):.2e} "
                            f"(more than {LOGITS_ATOL} + {LOGITS_RTOL} of the logit)")
-    ops = list(op_types) if op_types is not None else shipped_op_types()
-    ex.quantize_int8(fp32, int8, xcal, op_types=ops)
-    quant = {
-        "format": "QDQ", "per_channel": True, "weights": "int8 (symmetric)", "activations": "int8",
-        "calibration": f"{len(xcal)} training feature tensors, min-max", "op_types": ops,
-        "rule": "the shipped build's choice (models/canmon-production-int8.json: quantization.op_types)"
-        if op_types is None else "given by the caller",
-    }
+    chosen = variant if variant is not None else shipped_variant()
+    ex.quantize_int8(fp32, int8, xcal, chosen)
+    quant = ex.quantization_card(
+        int8, chosen, f"{len(xcal)} training feature tensors, min-max",
+        rule="the shipped build's choice (models/canmon-production-int8.json: quantization.variant)"
+        if variant is None else "given by the caller")
     train_info = {**(training or {}), "net": net_config_of(net, spec).to_dict(), "params": n_params(net)}
     data_info = data if data is not None else {"calibration": dataset_info(calib),
                                                **({"val": dataset_info(val)} if val is not None else {})}

@@ -8,7 +8,8 @@ nine channels), so the ONNX sessions see the values the monitor feeds them. "fea
 times one ONNX call on a ready feature tensor (``Classifier.predict_features``); "features included"
 times what the monitor calls per hop (``Classifier.classify``: input checks, the Morlet filter bank,
 ONNX). Batch 9 is one hop of the nine channels, batch 1 one channel. The ratio column is fp32 time /
-INT8 time (> 1: INT8 is faster). Both sessions run on one intra-op thread, and the cases take turns
+INT8 time (> 1: INT8 is faster); the line under the table gives INT8 / fp32 at batch 9. Both
+sessions run on one intra-op thread, and the cases take turns
 (``canmon.perf.measure``) so that load from other processes hits them alike. The last line is the
 agreement of the two models' classes over every window of the flight. ``--other`` times another
 model file (its own window, from the same flight) beside the shipped INT8 one, in the same turns
@@ -36,21 +37,19 @@ MODELS = {"INT8": MODELS_DIR / "canmon-production-int8.onnx", "fp32": MODELS_DIR
 
 
 def weights_line() -> str:
-    """What the two files hold: initializer elements by data type, and the quantized op types (onnx)."""
+    """What the two files hold, counted from their graphs (canmon.train.export.graph_quantization:
+    needs onnx): the Conv/Gemm/MatMul nodes quantized, initializer elements by data type, Q/DQ nodes."""
     try:
-        import onnx
+        from canmon.train.export import graph_quantization
     except ImportError:
-        return "(onnx not installed: weight types not inspected)"
+        return "(onnx not installed: the graphs not inspected)"
     parts = []
     for name, path in MODELS.items():
-        m = onnx.load(str(path))
-        by_type: dict[str, int] = {}
-        for init in m.graph.initializer:
-            t = onnx.TensorProto.DataType.Name(init.data_type)
-            by_type[t] = by_type.get(t, 0) + int(np.prod(init.dims, dtype=np.int64))
-        q = sum(n.op_type == "QuantizeLinear" for n in m.graph.node)
-        types = ", ".join(f"{v:,} {k}" for k, v in sorted(by_type.items(), key=lambda kv: -kv[1]))
-        parts.append(f"{name} file: initializer elements {types}; {q} QuantizeLinear nodes")
+        g = graph_quantization(path)
+        ops = ", ".join(f"{op} {c['quantized']}/{c['quantized'] + c['float']}" for op, c in g["ops"].items())
+        types = ", ".join(f"{v:,} {k}" for k, v in sorted(g["initializer_elements"].items(), key=lambda kv: -kv[1]))
+        nodes = ", ".join(f"{v} {k}" for k, v in g["nodes"].items()) or "no quantization nodes"
+        parts.append(f"{name} file: quantized {ops}; initializer elements {types}; {nodes}")
     return "; ".join(parts) + "."
 
 
@@ -103,6 +102,9 @@ def main(argv: list[str] | None = None) -> int:
             i8 = stats[f"INT8 batch {batch} {part}"]["median_ms"]
             f32 = stats[f"fp32 batch {batch} {part}"]["median_ms"]
             print(f"| {batch} | {label} | {i8:.3f} | {f32:.3f} | {i8 / batch:.3f} | {f32 / i8:.2f}x |")
+    i8, f32 = stats["INT8 batch 9 incl"]["median_ms"], stats["fp32 batch 9 incl"]["median_ms"]
+    print(f"\nINT8 / fp32, batch 9 with features: {i8 / f32:.2f}x (ONNX alone: "
+          f"{stats['INT8 batch 9 excl']['median_ms'] / stats['fp32 batch 9 excl']['median_ms']:.2f}x)")
     if others:
         mine = stats["INT8 batch 9 incl"]
         print(f"\n| batch 9, features included | window | median ms | minimum ms | against shipped |\n"

@@ -1,13 +1,15 @@
 """Build the shipped model: ``make model`` runs this (<= 30 min on 2 CPU cores).
 
 simulate -> features -> train the production CNN -> ONNX fp32 (one file) -> static INT8 variants
-(quantized op types chosen by measured latency, INT8/fp32 agreement asserted) -> model card.
+(every Conv, Gemm and MatMul quantized; the variant chosen by measured latency, INT8/fp32 agreement
+asserted) -> model card.
 Writes ``models/canmon-production-int8.onnx`` + ``.json`` and the fp32 model + card beside them,
 the checkpoint under ``build/models/`` and the training curves under ``docs/figures/`` (with
 ``--out``: both under its ``work/``).
 
     python tools/build/build_model.py            # the shipped model (--recipe shipped)
     python tools/build/build_model.py --quick    # smoke run into build/quick (a minute)
+    python tools/build/build_model.py --requantize    # the INT8 file and card again from the shipped fp32 file
     python tools/build/build_model.py --recipe w256    # the W = 256 release (every option at its base value)
     python tools/build/build_model.py --recipe w256 --window 512 --decimate 2 --pulse --late-per-class 2000 \
         --lever-per-class 3000 --val-per-class 1000 --out build/w512d2pl    # docs/decisions/window.md
@@ -25,17 +27,19 @@ import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from canmon.bundle import refresh_manifest
-from canmon.classifier import Classifier
-from canmon.features import feature_spec
+from canmon.classifier import Classifier, read_card
+from canmon.features import FeatureSpec, feature_spec
 from canmon.health import CLASS_NAMES, FaultClass
 from canmon.paths import ROOT
 from canmon.perf import machine, median_ms
 from canmon.redundancy.lever import LEVER_RESIDUAL
 from canmon.redundancy.residual import STEP, ResidualModel
+from canmon.sim.dataset import Dataset
 from canmon.train import export as ex
 from canmon.train import plots
 from canmon.train.calibrate import add_to_class_logit, choose_normal_offset
@@ -63,18 +67,11 @@ from canmon.train.fit import (
 from canmon.train.metrics import Scores
 from canmon.train.nets import NetConfig, n_params
 
-MIN_AGREEMENT = 0.995
-MAX_BYTES = 500 * 1024
-# The head is two products (mean-pooled and max-pooled features, each with its own INT8 scale): the
-# one with the bias exports as Gemm, the other as MatMul.
-CANDIDATES: tuple[tuple[str, ...], ...] = (
-    ("MatMul",),
-    ("Gemm",),
-    ("Gemm", "MatMul"),
-    ("Conv",),
-    ("Conv", "Gemm", "MatMul"),
-)
-TIE = 0.05  # latencies within 5 % of the fastest are a tie, broken by agreement with fp32
+# Every candidate quantizes all four convolutions and the head's two products (mean-pooled and
+# max-pooled features, each with its own scale: the one with the bias exports as Gemm, the other
+# as MatMul); they differ in graph format, activation type and weight range (ex.INT8_VARIANTS).
+CALIBRATION_WINDOWS = 1024
+TIMING_SECONDS = 1.0  # per candidate and batch size, in interleaved turns (canmon.perf.measure)
 # What `make model` builds (docs/decisions/window.md, training-data.md): 5.12 s windows whose CWT reads their last
 # 2.56 s, the pulse plane, the late, lever, left-out and flight training sets, the normal class's
 # logit offset. "w256" is the release before (every option at its base value).
@@ -147,6 +144,11 @@ def main(argv: list[str] | None = None) -> int:
                    help="choose an offset to the normal class's logit on a calibration set of this many windows "
                    "a class (seed CALIB_SEED; canmon.train.calibrate) and build it into the model (default "
                    "%(default)s; 0: none)")
+    p.add_argument("--requantize", action="store_true",
+                   help="skip training and export: quantize the fp32 file in the output folder again (its card "
+                   "gives the feature spec, training and data sections; the recipe's training set is simulated "
+                   "again for the calibration windows and checked against the card's digest) and write the INT8 "
+                   "file and card; the fp32 file and card stay as they are")
     p.add_argument(
         "--checkpoint",
         type=Path,
@@ -204,6 +206,8 @@ def main(argv: list[str] | None = None) -> int:
         f"({time.perf_counter() - t0:.0f} s)",
         flush=True,
     )
+    if args.requantize:
+        return requantize(args, argv, recipe, out, work, splits.train, test, test_per_class, t0)
 
     # -- train (or reuse a checkpoint of this script)
     if args.checkpoint:
@@ -251,62 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     prob32 = ex.run_onnx(ex.session(fp32), xte)
     diff = float(np.abs(prob32 - prob_torch).max())
     assert diff < 1e-4, f"ONNX fp32 and torch differ by {diff}"
-    pred32 = prob32.argmax(1)
-    calib = features(
-        splits.train.subset(np.random.default_rng(0).permutation(len(splits.train))[:1024]), spec
-    )
-    lat32 = ex.onnx_latency(fp32, xte)
-    candidates = [
-        {
-            "op_types": [],
-            "bytes": fp32.stat().st_size,
-            "b1_ms": lat32[1],
-            "b9_ms": lat32[9],
-            "agreement": 1.0,
-            "accuracy": float((pred32 == test.label).mean()),
-        }
-    ]
-    for ops in CANDIDATES:
-        path = work / f"int8-{'-'.join(ops)}.onnx"
-        ex.quantize_int8(fp32, path, calib, op_types=ops)
-        pred = ex.run_onnx(ex.session(path), xte).argmax(1)
-        lat = ex.onnx_latency(path, xte)
-        candidates.append(
-            {
-                "op_types": list(ops),
-                "bytes": path.stat().st_size,
-                "b1_ms": lat[1],
-                "b9_ms": lat[9],
-                "agreement": float((pred == pred32).mean()),
-                "accuracy": float((pred == test.label).mean()),
-            }
-        )
-        print(f"  INT8 {'+'.join(ops):10s} {candidates[-1]}", flush=True)
-    ok = [c for c in candidates[1:] if c["agreement"] >= MIN_AGREEMENT and c["bytes"] <= MAX_BYTES]
-    if quick and not ok:  # a smoke run's barely trained model: report, do not fail
-        print(f"warning (--quick): no INT8 variant agrees with fp32 on >= {MIN_AGREEMENT:.1%}", flush=True)
-        ok = candidates[1:]
-    assert ok, f"no INT8 variant agrees with fp32 on >= {MIN_AGREEMENT:.1%} of test windows: {candidates}"
-    fastest = min(c["b9_ms"] for c in ok)
-    chosen = max((c for c in ok if c["b9_ms"] <= fastest * (1 + TIE)), key=lambda c: c["agreement"])
-    assert quick or chosen["agreement"] >= MIN_AGREEMENT
+    calib = calibration_features(splits.train, spec)
+    chosen, quant = quantize_candidates(fp32, work, calib, xte, test.label, quick)
     int8 = out / "canmon-production-int8.onnx"
-    shutil.copyfile(work / f"int8-{'-'.join(chosen['op_types'])}.onnx", int8)
+    shutil.copyfile(work / f"int8-{chosen}.onnx", int8)
     fp32_out = out / "canmon-production-fp32.onnx"
     shutil.copyfile(fp32, fp32_out)
 
-    # -- test metrics of the shipped file, through the monitor's own loading code
-    quant = {
-        "format": "QDQ",
-        "per_channel": True,
-        "weights": "int8 (symmetric)",
-        "activations": "int8",
-        "calibration": f"{len(calib)} training feature tensors, min-max",
-        "op_types": chosen["op_types"],
-        "rule": f"fastest batch-9 variant with agreement >= {MIN_AGREEMENT:.1%} and file <= 500 KB "
-        f"(within {TIE:.0%} of the fastest: the higher agreement)",
-        "candidates": candidates,
-    }
     training = {
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(cfg).items()},
         "net": result.net_cfg.to_dict(),
@@ -317,55 +272,126 @@ def main(argv: list[str] | None = None) -> int:
         "calibration": calibration,
     }
     res_model = ResidualModel.load() if spec.needs_residual else None
+    residual = None
+    if res_model is not None:  # the residuals its inputs were built with: the monitor checks them
+        residual = {"file": res_model.path.name if res_model.path else None, "sha256": res_model.card["sha256"],
+                    "step": STEP, "lever": LEVER_RESIDUAL}
+    pred32 = prob32.argmax(1)
     for path, name in ((fp32_out, "canmon-production-fp32"), (int8, "canmon-production-int8")):
-        card = ex.make_card(
-            path,
-            spec,
-            name=name,
-            quantization=quant if path == int8 else {"format": "none"},
-            training=training,
-            data=data_info,
-            metrics={},
-        )
-        if res_model is not None:  # the residuals its inputs were built with: the monitor checks them
-            card["residual"] = {"file": res_model.path.name if res_model.path else None,
-                                "sha256": res_model.card["sha256"], "step": STEP, "lever": LEVER_RESIDUAL}
-        card_file = path.with_suffix(".json")
-        ex.write_card(card, card_file)
-        with Classifier.load(path, expected_window=args.window) as clf:
-            prob = clf.classify(test.x, test.channel, residual=test.residual)[1]
-            lat = {
-                f"b{b}_ms": median_ms(
-                    lambda b=b: clf.classify(test.x[:b], test.channel[:b], residual=test.residual[:b]), reps=200)
-                for b in (1, 9)
-            }
-        s = Scores(name, test.label.astype(int), prob.argmax(1), test.snr)
-        card["metrics"] = {
-            "test_set": f"seed {TEST_SEED}, {test_per_class} windows per class",
-            "overall": round(s.overall, 5),
-            "per_class": dict(zip(CLASS_NAMES, np.round(s.per_class(), 5).tolist())),
-            "per_class_snr_ge_5": dict(
-                zip(CLASS_NAMES, np.round(s.per_class(s.high_snr_mask()), 5).tolist())
-            ),
-            "agreement_with_fp32": round(float((prob.argmax(1) == pred32).mean()), 5),
-            "latency_one_thread_features_included": lat,
-        }
-        usage = resource.getrusage(resource.RUSAGE_SELF)
-        card["build"] = {
-            "seconds": round(time.perf_counter() - t0, 1),
-            "machine": machine(),
-            "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
-            "load_average": [round(v, 2) for v in os.getloadavg()],
-            "command": " ".join(["tools/build/build_model.py", *(sys.argv[1:] if argv is None else argv)]),
-            "recipe": recipe,
-        }
-        ex.write_card(card, card_file)
-        print(
-            f"{path.name}: {path.stat().st_size / 1024:.0f} KB, overall {s.overall:.4f}, worst class "
-            f"{np.nanmin(s.per_class()):.4f}, batch 9 {lat['b9_ms']:.3f} ms",
-            flush=True,
-        )
+        card = write_card_with_metrics(path, spec, name, quant if path == int8 else {"format": "none"}, training,
+                                       data_info, residual, test, test_per_class, pred32, args, argv, recipe, t0)
     if refresh_manifest(out):  # the bundle the model went into (models/: the shipped one)
+        print(f"updated {out / 'bundle.json'}")
+    print(json.dumps(card["metrics"], indent=1))
+    print(f"done in {(time.perf_counter() - t0) / 60:.1f} min")
+    return 0
+
+
+def calibration_features(train: Dataset, spec: FeatureSpec) -> np.ndarray:
+    """The calibration tensors: 1,024 training windows, drawn with their own seed."""
+    return features(train.subset(np.random.default_rng(0).permutation(len(train))[:CALIBRATION_WINDOWS]), spec)
+
+
+def quantize_candidates(fp32: Path, work: Path, calib: np.ndarray, xte: np.ndarray, labels: np.ndarray,
+                        quick: bool) -> tuple[str, dict[str, Any]]:
+    """Every INT8 variant of ``fp32`` (written to ``work/int8-<variant>.onnx``), measured on the test
+    tensors ``xte``, and the one ``ex.INT8_RULE`` chooses: its name, and the INT8 card's quantization section."""
+    pred32 = ex.run_onnx(ex.session(fp32), xte).argmax(1)
+    paths: dict[str, Path] = {"fp32": fp32}
+    rows = [{"variant": "fp32", "format": "none", "activations": "float32", "reduce_range": False,
+             "bytes": fp32.stat().st_size, "agreement": 1.0, "accuracy": float((pred32 == labels).mean())}]
+    for v in ex.INT8_VARIANTS:
+        path = ex.quantize_int8(fp32, work / f"int8-{v.name}.onnx", calib, v)
+        pred = ex.run_onnx(ex.session(path), xte).argmax(1)
+        paths[v.name] = path
+        rows.append({"variant": v.name, "format": v.format, "activations": v.activations,
+                     "reduce_range": v.reduce_range, "bytes": path.stat().st_size,
+                     "agreement": float((pred == pred32).mean()), "accuracy": float((pred == labels).mean())})
+    lat = ex.onnx_latencies(paths, xte, min_time=TIMING_SECONDS)
+    for r in rows:
+        ms = lat[r["variant"]]
+        r.update(b1_ms=ms[1], b9_ms=ms[9], b9_vs_fp32=ms[9] / lat["fp32"][9])
+        print(f"  {r['variant']:18s} {r['bytes'] / 1024:4.0f} KB  batch 9 {r['b9_ms']:.3f} ms "
+              f"({r['b9_vs_fp32']:.2f}x fp32)  agreement {r['agreement']:.4%}", flush=True)
+    chosen = ex.choose_int8(rows)
+    if chosen is None and quick:  # a smoke run's barely trained model: report, do not fail
+        print(f"warning (--quick): no INT8 variant meets the rule ({ex.INT8_RULE})", flush=True)
+        chosen = max(rows[1:], key=lambda r: r["agreement"])
+    assert chosen is not None, f"no INT8 variant meets the rule ({ex.INT8_RULE}): {rows}"
+    variant = ex.Int8Variant.from_name(chosen["variant"])
+    quant = ex.quantization_card(paths[variant.name], variant, f"{len(calib)} training feature tensors, min-max",
+                                 rule=ex.INT8_RULE, candidates=rows)
+    print(f"  chosen: {variant.name}", flush=True)
+    return variant.name, quant
+
+
+def write_card_with_metrics(path: Path, spec: FeatureSpec, name: str, quant: dict[str, Any], training: dict[str, Any],
+                            data_info: dict[str, Any], residual: dict[str, Any] | None, test: Dataset,
+                            test_per_class: int, pred32: np.ndarray, args: argparse.Namespace,
+                            argv: list[str] | None, recipe: str, t0: float) -> dict[str, Any]:
+    """Write the card of ``path``, then its test metrics through the monitor's own loading code."""
+    card = ex.make_card(path, spec, name=name, quantization=quant, training=training, data=data_info, metrics={})
+    if residual is not None:
+        card["residual"] = residual
+    card_file = path.with_suffix(".json")
+    ex.write_card(card, card_file)
+    with Classifier.load(path, expected_window=args.window) as clf:
+        prob = clf.classify(test.x, test.channel, residual=test.residual)[1]
+        lat = {
+            f"b{b}_ms": median_ms(
+                lambda b=b: clf.classify(test.x[:b], test.channel[:b], residual=test.residual[:b]), reps=200)
+            for b in (1, 9)
+        }
+    s = Scores(name, test.label.astype(int), prob.argmax(1), test.snr)
+    card["metrics"] = {
+        "test_set": f"seed {TEST_SEED}, {test_per_class} windows per class",
+        "overall": round(s.overall, 5),
+        "per_class": dict(zip(CLASS_NAMES, np.round(s.per_class(), 5).tolist())),
+        "per_class_snr_ge_5": dict(
+            zip(CLASS_NAMES, np.round(s.per_class(s.high_snr_mask()), 5).tolist())
+        ),
+        "agreement_with_fp32": round(float((prob.argmax(1) == pred32).mean()), 5),
+        "latency_one_thread_features_included": lat,
+    }
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    card["build"] = {
+        "seconds": round(time.perf_counter() - t0, 1),
+        "machine": machine(),
+        "cpu_seconds": round(usage.ru_utime + usage.ru_stime, 1),
+        "load_average": [round(v, 2) for v in os.getloadavg()],
+        "command": " ".join(["tools/build/build_model.py", *(sys.argv[1:] if argv is None else argv)]),
+        "recipe": recipe,
+    }
+    ex.write_card(card, card_file)
+    print(
+        f"{path.name}: {path.stat().st_size / 1024:.0f} KB, overall {s.overall:.4f}, worst class "
+        f"{np.nanmin(s.per_class()):.4f}, batch 9 {lat['b9_ms']:.3f} ms",
+        flush=True,
+    )
+    return card
+
+
+def requantize(args: argparse.Namespace, argv: list[str] | None, recipe: str, out: Path, work: Path, train: Dataset,
+               test: Dataset, test_per_class: int, t0: float) -> int:
+    """--requantize: the INT8 file and card again from the fp32 file in ``out`` (not retrained)."""
+    fp32 = out / "canmon-production-fp32.onnx"
+    card32 = read_card(fp32)
+    spec = FeatureSpec.from_dict(card32["feature_spec"])
+    built_on = card32.get("data", {}).get("train", {}).get("digest")
+    now = dataset_info(train)["digest"]
+    if built_on != now:  # other calibration windows than the build's: say so, as the card will
+        print(f"warning: the training set simulated now (digest {now}) is not the fp32 card's ({built_on})", flush=True)
+    calib = calibration_features(train, spec)
+    xte = features(test, spec)
+    chosen, quant = quantize_candidates(fp32, work, calib, xte, test.label, args.quick)
+    quant["calibration"] += f" (training set digest {now}" + (", the fp32 card's)" if built_on == now else
+                                                               f"; the fp32 card's is {built_on})")
+    int8 = out / "canmon-production-int8.onnx"
+    shutil.copyfile(work / f"int8-{chosen}.onnx", int8)
+    pred32 = ex.run_onnx(ex.session(fp32), xte).argmax(1)
+    card = write_card_with_metrics(int8, spec, "canmon-production-int8", quant, card32["training"], card32["data"],
+                                   card32.get("residual"), test, test_per_class, pred32, args, argv, recipe, t0)
+    if refresh_manifest(out):
         print(f"updated {out / 'bundle.json'}")
     print(json.dumps(card["metrics"], indent=1))
     print(f"done in {(time.perf_counter() - t0) / 60:.1f} min")
