@@ -86,6 +86,16 @@ def test_unknown_and_left_out_channels_stay_as_they_are_and_the_rest_still_decou
                 assert got[row, ch] == r[row, ch], (row, ch)  # the others carry too little of it
 
 
+def test_a_shared_error_that_is_mostly_one_channels_is_not_kept() -> None:
+    rng = np.random.default_rng(5)
+    lone = np.zeros(N)
+    lone[1], lone[4], lone[8] = 0.85, 0.4, 0.35  # T1 carries 72 % of it: T1's own error, echoed
+    lone /= np.linalg.norm(lone)
+    z = rng.normal(0, 2.0, (300, 1)) * lone + rng.normal(0, 0.2, (300, N))
+    assert len(Nuisance.fit(z * SCALE, SCALE, USED).directions) == 0
+    assert len(Nuisance.fit(healthy_means(300, rng), SCALE, USED).directions) == 1  # 36 % at most: kept
+
+
 def test_a_direction_that_is_mostly_one_channel_does_not_decouple_it() -> None:
     d = np.zeros((1, N))
     d[0, 3], d[0, 5] = 0.95, np.sqrt(1 - 0.95**2)

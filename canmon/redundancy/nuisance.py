@@ -46,9 +46,12 @@ class Nuisance:
     @classmethod
     def fit(cls, block_means: np.ndarray, scale: np.ndarray, used: np.ndarray) -> Nuisance:
         """The leading directions of healthy residual block means ``block_means`` (n, 9), units of R, over
-        the channels ``used`` (9,) bool: each one kept while it carries more of the energy than all the
-        directions after it together (a shared input stands out of the channels' own errors), at most
-        MAX_DIRECTIONS. None kept: an empty Nuisance, which changes nothing."""
+        the channels ``used`` (9,) bool: each one that carries more of the energy than all the directions
+        after it together (a shared input stands out of the channels' own errors), at most
+        MAX_DIRECTIONS, and of those only the ones no channel carries more of than all the others
+        together: a direction mostly one channel's is that channel's own error (its prediction off
+        where the fit did not reach), which the others would only echo. None kept: an empty Nuisance,
+        which changes nothing."""
         scale = np.asarray(scale, np.float64)
         used = np.asarray(used, bool) & (scale > 0)
         z = np.where(used, np.asarray(block_means, np.float64) / np.where(scale > 0, scale, 1.0), 0.0)
@@ -62,7 +65,8 @@ class Nuisance:
         for k in range(min(MAX_DIRECTIONS, len(e) - 1)):
             if total <= 0 or e[k] <= e[k + 1 :].sum():
                 break
-            keep.append(k)
+            if float(np.max(vt[k] ** 2)) <= 0.5:
+                keep.append(k)
         d = vt[keep] if keep else np.zeros((0, N_CH))
         return cls(np.where(used[None], d, 0.0), scale, tuple(round(float(e[k] / total), 4) for k in keep))
 
