@@ -263,3 +263,65 @@ def test_paths_named_in_the_docs_exist(page: Path) -> None:
 def test_the_lab_notebook_is_gone() -> None:
     # docs/lever.md became docs/decisions/; links to it are caught above
     assert not (DOCS / "lever.md").exists()
+
+
+# --- README's commands --------------------------------------------------------------------------------------
+
+
+def section(text: str, heading: str) -> str:
+    """A page's text from a heading to the next heading of the same or a higher level."""
+    level = heading.split(" ")[0]
+    m = re.search(rf"^{re.escape(heading)}\n(.*?)(?=^#{{1,{len(level)}}} |\Z)", text, re.MULTILINE | re.DOTALL)
+    assert m, f"no heading {heading!r}"
+    return m.group(1)
+
+
+def shell_lines(text: str) -> list[list[str]]:
+    """The commands of a text's code blocks, each split as the shell would (comments and ``&`` dropped)."""
+    import shlex
+
+    commands = []
+    for block in re.findall(r"```\w*\n(.*?)```", text, re.DOTALL):
+        for line in block.splitlines():
+            words = [w for w in shlex.split(line, comments=True) if w != "&"]
+            if words:
+                commands.append(words)
+    return commands
+
+
+def bad_canmon_commands(commands: list[list[str]]) -> list[str]:
+    """The ``canmon ...`` commands that canmon's own parser refuses (an unknown command or flag, a bad value)."""
+    import contextlib
+    import io
+
+    from canmon.cli import build_parser
+
+    bad = []
+    for words in commands:
+        if words[0] != "canmon":
+            continue
+        with contextlib.redirect_stderr(io.StringIO()) as err:
+            try:
+                build_parser().parse_args(words[1:])
+            except SystemExit:
+                bad.append(" ".join(words) + ": " + err.getvalue().strip().splitlines()[-1])
+    return bad
+
+
+def test_the_command_check_can_fail() -> None:
+    commands = shell_lines("```sh\ncanmon monitor -i socketcan --channel vcan0 &   # ok\n"
+                           "canmon monitor --chanel vcan0\ncanmon emulate --fast --duraton 5\n```\n")
+    assert [c[:2] for c in commands] == [["canmon", "monitor"]] * 2 + [["canmon", "emulate"]]
+    assert len(bad_canmon_commands(commands)) == 2
+
+
+def test_readme_live_section_says_how_to_run_on_a_real_bus() -> None:
+    text = section((ROOT / "README.md").read_text(), "## Live on a CAN bus")
+    commands = shell_lines(text)
+    assert not bad_canmon_commands(commands), f"README's 'Live on a CAN bus': {bad_canmon_commands(commands)}"
+    joined = [" ".join(c) for c in commands]
+    for wanted in ("sudo ip link add dev vcan0 type vcan", "sudo ip link set up vcan0", "modprobe vcan",
+                   "net.core.rmem_default", "net.core.rmem_max",
+                   "canmon emulate -i socketcan -c vcan0", "canmon monitor -i socketcan -c vcan0",
+                   "-m can_remote", "canmon emulate -i remote", "canmon monitor -i remote"):
+        assert any(wanted in c for c in joined), f"README's 'Live on a CAN bus' has no command with {wanted!r}"
