@@ -112,3 +112,57 @@ def test_a_monitor_that_hears_nothing_says_so_once(home: Path, channel_name: str
     assert err.count(warning) == 1, err
     assert "virtual bus is in-process only" in err and "docs/hil.md" in err
     assert "frames in 0, out 0" in err and "inf" not in out
+
+
+def test_a_live_monitor_with_a_dbc_that_is_not_the_ecus_says_so_once(home: Path, channel_name: str, tmp_path: Path,
+                                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """The emulator's frames of 15 s on a real (virtual) bus, the monitor given the DBC with T45's scale 2.5x
+    the ECU's: one warning on the terminal, MonitorStatus dbc_mismatch."""
+    import threading
+    import time
+
+    from can.interfaces import virtual
+
+    from canmon.bus.codec import STATUS_MESSAGE
+
+    text = (Path(__file__).resolve().parent.parent / "dbc" / "engine.dbc").read_text()
+    line = ' SG_ T45 : 16|16@1+ (0.02,300) [300|1500] "K" MON'
+    assert line in text
+    dbc = tmp_path / "wrong.dbc"
+    dbc.write_text(text.replace(line, line.replace("(0.02,300)", "(0.05,300)")))
+    from canmon.bus.logs import read_log
+
+    log = tmp_path / "flight.log"
+    assert main(["emulate", "--fast", "--duration", "15", "--seed", "0", "--log", str(log), "-q"]) == 0
+    frames = read_log(log).frames.to_messages()
+    _canrc(home, channel_name)
+    heard: list[can.Message] = []
+
+    def send() -> None:
+        with can.Bus(interface="virtual", channel=channel_name, preserve_timestamps=True) as bus:
+            deadline = time.monotonic() + 20
+            while len(virtual.channels.get(channel_name, [])) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)  # until the monitor's bus is open (it opens and closes it once first)
+            time.sleep(0.3)
+            for m in frames:
+                bus.send(m)
+            end = time.monotonic() + 4
+            while time.monotonic() < end:
+                m = bus.recv(0.1)
+                if m is not None:
+                    heard.append(m)
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    try:
+        assert main(["monitor", "--dbc", str(dbc), "--duration", "5", "--no-table"]) == 0
+    finally:
+        sender.join()
+    _, err = capsys.readouterr()
+    warnings = [ln for ln in err.splitlines() if "out of the DBC's range" in ln]
+    assert len(warnings) == 1, err
+    assert warnings[0].startswith("warning: T45: ") and "is the DBC the one the ECU uses?" in warnings[0]
+    codec = Codec()
+    states = {codec.decode(m, choices=True)[1][f"{STATUS_MESSAGE}_State"] for m in heard
+              if m.arbitration_id == codec.frame_ids[STATUS_MESSAGE]}
+    assert "dbc_mismatch" in {str(s) for s in states}

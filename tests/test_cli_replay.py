@@ -177,3 +177,76 @@ def test_a_log_that_cannot_be_opened_fails_leaving_no_empty_output(tmp_path: Pat
     err = capsys.readouterr().err.strip()
     assert err.startswith("canmon replay: error: cannot ") and str(log) in err, err
     assert not list(tmp_path.glob("*.flags.log"))
+
+
+# --- a DBC that is not the ECU's -----------------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parent.parent
+DBC_WARNING = re.compile(r"T45: (\d+) of (\d+) frames out of the DBC's range since t=(\d+\.\d\d) s: "
+                         r"is the DBC the one the ECU uses\?")
+
+
+def wrong_dbc(tmp_path: Path) -> Path:
+    """The real DBC with T45's scale 2.5x what the ECU (the emulator) encodes with."""
+    text = (ROOT / "dbc" / "engine.dbc").read_text()
+    line = ' SG_ T45 : 16|16@1+ (0.02,300) [300|1500] "K" MON'
+    assert line in text
+    path = tmp_path / "wrong.dbc"
+    path.write_text(text.replace(line, line.replace("(0.02,300)", "(0.05,300)")))
+    return path
+
+
+@pytest.fixture(scope="module")
+def emulated_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    log = tmp_path_factory.mktemp("emulated") / "flight.log"
+    assert main(["emulate", "--fast", "--duration", "15", "--seed", "0", "--log", str(log), "-q"]) == 0
+    return log
+
+
+def monitor_states(flags: Path, dbc: Path) -> list[tuple[float, str]]:
+    """(time, state) of every MonitorStatus frame in a replay's output, decoded with ``dbc``."""
+    import cantools
+
+    from canmon.bus.codec import STATUS_MESSAGE, Codec
+    from canmon.bus.logs import read_log
+
+    codec = Codec(cantools.database.load_file(str(dbc)))
+    status_id = codec.frame_ids[STATUS_MESSAGE]
+    return [(m.timestamp, str(codec.decode(m, choices=True)[1][f"{STATUS_MESSAGE}_State"]))
+            for m in read_log(flags).frames.to_messages() if m.arbitration_id == status_id]
+
+
+def test_a_dbc_with_another_scale_is_said_on_the_terminal_the_report_and_monitor_status(
+        tmp_path: Path, emulated_log: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    dbc = wrong_dbc(tmp_path)
+    flags, report = tmp_path / "flags.log", tmp_path / "report.json"
+    rc = main(["replay", str(emulated_log), "--dbc", str(dbc), "--output", str(flags), "--report", str(report)])
+    out, err = capsys.readouterr()
+    assert rc == 0  # the replay ran; it warns
+    found = [m for m in DBC_WARNING.finditer(err)]
+    assert len(found) == 1, err
+    n, of = int(found[0].group(1)), int(found[0].group(2))
+    assert n > of / 2 and f"--dbc {dbc}" in err
+    assert err.startswith("canmon replay: warning: T45: ")
+    misfit = json.loads(report.read_text())["dbc_mismatch"]
+    assert [m["channel"] for m in misfit] == ["T45"]
+    assert (misfit[0]["out_of_range"], misfit[0]["frames"]) == (n, of)
+    assert f"{misfit[0]['since']:.2f}" == found[0].group(3)
+    states = monitor_states(flags, dbc)
+    after = [s for t, s in states if t > misfit[0]["time"]]
+    assert after and set(after) == {"dbc_mismatch"}
+    assert "dbc_mismatch" not in {s for t, s in states if t <= misfit[0]["time"]}
+
+
+def test_the_right_dbc_raises_no_dbc_warning(tmp_path: Path, emulated_log: Path,
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    flags, report = tmp_path / "flags.log", tmp_path / "report.json"
+    assert main(["replay", str(emulated_log), "--output", str(flags), "--report", str(report)]) == 0
+    _, err = capsys.readouterr()
+    assert "DBC" not in err
+    assert json.loads(report.read_text())["dbc_mismatch"] is None
+    assert "dbc_mismatch" not in {s for _, s in monitor_states(flags, ROOT / "dbc" / "engine.dbc")}

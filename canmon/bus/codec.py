@@ -92,6 +92,7 @@ class MonitorState(IntEnum):
     bus_error = 3
     stopped = 4
     model_mismatch = 5  # the bundle's models do not fit the engine heard: run canmon learn
+    dbc_mismatch = 6  # one signal's values mostly beyond the DBC's range: the DBC is not the ECU's
 
 
 class FrameError(CanmonError):
@@ -268,7 +269,8 @@ class SensorBatch:
     the raw E2E counter, meaningful only where ``dlc_ok``. ``values`` (n, 3) are the physical
     values in signal order (``Codec.channel_index`` maps them to channels), NaN where the frame is
     unknown or too short; a frame with a bad CRC is still decoded. ``range_ok``: every value lies
-    within its signal's [minimum, maximum] (16 bits reach past the maximum: such a frame is invalid).
+    within its signal's [minimum, maximum] (16 bits reach past the maximum: such a frame is invalid);
+    ``in_range`` says it per value (the monitor tells a DBC that does not fit one signal by it).
     """
 
     index: np.ndarray  # (n,) int8
@@ -277,6 +279,7 @@ class SensorBatch:
     dlc_ok: np.ndarray  # (n,) bool
     values: np.ndarray  # (n, 3) float64
     range_ok: np.ndarray  # (n,) bool
+    in_range: np.ndarray  # (n, 3) bool, per value in signal order; only meaningful where ``dlc_ok``
 
     @property
     def ok(self) -> np.ndarray:
@@ -510,6 +513,13 @@ class Codec:
         width = (1 << sig.length) - 1
         return width if sig.maximum is None else min(int(sig.maximum), width)
 
+    def carries_state(self, state: MonitorState) -> bool:
+        """Whether this DBC's ``MonitorStatus_State`` reaches ``state`` (a DBC written before the state was
+        added does not)."""
+        sig = self._by_name[STATUS_MESSAGE].get_signal_by_name(f"{STATUS_MESSAGE}_State")
+        top = (1 << sig.length) - 1 if sig.maximum is None else int(sig.maximum)
+        return int(state) <= top
+
     def encode_fault_inject(self, cmd: FaultCommand, *, timestamp: float = 0.0) -> can.Message:
         """A FaultCommand -> one ``FaultInject`` frame (values quantised to the signal factors)."""
         if int(cmd.fault) not in {int(f) for f in FAULTS}:
@@ -618,4 +628,4 @@ class Codec:
         values += np.take(self._offset, rows, axis=0)
         values[~dlc_ok] = np.nan
         return SensorBatch(index=index, counter=counter, crc_ok=crc_ok, dlc_ok=dlc_ok, values=values,
-                           range_ok=range_ok)
+                           range_ok=range_ok, in_range=in_range & dlc_ok[:, None])

@@ -80,3 +80,13 @@ def mismatch_line(monitor: Monitor) -> str:
     t, chans = monitor.decider.mismatch
     return (f"warning: {MISMATCH_ADVICE} (at t={t:.2f} s, {len(chans)} channels off what the bundle predicts: "
             f"{', '.join(NAMES[c] for c in chans)}); from then on bias and drift are decided by the windows alone")
+
+
+def dbc_lines(monitor: Monitor, dbc: Path | None, said: int = 0) -> list[str]:
+    """What the terminal says of each channel found mostly beyond the DBC's range, from the ``said``-th
+    on (those not said yet), naming the DBC; its flags on that channel may be the DBC's, not the sensor's."""
+    from canmon.monitor.status import dbc_line
+
+    name = f"--dbc {dbc}" if dbc is not None else "the packaged dbc/engine.dbc"
+    return [f"{dbc_line(f)} (decoded with {name}; its flags may be the DBC's, not the sensor's)"
+            for f in monitor.intake.dbc_fit.found[said:]]

@@ -19,7 +19,7 @@ from canmon.cli._common import (
     stop_on_signals,
     write_output,
 )
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, dbc_lines, mismatch_line
 from canmon.cli._types import positive_float
 
 if TYPE_CHECKING:
@@ -76,6 +76,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
                     last[:] = now
 
         said: list[bool] = []
+        dbc_said: list[str] = []
         shown = update
         pipe_closed: list[bool] = []
 
@@ -90,6 +91,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
             if monitor.decider.mismatch is not None and not said:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
+            for line in dbc_lines(monitor, args.dbc, len(dbc_said)):  # each channel once
+                print(f"warning: {line}", file=sys.stderr, flush=True)
+                dbc_said.append(line)
 
         stats = run_live(monitor, lambda: open_bus(choice), stop=stop, log=writer.write if writer else None,
                          on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),

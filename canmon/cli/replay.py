@@ -9,7 +9,13 @@ import sys
 from pathlib import Path
 
 from canmon.cli._common import define_arguments, output_path, write_output
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line, monitor_builder
+from canmon.cli._monitor_args import (
+    add_monitor_arguments,
+    build_monitor,
+    dbc_lines,
+    mismatch_line,
+    monitor_builder,
+)
 from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
 
@@ -92,8 +98,8 @@ def _replay_alone(args: argparse.Namespace) -> int:
     if warning is not None:
         print(f"canmon replay: warning: {warning}", file=sys.stderr)
     print(f"frames accepted {c.sensor_frames}, crc errors {c.crc_errors}, dlc errors {c.dlc_errors}, "
-          f"counter errors {c.counter_errors}, duplicates {c.duplicates}, unknown ids {c.unknown_ids}, "
-          f"timeouts {c.timeouts}")
+          f"range errors {c.range_errors}, counter errors {c.counter_errors}, duplicates {c.duplicates}, "
+          f"unknown ids {c.unknown_ids}, timeouts {c.timeouts}")
     first = monitor.summary()["first_fault"]
     assert isinstance(first, dict)
     print(f"{'channel':8s} {'first confirmed fault':24s} {'time':>12s}  final health")
@@ -102,6 +108,8 @@ def _replay_alone(args: argparse.Namespace) -> int:
         print(f"{ch:8s} {what:24s} {when:>12s}  {monitor.health[i].name}")
     if monitor.decider.mismatch is not None:
         print(mismatch_line(monitor))
+    for line in dbc_lines(monitor, args.dbc):  # the exit stays 0: the replay ran; its flags may not hold
+        print(f"canmon replay: warning: {line}", file=sys.stderr)
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
         print(f"wrote {args.report}")

@@ -265,7 +265,7 @@ class Monitor:
             if changed or k % self._health_ticks == 0:
                 out.append(self.codec.encode_health([int(h) for h in self.health], timestamp=b))
             if k % self._status_ticks == 0:
-                out.append(status_frame(self.codec, self.state(), self.intake.counts_before(b),
+                out.append(status_frame(self.codec, self.state(b), self.intake.counts_before(b),
                                         self.counters.timeouts, b))
         self._apply_resets(pending, math.inf)
         self._tick = int(last)
@@ -357,9 +357,17 @@ class Monitor:
 
     # --- status ----------------------------------------------------------------------------------
 
-    def state(self) -> MonitorState:
-        return monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None)
+    def state(self, at: float = math.inf) -> MonitorState:
+        """The monitor's state for a ``MonitorStatus`` at frame time ``at`` (default: now). A DBC that
+        cannot carry ``dbc_mismatch`` (written before it was added) gets ``degraded`` for it: a channel
+        whose frames are mostly rejected is as good as lost."""
+        dbc = self.intake.dbc_fit.found_before(at)
+        if dbc and not self.codec.carries_state(MonitorState.dbc_mismatch):
+            state = monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None)
+            return MonitorState.degraded if state in (MonitorState.running, MonitorState.starting) else state
+        return monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None, dbc)
 
     def summary(self) -> dict[str, object]:
-        """Counters, first confirmed fault per channel, and every detection (for reports)."""
-        return summary(self.counters, self.health, self.detections, self.decider.mismatch)
+        """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC
+        fit (for reports)."""
+        return summary(self.counters, self.health, self.detections, self.decider.mismatch, self.intake.dbc_fit)

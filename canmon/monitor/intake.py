@@ -27,6 +27,7 @@ from canmon.bus.codec import (
 )
 from canmon.channels import DT
 from canmon.monitor.config import MAX_TIME_S, N_CH, MonitorConfig
+from canmon.monitor.dbcfit import DbcFit
 
 
 @dataclass
@@ -100,6 +101,7 @@ class Intake:
         self.known_ids = {ids[n] for n in (FAULT_INJECT, FAULT_CLEAR)}
         self.output_ids = np.array([ids[HEALTH_MESSAGE], ids[STATUS_MESSAGE]])
         self._cum: tuple[np.ndarray, tuple[int, int, int], tuple[np.ndarray, ...]] | None = None
+        self.dbc_fit = DbcFit(N_CH)  # whether the DBC fits what the ECU sends, per channel
 
     def take(self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray,
              is_extended: np.ndarray, ignore: np.ndarray, clock: float) -> Taken | None:
@@ -149,6 +151,11 @@ class Intake:
         c.dlc_errors += int((sensor & ~dec.dlc_ok).sum() + short_resets.sum())
         c.crc_errors += int((sensor & dec.dlc_ok & ~dec.crc_ok).sum())
         c.range_errors += int((sensor & dec.dlc_ok & dec.crc_ok & ~dec.range_ok).sum())
+        decoded = sensor & dec.dlc_ok & dec.crc_ok  # frames whose values are what the ECU sent, as the DBC reads them
+        for ch in range(N_CH):
+            rows = np.flatnonzero(decoded & (dec.index == self.msg_of_channel[ch]))
+            if len(rows):
+                self.dbc_fit.take(ch, mono[rows], ~dec.in_range[rows, self.slot_of_channel[ch]])
         good = dec.ok
         if self.start is None and good.any():  # the clock starts with the first valid sensor frame
             self.start = float(mono[np.argmax(good)])

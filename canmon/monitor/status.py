@@ -11,6 +11,7 @@ import can
 from canmon.bus.codec import Codec, MonitorState
 from canmon.channels import NAMES
 from canmon.health import Health
+from canmon.monitor.dbcfit import DBC_ADVICE, DbcFit, DbcMisfit
 from canmon.monitor.intake import Counters
 
 
@@ -25,12 +26,15 @@ class Detection:
 
 
 def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool],
-                  mismatch: bool = False) -> MonitorState:
-    """``bus_error`` when the live runner's bus failed; ``model_mismatch`` once the models were found not
-    to fit the engine; ``starting`` until a channel has a health; ``degraded`` while a channel is lost;
-    else ``running``."""
+                  mismatch: bool = False, dbc_mismatch: bool = False) -> MonitorState:
+    """``bus_error`` when the live runner's bus failed; ``dbc_mismatch`` once a signal was found mostly
+    beyond the DBC's range (:mod:`~canmon.monitor.dbcfit`; before ``model_mismatch``, which a wrong DBC
+    also brings about); ``model_mismatch`` once the models were found not to fit the engine; ``starting``
+    until a channel has a health; ``degraded`` while a channel is lost; else ``running``."""
     if bus_error:
         return MonitorState.bus_error
+    if dbc_mismatch:
+        return MonitorState.dbc_mismatch
     if mismatch:
         return MonitorState.model_mismatch
     if all(h == Health.not_available for h in health):
@@ -68,10 +72,17 @@ def status_counts(codec: Codec, counters: Counters) -> str:
 MISMATCH_ADVICE = "this model does not fit this engine: run canmon learn on its healthy recordings"
 
 
+def dbc_line(misfit: DbcMisfit) -> str:
+    """What the terminal says, once, of a channel found mostly beyond the DBC's range."""
+    return (f"{NAMES[misfit.channel]}: {misfit.out_of_range} of {misfit.frames} frames out of the DBC's range "
+            f"since t={misfit.since:.2f} s: {DBC_ADVICE}")
+
+
 def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection],
-            mismatch: tuple[float, tuple[int, ...]] | None = None) -> dict[str, object]:
-    """Counters, first confirmed fault per channel, every detection, and whether the models fit the
-    engine (for reports)."""
+            mismatch: tuple[float, tuple[int, ...]] | None = None,
+            dbc_fit: DbcFit | None = None) -> dict[str, object]:
+    """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC
+    fit the engine (for reports)."""
     first: dict[str, dict[str, object]] = {}
     for d in detections:
         first.setdefault(d.channel, {"class": d.health.name, "time": d.time, "probability": d.probability})
@@ -83,4 +94,12 @@ def summary(counters: Counters, health: Sequence[Health], detections: Sequence[D
                         "probability": d.probability} for d in detections],
         "model_mismatch": None if mismatch is None else {
             "time": mismatch[0], "channels": [NAMES[c] for c in mismatch[1]], "advice": MISMATCH_ADVICE},
+        # per channel found: when; the span's frames out of range then (from `since`); and from its first
+        # frame out of range to the end of the run
+        "dbc_mismatch": None if dbc_fit is None or not dbc_fit.found else [
+            {"channel": NAMES[f.channel], "time": f.time, "since": f.since, "out_of_range": f.out_of_range,
+             "frames": f.frames, "first_out_of_range": float(dbc_fit.first_out[f.channel]),
+             "out_of_range_to_end": int(dbc_fit.out_since[f.channel]),
+             "frames_to_end": int(dbc_fit.frames_since[f.channel]), "advice": DBC_ADVICE}
+            for f in dbc_fit.found],
     }
