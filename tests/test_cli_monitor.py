@@ -31,10 +31,23 @@ def test_state_line_has_no_time_before_the_first_frame_then_the_frame_time(class
     first = state_line(monitor)
     assert "inf" not in first and not first.startswith("t=")  # was 't=-inf PLA=not_available ...'
     assert first.split()[0] == "PLA=not_available" and len(first.split()) == 9
-    frames = Emulator(parse_scenario({"seed": 3}), start_time=1000.0).step(100)
+    frames = Emulator(parse_scenario({"seed": 3}), start_time=1800000000.0).step(100)
     monitor.feed(frames)
-    assert state_line(monitor).startswith(f"t={monitor.clock:.2f} PLA=")
-    assert 1000.0 <= monitor.clock < 1001.0
+    # seconds since the first sensor frame, not the epoch time (was 't=1800000000.99 PLA=...')
+    assert state_line(monitor).startswith("t=0.99 PLA=")
+    assert 1800000000.0 <= monitor.clock < 1800000001.0
+    from canmon.cli.display import table
+
+    assert str(table(monitor).title).startswith("canmon  t=0.99s (t=0 is the first sensor frame, 2027-01-15 "
+                                                "08:00:00.000 UTC)  ")
+
+
+def test_the_header_says_what_t0_is_once_as_a_date_or_as_the_logs_own_clock() -> None:
+    from canmon.cli._times import start_header
+
+    assert start_header(1800000000.0) == ("t=0 is the first sensor frame, 2027-01-15 08:00:00.000 UTC; times are "
+                                          "seconds since it")
+    assert start_header(24.7).startswith("t=0 is the first sensor frame, at 24.700 s of the log's own clock (not a")
 
 
 def test_status_counts_are_the_true_counts_and_say_where_the_bus_held_them() -> None:
@@ -158,7 +171,8 @@ def test_a_live_monitor_with_a_dbc_that_is_not_the_ecus_says_so_once(home: Path,
         assert main(["monitor", "--dbc", str(dbc), "--duration", "5", "--no-table"]) == 0
     finally:
         sender.join()
-    _, err = capsys.readouterr()
+    out, err = capsys.readouterr()
+    assert out.count("t=0 is the first sensor frame, at 0.000 s of the log's own clock") == 1, out  # the header
     warnings = [ln for ln in err.splitlines() if "out of the DBC's range" in ln]
     assert len(warnings) == 1, err
     assert warnings[0].startswith("warning: T45: ") and "is the DBC the one the ECU uses?" in warnings[0]

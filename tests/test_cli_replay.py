@@ -250,3 +250,24 @@ def test_the_right_dbc_raises_no_dbc_warning(tmp_path: Path, emulated_log: Path,
     assert "DBC" not in err
     assert json.loads(report.read_text())["dbc_mismatch"] is None
     assert "dbc_mismatch" not in {s for _, s in monitor_states(flags, ROOT / "dbc" / "engine.dbc")}
+
+
+
+# --- times on the terminal ------------------------------------------------------------------------------------
+
+
+def test_the_terminal_gives_flight_time_and_the_first_frames_date_the_report_absolute_times(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    frames = Emulator(parse_scenario(SCENARIO), start_time=1800000000.0).step(600)  # a T5 open circuit at 4 s
+    log = write_log(tmp_path / "epoch.log", frames)
+    report = tmp_path / "report.json"
+    assert main(["replay", str(log), "--output", str(tmp_path / "flags.log"), "--report", str(report)]) == 0
+    out, err = capsys.readouterr()
+    assert "t=0 is the first sensor frame, 2027-01-15 08:00:00.000 UTC" in out
+    assert "1800000" not in out + err  # was 'T5 open_circuit 1800000004.25'
+    row = next(line.split() for line in out.splitlines() if line.startswith("T5 "))
+    assert row[1] == "open_circuit" and 4.0 < float(row[2]) < 6.0
+    first = json.loads(report.read_text())["first_fault"]["T5"]
+    assert first["class"] == "open_circuit" and f"{first['time'] - 1800000000.0:.2f}" == row[2]

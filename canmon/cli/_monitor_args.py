@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 from canmon.cli._defaults import CONFIRM, HOP_S
 from canmon.cli._model import add_model_argument, resolve_model
+from canmon.cli._times import flight_s
 from canmon.cli._types import positive_float, positive_int
 
 if TYPE_CHECKING:
@@ -78,8 +79,9 @@ def mismatch_line(monitor: Monitor) -> str:
 
     assert monitor.decider.mismatch is not None
     t, chans = monitor.decider.mismatch
-    return (f"warning: {MISMATCH_ADVICE} (at t={t:.2f} s, {len(chans)} channels off what the bundle predicts: "
-            f"{', '.join(NAMES[c] for c in chans)}); from then on bias and drift are decided by the windows alone")
+    return (f"warning: {MISMATCH_ADVICE} (at t={flight_s(monitor, t):.2f} s, {len(chans)} channels off what the "
+            f"bundle predicts: {', '.join(NAMES[c] for c in chans)}); from then on bias and drift are decided by "
+            "the windows alone")
 
 
 def dbc_lines(monitor: Monitor, dbc: Path | None, said: int = 0) -> list[str]:
@@ -88,5 +90,6 @@ def dbc_lines(monitor: Monitor, dbc: Path | None, said: int = 0) -> list[str]:
     from canmon.monitor.status import dbc_line
 
     name = f"--dbc {dbc}" if dbc is not None else "the packaged dbc/engine.dbc"
-    return [f"{dbc_line(f)} (decoded with {name}; its flags may be the DBC's, not the sensor's)"
+    start = monitor.intake.start or 0.0
+    return [f"{dbc_line(f, start)} (decoded with {name}; its flags may be the DBC's, not the sensor's)"
             for f in monitor.intake.dbc_fit.found[said:]]

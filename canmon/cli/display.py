@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 from rich.table import Table
 
 from canmon.channels import CHANNELS
+from canmon.cli._times import flight_s, start_header
 from canmon.health import Health
 from canmon.monitor import Monitor
 
@@ -12,8 +15,12 @@ STYLE = {Health.normal: "green", Health.not_available: "dim", Health.signal_lost
 
 
 def table(monitor: Monitor, title: str = "canmon") -> Table:
+    """The table; its title has the time in seconds since the first sensor frame, and what t=0 is."""
     c = monitor.counters
-    t = Table(title=f"{title}  t={monitor.clock if monitor.clock > 0 else 0:.2f}s  {monitor.state().name}",
+    start = monitor.intake.start
+    when = "t=0.00s" if start is None or not math.isfinite(monitor.clock) else \
+        f"t={flight_s(monitor, monitor.clock):.2f}s ({start_header(start).split('; ')[0]})"
+    t = Table(title=f"{title}  {when}  {monitor.state().name}",
               caption=f"frames {c.frames}  accepted {c.sensor_frames}  crc {c.crc_errors}  dlc {c.dlc_errors}  "
                       f"counter {c.counter_errors}  dup {c.duplicates}  unknown {c.unknown_ids}  "
                       f"timeouts {c.timeouts}  windows {c.windows_classified}")

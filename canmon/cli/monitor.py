@@ -46,6 +46,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
     from canmon.bus.live import run_live, silence_warning
     from canmon.bus.logs import open_writer
+    from canmon.cli._times import start_header
     from canmon.monitor.status import status_counts
 
     monitor = build_monitor(args)
@@ -68,10 +69,14 @@ def _do_monitor(args: argparse.Namespace) -> int:
             update = lambda: live_view.update(table(monitor))  # noqa: E731
         else:
             last: list[str] = []
+            headed: list[bool] = []
 
             def update() -> None:
                 now = [h.name for h in monitor.health]
                 if now != last:
+                    if monitor.intake.start is not None and not headed:  # what t=0 is, once
+                        print(start_header(monitor.intake.start), flush=True)
+                        headed.append(True)
                     print(state_line(monitor), flush=True)
                     last[:] = now
 
@@ -108,11 +113,13 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
 
 def state_line(monitor: Monitor) -> str:
-    """One line of every channel's health, after the frame time it holds at ('t=1800000012.35 PLA=normal
-    ...'); no time before the first frame (the monitor's clock is -inf then)."""
+    """One line of every channel's health, after the frame time it holds at, in seconds since the first
+    sensor frame ('t=12.35 PLA=normal ...'); no time before the first frame (the monitor's clock is -inf
+    then)."""
     import math
 
     from canmon.channels import NAMES
+    from canmon.cli._times import flight_s
 
-    when = f"t={monitor.clock:.2f} " if math.isfinite(monitor.clock) else ""
+    when = f"t={flight_s(monitor, monitor.clock):.2f} " if math.isfinite(monitor.clock) else ""
     return when + " ".join(f"{n}={h.name}" for n, h in zip(NAMES, monitor.health))

@@ -16,6 +16,7 @@ from canmon.cli._monitor_args import (
     mismatch_line,
     monitor_builder,
 )
+from canmon.cli._times import flight_s, start_header
 from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
 
@@ -89,6 +90,8 @@ def _replay_alone(args: argparse.Namespace) -> int:
         raise CanmonError(unusable)
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
           f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
+    if monitor.intake.start is not None:
+        print(start_header(monitor.intake.start))
     for bad in s.malformed[:10]:
         print(f"  malformed: {s.path} {bad}", file=sys.stderr)
     if s.malformed_count > 10:
@@ -102,9 +105,9 @@ def _replay_alone(args: argparse.Namespace) -> int:
           f"unknown ids {c.unknown_ids}, timeouts {c.timeouts}")
     first = monitor.summary()["first_fault"]
     assert isinstance(first, dict)
-    print(f"{'channel':8s} {'first confirmed fault':24s} {'time':>12s}  final health")
+    print(f"{'channel':8s} {'first confirmed fault':24s} {'t, s':>12s}  final health")
     for i, (ch, f) in enumerate(first.items()):
-        what, when = ("-", "") if f is None else (f["class"], f"{f['time']:.2f}")
+        what, when = ("-", "") if f is None else (f["class"], f"{flight_s(monitor, f['time']):.2f}")
         print(f"{ch:8s} {what:24s} {when:>12s}  {monitor.health[i].name}")
     if monitor.decider.mismatch is not None:
         print(mismatch_line(monitor))

@@ -72,10 +72,11 @@ def status_counts(codec: Codec, counters: Counters) -> str:
 MISMATCH_ADVICE = "this model does not fit this engine: run canmon learn on its healthy recordings"
 
 
-def dbc_line(misfit: DbcMisfit) -> str:
-    """What the terminal says, once, of a channel found mostly beyond the DBC's range."""
+def dbc_line(misfit: DbcMisfit, start: float = 0.0) -> str:
+    """What the terminal says, once, of a channel found mostly beyond the DBC's range; its time as
+    seconds since ``start`` (the first sensor frame)."""
     return (f"{NAMES[misfit.channel]}: {misfit.out_of_range} of {misfit.frames} frames out of the DBC's range "
-            f"since t={misfit.since:.2f} s: {DBC_ADVICE}")
+            f"since t={misfit.since - start:.2f} s: {DBC_ADVICE}")
 
 
 def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection],
