@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from pathlib import Path
 
 import can
 import numpy as np
@@ -786,3 +787,50 @@ def test_one_sensors_fault_seen_through_the_predictions_is_no_mismatch(classifie
         m.feed(flight(20.0, [fault], seed=3, manoeuvre={"kind": "steps", "start": "cruise"}))
         assert m.decider.mismatch is None, cls
         assert [(d.channel, d.health.name) for d in m.detections][:1] == [("NL", cls)]
+
+
+# --- a DBC that is not the ECU's ------------------------------------------------------------------------------
+
+
+def test_a_dbc_misfit_is_found_at_the_same_frame_whatever_the_batching() -> None:
+    from canmon.monitor.dbcfit import DBC_MISMATCH_SPAN_S, DbcFit
+
+    t = 100.0 + np.arange(1500) * DT
+    out = (np.arange(1500) >= 300) & (np.arange(1500) % 3 != 0)  # 2 of 3 frames out of range from 3 s on
+    whole, framewise, chunked = DbcFit(1), DbcFit(1), DbcFit(1)
+    whole.take(0, t, out)
+    for i in range(len(t)):
+        framewise.take(0, t[i : i + 1], out[i : i + 1])
+    for a in range(0, len(t), 37):
+        chunked.take(0, t[a : a + 37], out[a : a + 37])
+    assert whole.found == framewise.found == chunked.found and len(whole.found) == 1
+    f = whole.found[0]
+    assert f.time - 100.0 >= DBC_MISMATCH_SPAN_S and f.since >= f.time - DBC_MISMATCH_SPAN_S
+    assert f.out_of_range > f.frames / 2
+    # a third out of range is a bad link, not a DBC
+    third = DbcFit(1)
+    third.take(0, t, np.arange(1500) % 3 == 0)
+    assert not third.found
+
+
+def test_a_dbc_that_cannot_carry_dbc_mismatch_reports_degraded(classifier: Classifier, tmp_path: Path) -> None:
+    """A DBC written before dbc_mismatch (MonitorStatus_State up to 5), with T45's scale 2.5x the ECU's."""
+    import cantools
+
+    from canmon.paths import DBC_DIR
+
+    text = (DBC_DIR / "engine.dbc").read_text()
+    old = [' SG_ T45 : 16|16@1+ (0.02,300)', ' SG_ MonitorStatus_State : 0|4@1+ (1,0) [0|6]', ' 6 "dbc_mismatch"']
+    assert all(s in text for s in old)
+    text = text.replace(old[0], ' SG_ T45 : 16|16@1+ (0.05,300)').replace(old[1], old[1].replace("6]", "5]"))
+    path = tmp_path / "old.dbc"
+    path.write_text(text.replace(old[2], ""))
+    codec = Codec(cantools.database.load_file(str(path)))
+    assert not codec.carries_state(MonitorState.dbc_mismatch) and Codec().carries_state(MonitorState.dbc_mismatch)
+    m = Monitor(classifier, codec=Codec(cantools.database.load_file(str(path))))
+    out = m.feed(Emulator(parse_scenario({"seed": 0}), start_time=100.0).step(1500))
+    assert m.intake.dbc_fit.found, "the scale change went unseen"
+    found = m.intake.dbc_fit.found[0].time
+    states = [(f.timestamp, codec.decode(f)[1]["MonitorStatus_State"]) for f in out
+              if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
+    assert {s for t, s in states if t > found} == {int(MonitorState.degraded)}
