@@ -4,7 +4,8 @@ sensor message, every frame accounted for in one counter.
 The three sensor messages are decoded in numpy (``Codec.decode_sensor_batch``): a bad CRC or a wrong
 DLC rejects a frame; a repeated counter rejects it as a duplicate; a skipped counter is counted and the
 lost samples (up to ``max_fill``) are held at the last value, so the window keeps its time base. A value
-beyond its signal's range, or a timestamp that is not finite or beyond ``MAX_TIME_S``, rejects the frame.
+beyond its signal's range, or a timestamp that is not finite or beyond ``MAX_TIME_S``, rejects the frame;
+a signal beyond its range in most of its frames is a DBC that is not the ECU's (:mod:`~canmon.monitor.dbcfit`).
 Unknown IDs are counted and ignored. Every frame fed lands in exactly one of the counters
 ``Counters.intake`` sums. The monitor's own SensorHealth / MonitorStatus frames (a log of a live run
 holds them) are not input, but their times let time pass.
