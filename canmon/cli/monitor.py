@@ -19,7 +19,7 @@ from canmon.cli._common import (
     stop_on_signals,
     write_output,
 )
-from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, mismatch_line
+from canmon.cli._monitor_args import add_monitor_arguments, build_monitor, dbc_lines, mismatch_line
 from canmon.cli._types import positive_float
 
 if TYPE_CHECKING:
@@ -46,6 +46,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
     from canmon.bus.live import run_live, silence_warning
     from canmon.bus.logs import open_writer
+    from canmon.cli._times import start_header
     from canmon.monitor.status import status_counts
 
     monitor = build_monitor(args)
@@ -68,14 +69,19 @@ def _do_monitor(args: argparse.Namespace) -> int:
             update = lambda: live_view.update(table(monitor))  # noqa: E731
         else:
             last: list[str] = []
+            headed: list[bool] = []
 
             def update() -> None:
                 now = [h.name for h in monitor.health]
                 if now != last:
+                    if monitor.intake.start is not None and not headed:  # what t=0 is, once
+                        print(start_header(monitor.intake.start), flush=True)
+                        headed.append(True)
                     print(state_line(monitor), flush=True)
                     last[:] = now
 
         said: list[bool] = []
+        dbc_said: list[str] = []
         shown = update
         pipe_closed: list[bool] = []
 
@@ -90,6 +96,9 @@ def _do_monitor(args: argparse.Namespace) -> int:
             if monitor.decider.mismatch is not None and not said:
                 print(mismatch_line(monitor), file=sys.stderr, flush=True)
                 said.append(True)
+            for line in dbc_lines(monitor, args.dbc, len(dbc_said)):  # each channel once
+                print(f"warning: {line}", file=sys.stderr, flush=True)
+                dbc_said.append(line)
 
         stats = run_live(monitor, lambda: open_bus(choice), stop=stop, log=writer.write if writer else None,
                          on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),
@@ -104,11 +113,13 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
 
 def state_line(monitor: Monitor) -> str:
-    """One line of every channel's health, after the frame time it holds at ('t=1800000012.35 PLA=normal
-    ...'); no time before the first frame (the monitor's clock is -inf then)."""
+    """One line of every channel's health, after the frame time it holds at, in seconds since the first
+    sensor frame ('t=12.35 PLA=normal ...'); no time before the first frame (the monitor's clock is -inf
+    then)."""
     import math
 
     from canmon.channels import NAMES
+    from canmon.cli._times import flight_s
 
-    when = f"t={monitor.clock:.2f} " if math.isfinite(monitor.clock) else ""
+    when = f"t={flight_s(monitor, monitor.clock):.2f} " if math.isfinite(monitor.clock) else ""
     return when + " ".join(f"{n}={h.name}" for n, h in zip(NAMES, monitor.health))
