@@ -124,6 +124,16 @@ def _split(blocks: list[tuple[int, int, int]], cal: float, val: float,
     return parts[0], parts[1], parts[2]
 
 
+def split_blocks(screened: Screened, cfg: LearnConfig
+                 ) -> tuple[list[tuple[int, int, int]], list[tuple[int, int, int]], list[tuple[int, int, int]], bool]:
+    """The usable time as learn shares it out (shuffled by ``cfg.seed``): (train, calibration, validation
+    blocks, whether whole recordings were shared out rather than time blocks)."""
+    blocks = _blocks(screened, np.random.default_rng(cfg.seed))
+    source = [screened.segments[i].source for i, _, _ in blocks]
+    train_b, cal_b, val_b = _split(blocks, cfg.calibration_share, cfg.validation_share, source)
+    return train_b, cal_b, val_b, len(set(source)) >= SPLIT_BY_FILE_MIN
+
+
 def _arrays(screened: Screened, blocks: list[tuple[int, int, int]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The blocks' readings (n, 9) and noise sigmas (9,) each."""
     segs = [np.asarray(screened.segments[i].values[a:b], np.float64) for i, a, b in blocks]
@@ -174,11 +184,7 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
     if absent.any():
         say(f"not in the recordings: {', '.join(n for n, a in zip(NAMES, absent) if a)}: "
             "not available in the bundle, the others fit without them")
-    rng = np.random.default_rng(cfg.seed)
-    blocks = _blocks(screened, rng)
-    source = [screened.segments[i].source for i, _, _ in blocks]
-    train_b, cal_b, val_b = _split(blocks, cfg.calibration_share, cfg.validation_share, source)
-    by_file = len(set(source)) >= SPLIT_BY_FILE_MIN
+    train_b, cal_b, val_b, by_file = split_blocks(screened, cfg)
     if not train_b or not cal_b or not val_b:
         raise LearnError(f"the usable data ({hours:.2f} h) splits into too few {BLOCK_S:g} s blocks for a fit, a "
                          "calibration and a validation: record longer stretches without gaps")
@@ -265,6 +271,14 @@ def residual_block_means(model: Any, segments: Sequence[np.ndarray], block: int 
     return np.array(out).reshape(-1, len(NAMES))
 
 
+def fit_nuisance(model: Any, train: Sequence[np.ndarray], absent: np.ndarray) -> Nuisance:
+    """The shared directions of ``model``'s residuals on the fit segments ``train``, over the channels
+    present (``absent`` (9,) bool), the lever aside."""
+    used = ~np.asarray(absent, bool)
+    used[NAMES.index("PLA")] = False  # the lever leads the engine: its residual in a move is its own
+    return Nuisance.fit(residual_block_means(model, train), model.tail_r[0], used)
+
+
 def _fit_nuisance(model: Any, train: list[np.ndarray], absent: np.ndarray, residual_file: Path,
                   say: Callable[[str], None]) -> Any:
     """The directions the fit's residuals move in together (:class:`~canmon.redundancy.nuisance.Nuisance`:
@@ -272,9 +286,7 @@ def _fit_nuisance(model: Any, train: list[np.ndarray], absent: np.ndarray, resid
     -> the model loaded again with them."""
     from canmon.redundancy.residual import ResidualModel
 
-    used = ~np.asarray(absent, bool)
-    used[NAMES.index("PLA")] = False  # the lever leads the engine: its residual in a move is its own
-    nui = Nuisance.fit(residual_block_means(model, train), model.tail_r[0], used)
+    nui = fit_nuisance(model, train, absent)
     if nui.energy:
         shares = ", ".join(f"{e:.0%}" for e in nui.energy)
         main = " ".join(f"{n} {v:+.2f}" for n, v in zip(NAMES, nui.directions[0]) if abs(v) >= 0.1)

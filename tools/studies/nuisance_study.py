@@ -25,10 +25,9 @@ import numpy as np
 
 from canmon.channels import NAMES
 from canmon.hil.campaign import batches, flights, make_cases, run_batch
-from canmon.learn.fit import _arrays, _blocks, _split, residual_block_means
+from canmon.learn.fit import LearnConfig, _arrays, fit_nuisance, residual_block_means, split_blocks
 from canmon.learn.recordings import read_recordings
 from canmon.learn.screening import screen
-from canmon.redundancy.nuisance import Nuisance
 from canmon.redundancy.residual import ResidualModel
 
 
@@ -46,14 +45,13 @@ def main() -> None:
     model = ResidualModel.load(args.bundle / "canmon-residual.npz")
     scale = model.tail_r[0]
     scr = screen(read_recordings(sorted(args.logs.glob("*.log"))))
-    blocks = _blocks(scr, np.random.default_rng(args.learn_seed))
-    train_b, _, _ = _split(blocks, 0.15, 0.15, [scr.segments[i].source for i, _, _ in blocks])
+    cfg = LearnConfig(seed=args.learn_seed)
+    train_b, _, _, _ = split_blocks(scr, cfg)
     train, _ = _arrays(scr, train_b)
-    used = ~model.absent
+    nui = fit_nuisance(model, train, model.absent)
+    used = ~model.absent  # the channels of the tables below: the lever aside, as the fit leaves it
     used[NAMES.index("PLA")] = False
-    fit_means = residual_block_means(model, train)
-    nui = Nuisance.fit(fit_means, scale, used)
-    print(f"fit: {len(fit_means)} blocks of 30 s; directions kept: {len(nui.energy)}, energy shares {nui.energy}")
+    print(f"fit: directions kept: {len(nui.energy)}, energy shares {nui.energy}")
     for d in nui.directions:
         print("  " + " ".join(f"{n} {v:+.2f}" for n, v in zip(NAMES, d)))
 
