@@ -1,6 +1,6 @@
 """INT8 on this CPU: what the shipped variant's speed depends on (docs/decisions/int8.md's table).
 
-    .venv/bin/python tools/bench/int8_study.py [--min-time 1.0] [--work build/models]
+    .venv/bin/python tools/studies/int8_study.py [--min-time 1.0] [--work build/models]
 
 Times, ONNX alone, one intra-op thread, batch 9 of the large test's feature tensors (interleaved
 turns, ``canmon.perf.measure``), against the shipped fp32 file at onnxruntime's default level
