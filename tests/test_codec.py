@@ -263,6 +263,38 @@ def test_status_counts_saturate_at_the_dbc_maximum(tmp_path: Path) -> None:
     assert other.decode(other.encode_status(MonitorState.running, timeouts=3336))[1]["Timeouts"] == 200
 
 
+def dbc_without_load(text: str) -> str:
+    """The DBC text as it was before MonitorLoad (0x182 = 386) was added."""
+    out, skip = [], False
+    for line in text.splitlines(keepends=True):
+        skip = skip or line.startswith("BO_ 386 ")
+        if skip:
+            skip = line.strip() != ""
+            continue
+        if " 386 " not in line:
+            out.append(line)
+    return "".join(out)
+
+
+def test_load_counts_saturate_and_a_dbc_without_monitor_load_still_loads(codec: Codec, tmp_path: Path) -> None:
+    name, sig = codec.decode(codec.encode_load(70000, 3, counter=2))
+    assert name == "MonitorLoad" and sig == {"MonitorLoad_Counter": 2, "HopsSkipped": 65535, "FramesDropped": 3}
+    assert codec.has_load and codec.status_limit("HopsSkipped") == 65535
+    with pytest.raises(InputError, match="FramesDropped = -1 is negative"):
+        codec.encode_load(0, -1)
+    old = tmp_path / "old.dbc"
+    old.write_text(dbc_without_load(DEFAULT_DBC.read_text()))
+    other = Codec(load_dbc(old))
+    assert not other.has_load and "MonitorLoad" not in other.frame_ids and len(other.db.messages) == 8
+    with pytest.raises(FrameError, match="no MonitorLoad"):
+        other.encode_load(1, 0)
+    # where a DBC has it, it must have its signals
+    broken = tmp_path / "broken.dbc"
+    broken.write_text(DEFAULT_DBC.read_text().replace(" SG_ HopsSkipped :", " SG_ HopsSkippd :"))
+    with pytest.raises(DbcError, match="message MonitorLoad lacks signal HopsSkipped"):
+        load_dbc(broken)
+
+
 commands = st.builds(
     FaultCommand,
     channel=st.integers(0, 8),

@@ -18,6 +18,7 @@ from canmon.bus.codec import (
     counter_signal,
     crc_signal,
     health_signal,
+    optional_signals,
     required_signals,
 )
 from canmon.channels import CHANNELS, Channel, messages
@@ -32,6 +33,7 @@ FRAME_IDS = {
     "EngineSensors3": 0x102,
     "SensorHealth": 0x180,
     "MonitorStatus": 0x181,
+    "MonitorLoad": 0x182,
     "FaultInject": 0x1F0,
     "FaultClear": 0x1F1,
     "MonitorReset": 0x1F2,
@@ -40,6 +42,7 @@ SENDERS = {
     "EngineSensors": "EEC",
     "SensorHealth": "MON",
     "MonitorStatus": "MON",
+    "MonitorLoad": "MON",
     "Fault": "HIL",
     "MonitorReset": "HIL",
 }
@@ -49,7 +52,9 @@ CYCLES = {
     "EngineSensors3": 10,
     "SensorHealth": 100,
     "MonitorStatus": 1000,
+    "MonitorLoad": 1000,
 }
+LENGTHS = {"FaultClear": 1, "MonitorReset": 1, "MonitorLoad": 5}  # the others: 8
 
 
 @pytest.fixture(scope="module")
@@ -76,7 +81,7 @@ def test_messages_ids_lengths_senders_cycles(db: cantools.database.can.Database)
     assert {m.name: m.frame_id for m in db.messages} == FRAME_IDS
     for m in db.messages:
         assert not m.is_extended_frame
-        assert m.length == (1 if m.name in ("FaultClear", "MonitorReset") else 8), m.name
+        assert m.length == LENGTHS.get(m.name, 8), m.name
         (sender,) = (s for prefix, s in SENDERS.items() if m.name.startswith(prefix))
         assert m.senders == [sender], m.name
         assert m.cycle_time == CYCLES.get(m.name), m.name
@@ -85,7 +90,7 @@ def test_messages_ids_lengths_senders_cycles(db: cantools.database.can.Database)
 
 
 def test_every_required_signal_is_there(db: cantools.database.can.Database) -> None:
-    for name, signals in required_signals().items():
+    for name, signals in {**required_signals(), **optional_signals()}.items():
         have = {s.name for s in db.get_message_by_name(name).signals}
         assert set(signals) <= have, (name, set(signals) - have)
 
@@ -164,6 +169,11 @@ def test_health_and_status_layout(db: cantools.database.can.Database) -> None:
     }
     assert "rolls over" in (status.get_signal_by_name("FramesReceived").comment or "")
     assert all("saturating: held at" in (status.get_signal_by_name(n).comment or "") for n in list(layout)[3:])
+    load = db.get_message_by_name("MonitorLoad")
+    assert {s.name: (s.start, s.length) for s in load.signals} == {
+        "MonitorLoad_Counter": (0, 4), "HopsSkipped": (8, 16), "FramesDropped": (24, 16)}
+    assert all("saturating: held at 65535" in (load.get_signal_by_name(n).comment or "")
+               for n in ("HopsSkipped", "FramesDropped"))
 
 
 def test_fault_inject_layout(db: cantools.database.can.Database) -> None:

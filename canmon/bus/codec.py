@@ -36,6 +36,8 @@ __all__ = [
     "FAULT_CLEAR",
     "FAULT_INJECT",
     "HEALTH_MESSAGE",
+    "LOAD_COUNTS",
+    "LOAD_MESSAGE",
     "MONITOR_RESET",
     "SENSOR_MESSAGES",
     "STATUS_MESSAGE",
@@ -52,6 +54,7 @@ __all__ = [
     "frames_to_arrays",
     "health_signal",
     "load_dbc",
+    "optional_signals",
     "required_signals",
 ]
 
@@ -60,6 +63,7 @@ DEFAULT_DBC = DBC_DIR / "engine.dbc"
 SENSOR_MESSAGES: tuple[str, ...] = tuple(messages())
 HEALTH_MESSAGE = "SensorHealth"
 STATUS_MESSAGE = "MonitorStatus"
+LOAD_MESSAGE = "MonitorLoad"  # optional: a DBC written before it was added has none, and gets none sent
 FAULT_INJECT = "FaultInject"
 FAULT_CLEAR = "FaultClear"
 MONITOR_RESET = "MonitorReset"
@@ -72,6 +76,9 @@ STATUS_COUNTS: tuple[str, ...] = ("FramesReceived", "CrcErrors", "CounterErrors"
 # field's width, hil.soak checks it); the error counts saturate at their signal's maximum in the DBC
 # instead, so that a receiver never reads 3,336 timeouts as 8 (3,336 mod 256)
 STATUS_ROLLING: tuple[str, ...] = ("FramesReceived",)
+# MonitorLoad counts (saturating, as the error counts): hops whose classification the live runner had the
+# monitor skip to keep up, frames its bounded intake queue had to drop
+LOAD_COUNTS: tuple[str, ...] = ("HopsSkipped", "FramesDropped")
 FAULT_FIELDS: dict[str, str] = {  # FaultCommand field -> FaultInject signal
     "channel": "FaultInject_Channel",
     "fault": "FaultInject_Class",
@@ -126,6 +133,12 @@ def required_signals() -> dict[str, tuple[str, ...]]:
     out[FAULT_CLEAR] = (f"{FAULT_CLEAR}_Channel",)
     out[MONITOR_RESET] = (f"{MONITOR_RESET}_Channel",)
     return out
+
+
+def optional_signals() -> dict[str, tuple[str, ...]]:
+    """Message name -> the signals it needs where a DBC has it (a DBC without it stays usable: the
+    monitor sends no such frame)."""
+    return {LOAD_MESSAGE: (counter_signal(LOAD_MESSAGE), *LOAD_COUNTS)}
 
 
 # --- E2E profile 2 -------------------------------------------------------------------------------
@@ -207,6 +220,10 @@ def check_database(db: Database, source: str = "<database>") -> None:
             continue
         have = {s.name for s in msg.signals}
         problems += [f"message {name} lacks signal {s}" for s in signals if s not in have]
+    for name, signals in optional_signals().items():
+        if name in by_name:
+            have = {s.name for s in by_name[name].signals}
+            problems += [f"message {name} lacks signal {s}" for s in signals if s not in have]
     for name in E2E_MESSAGES:
         msg = by_name.get(name)
         if msg is None:
@@ -325,7 +342,7 @@ class Codec:
         self._by_id: dict[int, DbcMessage] = {
             m.frame_id: m for m in self.db.messages if not m.is_extended_frame
         }
-        self._counters: dict[str, int] = dict.fromkeys((*E2E_MESSAGES, STATUS_MESSAGE), 0)
+        self._counters: dict[str, int] = dict.fromkeys((*E2E_MESSAGES, STATUS_MESSAGE, LOAD_MESSAGE), 0)
         self._health_cache: dict[tuple[int, ...], bytes] = {}
         self.sensor_names: tuple[str, ...] = SENSOR_MESSAGES
         sensor = [self._by_name[n] for n in SENSOR_MESSAGES]
@@ -505,13 +522,40 @@ class Codec:
         return self._encode_strict(STATUS_MESSAGE, sig, timestamp)
 
     def status_limit(self, name: str) -> int | None:
-        """The most a ``MonitorStatus`` error count can carry: its signal's maximum in the DBC (the
-        field's width where the DBC gives no range); None for a count that rolls over."""
+        """The most a ``MonitorStatus`` error count (or a ``MonitorLoad`` count) can carry: its signal's
+        maximum in the DBC (the field's width where the DBC gives no range); None for a count that rolls
+        over, or one of a ``MonitorLoad`` this DBC does not have."""
         if name in STATUS_ROLLING:
             return None
-        sig = self._by_name[STATUS_MESSAGE].get_signal_by_name(name)
+        if name in LOAD_COUNTS:
+            if not self.has_load:
+                return None
+            sig = self._by_name[LOAD_MESSAGE].get_signal_by_name(name)
+        else:
+            sig = self._by_name[STATUS_MESSAGE].get_signal_by_name(name)
         width = (1 << sig.length) - 1
         return width if sig.maximum is None else min(int(sig.maximum), width)
+
+    @property
+    def has_load(self) -> bool:
+        """Whether this DBC has ``MonitorLoad`` (one written before it was added does not)."""
+        return LOAD_MESSAGE in self._by_name
+
+    def encode_load(self, hops_skipped: int = 0, frames_dropped: int = 0, counter: int | None = None, *,
+                    timestamp: float = 0.0) -> can.Message:
+        """One ``MonitorLoad`` frame: the running totals of hops skipped and frames dropped, each held at
+        its signal's maximum once it reaches it. FrameError if the DBC has no ``MonitorLoad``."""
+        if not self.has_load:
+            raise FrameError(f"the DBC has no {LOAD_MESSAGE} message")
+        sig: dict[str, float | int] = {}
+        for name, value in zip(LOAD_COUNTS, (hops_skipped, frames_dropped), strict=True):
+            if value < 0:
+                raise InputError(f"{LOAD_MESSAGE}: {name} = {value} is negative")
+            limit = self.status_limit(name)
+            assert limit is not None
+            sig[name] = min(int(value), limit)
+        sig[counter_signal(LOAD_MESSAGE)] = self._counter(LOAD_MESSAGE, counter)
+        return self._encode_strict(LOAD_MESSAGE, sig, timestamp)
 
     def carries_state(self, state: MonitorState) -> bool:
         """Whether this DBC's ``MonitorStatus_State`` reaches ``state`` (a DBC written before the state was

@@ -22,6 +22,7 @@ from canmon.bus.codec import (
     FAULT_CLEAR,
     FAULT_INJECT,
     HEALTH_MESSAGE,
+    LOAD_MESSAGE,
     MONITOR_RESET,
     STATUS_MESSAGE,
     MonitorState,
@@ -40,9 +41,9 @@ DEFAULT_OUTPUT = DBC_DIR / "engine.dbc"
 GENERATOR = "tools/build/make_dbc.py"  # the script the DBC's header names: it runs main()
 
 SENSOR_IDS = (0x100, 0x101, 0x102)
-HEALTH_ID, STATUS_ID = 0x180, 0x181
+HEALTH_ID, STATUS_ID, LOAD_ID = 0x180, 0x181, 0x182
 FAULT_INJECT_ID, FAULT_CLEAR_ID, MONITOR_RESET_ID = 0x1F0, 0x1F1, 0x1F2
-SENSOR_CYCLE_MS, HEALTH_CYCLE_MS, STATUS_CYCLE_MS = 10, 100, 1000
+SENSOR_CYCLE_MS, HEALTH_CYCLE_MS, STATUS_CYCLE_MS = 10, 100, 1000  # MonitorLoad goes with MonitorStatus
 
 NODES = {
     "EEC": "engine electronic control: sends the sensor frames (the emulator on the bench)",
@@ -161,6 +162,17 @@ def layout() -> list[Msg]:
         Sig("Timeouts", 56, 8, "HIL", "sensor message timeouts, " + SATURATING.format(hi=255)),
     ]
     out.append(Msg(STATUS_ID, STATUS_MESSAGE, "MON", "monitor state and error counts", sigs, STATUS_CYCLE_MS))
+
+    sigs = [
+        Sig(counter_signal(LOAD_MESSAGE), 0, 4, "HIL", "+1 mod 16 with every transmission", hi=Decimal(15)),
+        Sig("HopsSkipped", 8, 16, "HIL",
+            "hops not classified so that the monitor kept up with the bus (MonitorStatus_State degraded while "
+            "it skips), " + SATURATING.format(hi=65535)),
+        Sig("FramesDropped", 24, 16, "HIL",
+            "frames the monitor's full intake queue dropped, the oldest first, " + SATURATING.format(hi=65535)),
+    ]
+    out.append(Msg(LOAD_ID, LOAD_MESSAGE, "MON", "monitor load: what it skipped to keep up", sigs, STATUS_CYCLE_MS,
+                   dlc=5))
 
     faults = {f.value: f.name for f in FAULTS}
     n_ch = Decimal(len(CHANNELS) - 1)
