@@ -32,6 +32,7 @@ from canmon.bus.codec import (
     FAULT_CLEAR,
     FAULT_INJECT,
     HEALTH_MESSAGE,
+    LOAD_MESSAGE,
     MONITOR_RESET,
     SENSOR_MESSAGES,
     STATUS_MESSAGE,
@@ -99,7 +100,7 @@ def cruise(seconds: float) -> tuple[can.Message, ...]:
 def layout_ids() -> tuple[int, ...]:
     ids = codec().frame_ids
     return tuple(ids[n] for n in (*SENSOR_MESSAGES, HEALTH_MESSAGE, STATUS_MESSAGE, FAULT_INJECT, FAULT_CLEAR,
-                                  MONITOR_RESET))
+                                  MONITOR_RESET, LOAD_MESSAGE))
 
 
 @functools.cache
@@ -261,11 +262,11 @@ def feed(m: Monitor, case: Case) -> list[can.Message]:
 def check_outputs(m: Monitor, out: list[can.Message]) -> None:
     """What the monitor sends is well-formed, in time order, and its state is sane."""
     c = codec()
-    health_id, status_id = c.frame_ids[HEALTH_MESSAGE], c.frame_ids[STATUS_MESSAGE]
+    health_id, status_id, load_id = (c.frame_ids[n] for n in (HEALTH_MESSAGE, STATUS_MESSAGE, LOAD_MESSAGE))
     stamps = [f.timestamp for f in out]
     assert all(abs(t) <= MAX_TIME_S for t in stamps) and stamps == sorted(stamps)
     for f in out:
-        assert f.arbitration_id in (health_id, status_id) and not f.is_extended_id
+        assert f.arbitration_id in (health_id, status_id, load_id) and not f.is_extended_id
         if f.arbitration_id == health_id:
             assert c.crc_ok(f)
         c.decode(f)

@@ -92,7 +92,8 @@ class MonitorConfig:
     A user sets what is theirs to choose, not measured on an engine: how often to decide
     (``hop_s``) and how long a fault must last to be confirmed (``confirm``, ``confirm_slow``: the
     trade of delay against false alarms), when a silent channel is lost (``timeout_periods``,
-    ``max_fill``), how often the status frames go out, whether to use the residual model at all,
+    ``max_fill``), how often the status frames go out and how long one says ``degraded`` after the
+    monitor skipped hops to keep up (``recover_hops``), whether to use the residual model at all,
     the classifier's batch (speed, not results), and the channels not there (``not_available``,
     which a bundle fit without them sets too). Every other setting is a threshold.
     :meth:`of` builds one from flat settings of either kind.
@@ -107,6 +108,9 @@ class MonitorConfig:
     status_period_s: float = 1.0  # MonitorStatus every this often
     residual: bool = True  # analytical redundancy (canmon.redundancy.residual) decides bias/drift votes where it can
     batch_windows: int = 1024  # windows per classifier call
+    # after hops were skipped to keep up (live, behind the bus), MonitorStatus stays degraded until this many
+    # hops in a row were classified (2 s)
+    recover_hops: int = 8
     not_available: tuple[str, ...] = ()  # channels the bundle was fit without: never classified, never lost,
     # left out of every prediction; their health stays not_available
     thresholds: Thresholds = field(default_factory=Thresholds)  # the bundle's

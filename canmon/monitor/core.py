@@ -17,7 +17,10 @@ The stages, one module each, data flowing one way:
   (:mod:`~canmon.monitor.evidence`, :mod:`~canmon.monitor.isolation`);
 - :mod:`~canmon.monitor.decide`: votes confirmed over hops and latched;
 - :mod:`~canmon.monitor.status`: a ``SensorHealth`` frame every 100 ms and at once on any change, a
-  ``MonitorStatus`` every 1 s.
+  ``MonitorStatus`` and a ``MonitorLoad`` every 1 s.
+
+A live runner that falls behind may have hops skipped (``feed(..., shed_before=t)``): an explicit input,
+so the core stays a pure function of its inputs; replay never gives one (docs/decisions/load-shedding.md).
 """
 
 from __future__ import annotations
@@ -99,6 +102,8 @@ class Monitor:
                             HISTORY - 1 + self.window if self._window_residual else 0, lever_history)
         if cfg.thresholds.tail_scale and len(cfg.thresholds.tail_scale) != N_CH:
             raise ValueError(f"tail_scale: {len(cfg.thresholds.tail_scale)} values, one per channel ({N_CH}) expected")
+        if cfg.recover_hops < 0:
+            raise ValueError(f"recover_hops = {cfg.recover_hops} is negative")
         unknown = sorted(set(cfg.not_available) - set(NAMES))
         if unknown:
             raise ValueError(f"not_available: unknown channels {', '.join(unknown)} (channels: {', '.join(NAMES)})")
@@ -115,6 +120,14 @@ class Monitor:
         self._tick: int | None = None  # index of the last processed tick
         self.last_value = np.full(N_CH, np.nan)
         self.bus_error = False  # set by the live runner when the bus fails
+        self.frames_dropped = 0  # set by the live runner: frames its full intake queue dropped (MonitorLoad)
+        self._since_skip: int | None = None  # hops classified since the last one skipped (None: none skipped)
+
+    @property
+    def shedding(self) -> bool:
+        """Skipping hops to keep up, or fewer than ``recover_hops`` classified in a row since the last skipped:
+        ``MonitorStatus`` says ``degraded``."""
+        return self._since_skip is not None and self._since_skip < self.config.recover_hops
 
     @property
     def health(self) -> list[Health]:
@@ -156,8 +169,12 @@ class Monitor:
                 f"model {where} was trained on lever residuals {want.get('lever') or 'of the learned model'}, "
                 f"the monitor gives the CNN {kind}'s: rebuild it (make model), or use its bundle")
 
-    def feed(self, frames: Sequence[can.Message] | can.Message) -> list[can.Message]:
-        """Feed ``can.Message``s (one or many, in arrival order); returns the frames to send."""
+    def feed(self, frames: Sequence[can.Message] | can.Message, shed_before: float | None = None) -> list[can.Message]:
+        """Feed ``can.Message``s (one or many, in arrival order); returns the frames to send.
+
+        ``shed_before``: the hops due in this call whose frame time is before it are skipped, not
+        classified (the live runner's way to keep up when it is behind, :mod:`canmon.bus.live`); None, the
+        default and replay's, classifies every hop."""
         if isinstance(frames, can.Message):
             frames = [frames]
         n = len(frames)
@@ -172,7 +189,7 @@ class Monitor:
         for i, m in enumerate(frames):
             d = bytes(m.data[:8])
             data[i, : len(d)] = np.frombuffer(d, np.uint8)
-        return self.feed_arrays(ts, ids, data, dlc, ext, other)
+        return self.feed_arrays(ts, ids, data, dlc, ext, other, shed_before)
 
     def feed_batch(self, batch: object) -> list[can.Message]:
         """Feed a ``canmon.bus.logs.FrameBatch`` (the fast replay path)."""
@@ -183,12 +200,13 @@ class Monitor:
                                 b.dlc.astype(np.int64), b.is_extended, other)  # type: ignore[attr-defined]
 
     def feed_arrays(self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray,
-                    is_extended: np.ndarray, ignore: np.ndarray) -> list[can.Message]:
-        """Feed frames as arrays (one row per frame, arrival order); returns the frames to send."""
+                    is_extended: np.ndarray, ignore: np.ndarray, shed_before: float | None = None) -> list[can.Message]:
+        """Feed frames as arrays (one row per frame, arrival order); returns the frames to send
+        (``shed_before``: as :meth:`feed`'s)."""
         taken = self.intake.take(ts, ids, data, dlc, is_extended, ignore, self.clock)
         if taken is None:
             return []
-        out = self._advance(taken.clock, taken.resets, taken.times)
+        out = self._advance(taken.clock, taken.resets, taken.times, shed_before)
         self.clock = max(self.clock, taken.clock)
         return out
 
@@ -203,7 +221,7 @@ class Monitor:
         return out
 
     def _advance(self, new_clock: float, resets: list[tuple[float, int]],
-                 frame_times: np.ndarray) -> list[can.Message]:
+                 frame_times: np.ndarray, shed_before: float | None = None) -> list[can.Message]:
         out: list[can.Message] = []
         if self.intake.start is None or not math.isfinite(new_clock):
             return out
@@ -235,6 +253,10 @@ class Monitor:
         excluded = lost | self._unavailable[None, :]  # no window, no part in any prediction
         lost &= ~self._unavailable[None, :]  # a channel that is not available has no signal to lose
         is_hop = ticks % self._hop_ticks == 0
+        # hops before shed_before are skipped: no windows, no votes, no residual evidence, no decision (the
+        # channels' decision state and health stay as they are); every tick's timeouts and frames still run
+        skipped = is_hop & (tt < shed_before) if shed_before is not None else np.zeros(len(ticks), bool)
+        is_hop &= ~skipped
         hops = np.flatnonzero(is_hop)
         latched_when_classified = self.decider.latched_mask()
         fit_when_classified = self.decider.mismatch is None
@@ -247,7 +269,10 @@ class Monitor:
                 self.decider.reset(pending.pop(0)[1])
             row = lost[j].tolist()
             changed = self.decider.update_lost(row) if row != self.decider.lost else False
-            if is_hop[j]:
+            if skipped[j]:
+                self.counters.hops_skipped += 1
+                self._since_skip = 0
+            elif is_hop[j]:
                 if self._window_residual and (
                         not np.array_equal(self.decider.latched_mask(), latched_when_classified)
                         or fit_when_classified != (self.decider.mismatch is None)):
@@ -262,11 +287,15 @@ class Monitor:
                     self.on_hop(HopTrace(b, results[r], self.decider.hop_evidence.copy(),
                                          self.evidence.model_error.copy(), tuple(self.latched), tuple(self.health)))
                 r += 1
+                if self._since_skip is not None:
+                    self._since_skip += 1
             if changed or k % self._health_ticks == 0:
                 out.append(self.codec.encode_health([int(h) for h in self.health], timestamp=b))
             if k % self._status_ticks == 0:
                 out.append(status_frame(self.codec, self.state(b), self.intake.counts_before(b),
                                         self.counters.timeouts, b))
+                if self.codec.has_load:
+                    out.append(self.codec.encode_load(self.counters.hops_skipped, self.frames_dropped, timestamp=b))
         self._apply_resets(pending, math.inf)
         self._tick = int(last)
         for ch in range(N_CH):
@@ -362,10 +391,11 @@ class Monitor:
         cannot carry ``dbc_mismatch`` (written before it was added) gets ``degraded`` for it: a channel
         whose frames are mostly rejected is as good as lost."""
         dbc = self.intake.dbc_fit.found_before(at)
+        mismatch = self.decider.mismatch is not None
         if dbc and not self.codec.carries_state(MonitorState.dbc_mismatch):
-            state = monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None)
+            state = monitor_state(self.bus_error, self.health, self.decider.lost, mismatch, shedding=self.shedding)
             return MonitorState.degraded if state in (MonitorState.running, MonitorState.starting) else state
-        return monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None, dbc)
+        return monitor_state(self.bus_error, self.health, self.decider.lost, mismatch, dbc, self.shedding)
 
     def summary(self) -> dict[str, object]:
         """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC

@@ -7,8 +7,8 @@ lost samples (up to ``max_fill``) are held at the last value, so the window keep
 beyond its signal's range, or a timestamp that is not finite or beyond ``MAX_TIME_S``, rejects the frame;
 a signal beyond its range in most of its frames is a DBC that is not the ECU's (:mod:`~canmon.monitor.dbcfit`).
 Unknown IDs are counted and ignored. Every frame fed lands in exactly one of the counters
-``Counters.intake`` sums. The monitor's own SensorHealth / MonitorStatus frames (a log of a live run
-holds them) are not input, but their times let time pass.
+``Counters.intake`` sums. The monitor's own SensorHealth / MonitorStatus / MonitorLoad frames (a log of a
+live run holds them) are not input, but their times let time pass.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from canmon.bus.codec import (
     FAULT_CLEAR,
     FAULT_INJECT,
     HEALTH_MESSAGE,
+    LOAD_MESSAGE,
     MONITOR_RESET,
     SENSOR_MESSAGES,
     STATUS_MESSAGE,
@@ -34,7 +35,7 @@ from canmon.monitor.dbcfit import DbcFit
 @dataclass
 class Counters:
     frames: int = 0  # every frame fed, but our own output frames
-    echoes: int = 0  # SensorHealth / MonitorStatus frames fed back (ignored)
+    echoes: int = 0  # SensorHealth / MonitorStatus / MonitorLoad frames fed back (ignored)
     sensor_frames: int = 0  # accepted sensor frames
     crc_errors: int = 0
     dlc_errors: int = 0  # sensor or MonitorReset frames too short (or long) for their message
@@ -49,7 +50,8 @@ class Counters:
     timestamps_backwards: int = 0  # earlier than a frame before (placed at that frame's time, not rejected)
     timeouts: int = 0  # channel transitions into signal_lost
     resets: int = 0
-    hops: int = 0
+    hops: int = 0  # hops classified
+    hops_skipped: int = 0  # hops not classified: the live runner was behind (``Monitor.feed(shed_before=)``)
     windows_classified: int = 0
     gaps_skipped: int = 0  # long silences fast-forwarded
 
@@ -100,7 +102,7 @@ class Intake:
         ids = codec.frame_ids
         self.reset_id = ids[MONITOR_RESET]
         self.known_ids = {ids[n] for n in (FAULT_INJECT, FAULT_CLEAR)}
-        self.output_ids = np.array([ids[HEALTH_MESSAGE], ids[STATUS_MESSAGE]])
+        self.output_ids = np.array([ids[n] for n in (HEALTH_MESSAGE, STATUS_MESSAGE, LOAD_MESSAGE) if n in ids])
         self._cum: tuple[np.ndarray, tuple[int, int, int], tuple[np.ndarray, ...]] | None = None
         self.dbc_fit = DbcFit(N_CH)  # whether the DBC fits what the ECU sends, per channel
 

@@ -26,17 +26,20 @@ class Detection:
 
 
 def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool],
-                  mismatch: bool = False, dbc_mismatch: bool = False) -> MonitorState:
+                  mismatch: bool = False, dbc_mismatch: bool = False, shedding: bool = False) -> MonitorState:
     """``bus_error`` when the live runner's bus failed; ``dbc_mismatch`` once a signal was found mostly
     beyond the DBC's range (:mod:`~canmon.monitor.dbcfit`; before ``model_mismatch``, which a wrong DBC
-    also brings about); ``model_mismatch`` once the models were found not to fit the engine; ``starting``
-    until a channel has a health; ``degraded`` while a channel is lost; else ``running``."""
+    also brings about); ``model_mismatch`` once the models were found not to fit the engine; ``degraded``
+    while the monitor skips hops to keep up (``shedding``, and a while after: ``Monitor.shedding``);
+    ``starting`` until a channel has a health; ``degraded`` while a channel is lost; else ``running``."""
     if bus_error:
         return MonitorState.bus_error
     if dbc_mismatch:
         return MonitorState.dbc_mismatch
     if mismatch:
         return MonitorState.model_mismatch
+    if shedding:
+        return MonitorState.degraded
     if all(h == Health.not_available for h in health):
         return MonitorState.starting
     if any(lost):
