@@ -1,11 +1,13 @@
-"""What the benchmarks share: the machine's name, two timers, and one flight's monitor hops.
+"""What the benchmarks share: the machine's name, two timers, one flight's monitor hops, and a slowed classifier.
 
 ``measure`` times several cases in turns (each round runs every case for a while, so a change of
 machine load during the run hits them alike) and reports medians and minima, wall clock and thread
 CPU; ``median_ms`` is the plain median of a fixed number of calls. ``hop_windows`` gives the windows
 of a simulated flight, one group of nine per monitor hop, with their residuals: the inputs
 ``tools/bench/bench_inference.py``, ``bench_against.py`` and ``profile_classify.py`` time.
-Torch-free: the training code's evaluation uses it too.
+Torch-free: the training code's evaluation uses it too. ``SlowClassifier`` makes the monitor's
+classification as slow as a slower CPU would (the tests and ``tools/bench/measure_shedding.py`` of
+load shedding).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["FLIGHT", "cpu_model", "hop_windows", "machine", "measure", "median_ms"]
+__all__ = ["FLIGHT", "SlowClassifier", "cpu_model", "hop_windows", "machine", "measure", "median_ms"]
 
 # a 120 s random flight with a bias, a spike and a periodic disturbance: real emulator readings
 FLIGHT: dict[str, Any] = {
@@ -112,3 +114,38 @@ def hop_windows(window: int, hop: int = 25, seconds: float = 120.0) -> tuple[np.
     hist = np.stack([reading[e - (HISTORY - 1 + window) : e] for e in ends])
     residual = window_residuals(model, hist, window)  # (hops, window, 9)
     return hist[:, -window:].transpose(0, 2, 1), residual.transpose(0, 2, 1)
+
+
+class SlowClassifier:
+    """A classifier (``canmon.classifier.Classifier``) whose every ``classify`` call takes at least
+    ``per_window_s`` per window: the real call, then the rest of that time spent sleeping (``busy=False``:
+    the GIL free meanwhile, a cost of a slow device) or computing in Python (``busy=True``: thread CPU time,
+    holding the GIL as the interpreter's own work does, the way a CPU that many times slower would). Every
+    other attribute is the wrapped classifier's."""
+
+    def __init__(self, inner: Any, per_window_s: float, busy: bool = False) -> None:
+        self.inner = inner
+        self.per_window_s = per_window_s
+        self.busy = busy
+        self.calls = 0
+        self.windows = 0
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self.inner, name)
+
+    def classify(self, windows: np.ndarray, channel: np.ndarray, context: np.ndarray | None = None,
+                 residual: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        clock = time.thread_time if self.busy else time.perf_counter
+        until = clock() + self.per_window_s * len(windows)
+        extra = {k: v for k, v in (("context", context), ("residual", residual)) if v is not None}
+        out = self.inner.classify(windows, channel, **extra)
+        self.calls += 1
+        self.windows += len(windows)
+        if self.busy:
+            x = 0
+            while clock() < until:
+                for i in range(200):
+                    x += i
+        else:
+            time.sleep(max(0.0, until - clock()))
+        return out
