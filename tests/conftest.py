@@ -57,3 +57,16 @@ def candump_screen_lines(msgs: list[can.Message], timing: str) -> list[str]:
                     chr(b) if 0x1F < b < 0x7F else "." for b in m.data) + "'"
         out.append(f"{ts}  {m.channel}  {extra}  {can_id}  {body}")
     return out
+
+
+def dbc_without_load(text: str) -> str:
+    """The DBC text as it was before MonitorLoad (0x182 = 386) was added."""
+    out, skip = [], False
+    for line in text.splitlines(keepends=True):
+        skip = skip or line.startswith("BO_ 386 ")
+        if skip:
+            skip = line.strip() != ""
+            continue
+        if " 386 " not in line:
+            out.append(line)
+    return "".join(out)

@@ -10,6 +10,7 @@ import cantools
 import numpy as np
 import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
+from conftest import dbc_without_load
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
@@ -261,19 +262,6 @@ def test_status_counts_saturate_at_the_dbc_maximum(tmp_path: Path) -> None:
     other = Codec(load_dbc(dbc))
     assert other.status_limit("Timeouts") == 200 and other.status_limit("FramesReceived") is None
     assert other.decode(other.encode_status(MonitorState.running, timeouts=3336))[1]["Timeouts"] == 200
-
-
-def dbc_without_load(text: str) -> str:
-    """The DBC text as it was before MonitorLoad (0x182 = 386) was added."""
-    out, skip = [], False
-    for line in text.splitlines(keepends=True):
-        skip = skip or line.startswith("BO_ 386 ")
-        if skip:
-            skip = line.strip() != ""
-            continue
-        if " 386 " not in line:
-            out.append(line)
-    return "".join(out)
 
 
 def test_load_counts_saturate_and_a_dbc_without_monitor_load_still_loads(codec: Codec, tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 import can
 import numpy as np
 import pytest
+from conftest import dbc_without_load
 
 from canmon.bus.codec import SENSOR_MESSAGES, Codec, MonitorState
 from canmon.channels import DT, INDEX, NAMES, RANGE
@@ -834,3 +835,73 @@ def test_a_dbc_that_cannot_carry_dbc_mismatch_reports_degraded(classifier: Class
     states = [(f.timestamp, codec.decode(f)[1]["MonitorStatus_State"]) for f in out
               if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
     assert {s for t, s in states if t > found} == {int(MonitorState.degraded)}
+
+
+def fed_live(classifier: Classifier, frames: list[can.Message], shed: Callable[[int, float], bool],
+             codec: Codec | None = None) -> tuple[Monitor, list[can.Message]]:
+    """``frames`` fed as the live runner feeds a monitor, a hop of frame time (25 samples) at a time; where
+    ``shed(i, t)`` says so for chunk i ending at frame time t, with every hop due in it skipped."""
+    m = Monitor(classifier, codec)
+    out: list[can.Message] = []
+    for i, a in enumerate(range(0, len(frames), 75)):
+        chunk = frames[a : a + 75]
+        end = chunk[-1].timestamp
+        out += m.feed(chunk, shed_before=end + 1e-3 if shed(i, end - START) else None)
+    return m, out
+
+
+def test_skipped_hops_are_counted_said_and_raise_no_false_flag(classifier: Classifier) -> None:
+    codec = Codec()
+    frames = flight(40.0, manoeuvre={"kind": "random"}, seed=11)
+    whole = Monitor(classifier)
+    replayed = whole.feed(frames)
+    # fed a hop at a time without shed_before: the replay's frames bit for bit
+    unshed, out = fed_live(classifier, frames, lambda i, t: False)
+    assert as_tuples(out) == as_tuples(replayed) and unshed.counters.hops_skipped == 0
+    # two hops in three skipped from 10 s to 30 s: counted, said, and no flag raised
+    m, out = fed_live(classifier, frames, lambda i, t: 10.0 <= t < 30.0 and i % 3 != 0, codec)
+    c = m.counters
+    assert c.hops_skipped > 50 and c.hops + c.hops_skipped == whole.counters.hops
+    assert m.detections == [] and whole.detections == []
+    health = health_frames(out, codec)
+    assert [t for t, _ in health] == [t for t, _ in health_frames(replayed, codec)]  # every tick ran
+    assert all(h == [Health.normal] * 9 for t, h in health if t > START + 6.0)
+    status = [(f.timestamp - START, codec.decode(f, choices=True)[1]) for f in out
+              if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
+    load = [(f.timestamp - START, codec.decode(f)[1]["HopsSkipped"]) for f in out
+            if f.arbitration_id == codec.frame_ids["MonitorLoad"]]
+    assert [t for t, _ in load] == [t for t, _ in status]
+    # degraded from the first hop skipped (10 s, the status of that tick says it) until 8 hops in a row were
+    # classified after the last (29.75 s): 30.0 to 31.75
+    degraded = [round(t) for t, s in status if s["MonitorStatus_State"] == "degraded"]
+    assert degraded == list(range(10, 32)), degraded
+    skipped = {round(t): n for t, n in load}
+    assert skipped[9] == 0 and skipped[10] == 1 and load[-1][1] == c.hops_skipped
+    assert not m.shedding
+
+
+def test_a_fault_is_confirmed_while_hops_are_skipped_and_never_cleared_by_them(classifier: Classifier) -> None:
+    codec = Codec()
+    frames = flight(30.0, [{"channel": "P5", "class": "open_circuit", "start_s": 15.0}])
+    m, out = fed_live(classifier, frames, lambda i, t: 10.0 <= t < 25.0 and i % 3 != 0, codec)
+    (det,) = m.detections
+    assert det.channel == "P5" and det.health.name == "open_circuit"
+    assert 0 < det.time - (START + 15.0) <= 1.0 and m.counters.hops_skipped > 30
+    after = [h[INDEX["P5"]] for t, h in health_frames(out, codec) if t > det.time]
+    assert set(after) == {Health.open_circuit}
+
+
+def test_a_dbc_without_monitor_load_gets_none_and_our_own_fed_back_are_echoes(classifier: Classifier,
+                                                                             tmp_path: Path) -> None:
+    from canmon.bus.codec import DEFAULT_DBC, load_dbc
+
+    path = tmp_path / "old.dbc"
+    path.write_text(dbc_without_load(DEFAULT_DBC.read_text()))
+    frames = flight(3.0)
+    out = Monitor(classifier, Codec(load_dbc(path))).feed(frames)
+    assert {f.arbitration_id for f in out} == {0x180, 0x181}
+    out = Monitor(classifier).feed(frames)
+    assert {f.arbitration_id for f in out} == {0x180, 0x181, 0x182}
+    again = Monitor(classifier)
+    again.feed(sorted([*frames, *out], key=lambda f: f.timestamp))
+    assert again.counters.echoes == len(out) and again.counters.unknown_ids == 0
