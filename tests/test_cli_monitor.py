@@ -42,6 +42,26 @@ def test_state_line_has_no_time_before_the_first_frame_then_the_frame_time(class
                                                 "08:00:00.000 UTC)  ")
 
 
+def test_the_state_line_and_the_table_say_how_many_hops_were_skipped_while_degraded(classifier: Classifier) -> None:
+    from canmon.bus.live import LiveStats
+    from canmon.cli.display import table
+    from canmon.cli.monitor import load_line
+
+    frames = Emulator(parse_scenario({"seed": 3}), start_time=100.0).step(1200)
+    monitor = Monitor(classifier)
+    monitor.feed(frames[:2400])
+    monitor.feed(frames[2400:2700], shed_before=frames[2699].timestamp + 1e-3)  # 1 s: four hops skipped
+    assert state_line(monitor).endswith(" P5=normal (degraded: 4 hops skipped)")
+    assert str(table(monitor).title).endswith("  degraded: 4 hops skipped")
+    assert "hops skipped 4  dropped 0" in str(table(monitor).caption)
+    for a in range(2700, 3600, 75):  # nine hops classified: caught up
+        monitor.feed(frames[a : a + 75])
+    assert state_line(monitor).endswith(" P5=normal") and str(table(monitor).title).endswith("  running")
+    stats = LiveStats(frames_dropped=2, queue_high_water=31, lag_max_s=1.234, behind_s=1.0)
+    assert load_line(monitor, stats) == ("hops skipped 4 of 47 (behind 1.0 s), frames dropped 2, queue high water "
+                                         "31 frames, longest wait 1.23 s")
+
+
 def test_the_header_says_what_t0_is_once_as_a_date_or_as_the_logs_own_clock() -> None:
     from canmon.cli._times import start_header
 

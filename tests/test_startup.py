@@ -64,12 +64,14 @@ def test_the_monitors_modules_import_scipy_only_when_they_filter() -> None:
 
 def test_the_parsers_defaults_are_the_librarys() -> None:
     # the command line shows these defaults without importing the modules they come from
+    from canmon.bus import live
     from canmon.cli import _defaults as d
     from canmon.learn.fit import LearnConfig
     from canmon.monitor import MonitorConfig
     from canmon.sim.scenario import ENGINES
 
     assert (d.HOP_S, d.CONFIRM) == (MonitorConfig.hop_s, MonitorConfig.confirm)
+    assert d.MAX_LAG_S == live.MAX_LAG_S
     learn = LearnConfig()
     assert d.LEARN == {k: getattr(learn, k) for k in d.LEARN}
     assert set(d.LEARN) <= {f.name for f in dataclasses.fields(LearnConfig)}

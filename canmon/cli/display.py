@@ -20,10 +20,12 @@ def table(monitor: Monitor, title: str = "canmon") -> Table:
     start = monitor.intake.start
     when = "t=0.00s" if start is None or not math.isfinite(monitor.clock) else \
         f"t={flight_s(monitor, monitor.clock):.2f}s ({start_header(start).split('; ')[0]})"
-    t = Table(title=f"{title}  {when}  {monitor.state().name}",
+    state = monitor.state().name + (f": {c.hops_skipped} hops skipped" if monitor.shedding else "")
+    t = Table(title=f"{title}  {when}  {state}",
               caption=f"frames {c.frames}  accepted {c.sensor_frames}  crc {c.crc_errors}  dlc {c.dlc_errors}  "
                       f"counter {c.counter_errors}  dup {c.duplicates}  unknown {c.unknown_ids}  "
-                      f"timeouts {c.timeouts}  windows {c.windows_classified}")
+                      f"timeouts {c.timeouts}  windows {c.windows_classified}  hops skipped {c.hops_skipped}  "
+                      f"dropped {monitor.frames_dropped}")
     for col in ("channel", "value", "unit", "window class", "health"):
         t.add_column(col, justify="right" if col == "value" else "left")
     for i, ch in enumerate(CHANNELS):
