@@ -905,3 +905,11 @@ def test_a_dbc_without_monitor_load_gets_none_and_our_own_fed_back_are_echoes(cl
     again = Monitor(classifier)
     again.feed(sorted([*frames, *out], key=lambda f: f.timestamp))
     assert again.counters.echoes == len(out) and again.counters.unknown_ids == 0
+
+
+def test_prepare_loads_ahead_and_changes_nothing(classifier: Classifier) -> None:
+    frames = flight(8.0, [{"channel": "P5", "class": "open_circuit", "start_s": 6.0}])
+    prepared = Monitor(classifier)
+    prepared.prepare()
+    assert as_tuples(prepared.feed(frames)) == as_tuples(Monitor(classifier).feed(frames))
+    assert len(prepared.detections) == 1

@@ -76,3 +76,11 @@ def test_the_parsers_defaults_are_the_librarys() -> None:
     assert d.LEARN == {k: getattr(learn, k) for k in d.LEARN}
     assert set(d.LEARN) <= {f.name for f in dataclasses.fields(LearnConfig)}
     assert d.ENGINES == ENGINES
+
+
+def test_a_prepared_monitor_has_loaded_what_its_first_hop_would() -> None:
+    # the lever model's filters import scipy.signal (1-3 s) at the first full window: a live monitor pays it
+    # before it listens (Monitor.prepare, from run_live), not behind the bus
+    code = ("import sys; from canmon.monitor import Monitor; from canmon.classifier import Classifier; "
+            "m = Monitor(Classifier.load()); assert 'scipy' not in sys.modules; m.prepare()")
+    assert "scipy" in imported(python=("-c", code))

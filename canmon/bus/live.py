@@ -204,6 +204,7 @@ def run_live(
         if on_event is not None:
             on_event(text)
 
+    monitor.prepare()  # before the first frame: the first hop then costs what every hop costs
     t_wall0, t_cpu0 = time.monotonic(), time.process_time()
     switch = sys.getswitchinterval()
     sys.setswitchinterval(min(switch, SWITCH_S))

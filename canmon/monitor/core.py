@@ -34,7 +34,7 @@ import can
 import numpy as np
 
 from canmon.bus.codec import Codec, MonitorState
-from canmon.channels import DT, NAMES
+from canmon.channels import DT, HI, LO, NAMES
 from canmon.errors import ModelError
 from canmon.health import FaultClass, Health
 from canmon.monitor.checks import line_ratio, rail_check, window_checks
@@ -148,6 +148,14 @@ class Monitor:
     def last_class(self) -> list[FaultClass]:
         """Each channel's latest window's class, for display."""
         return self.decider.last_class
+
+    def prepare(self) -> None:
+        """Load now what the first hop with a full window would load (the lever model's filters import
+        scipy.signal: ~1 s, ~3 s on a core shared with another process), so that a live run's first hop
+        costs what the others do. Changes nothing the monitor computes."""
+        if self.lever is not None and self.evidence.lever_model is not None:
+            mid = (LO + HI) / 2
+            self.lever.residuals(np.repeat(mid[None, None, :], self._history, axis=1))
 
     def _check_residual_of(self, classifier: WindowClassifier) -> None:
         """A CNN given residuals must get those it was trained on: the same residual model, the same step."""
