@@ -17,7 +17,10 @@ classification slowed (``--slow`` seconds of Python CPU per window, ``canmon.per
 tree for both: a CPU that many times slower). Reported per case: frames sent and received (lost), counter
 errors, hops classified and skipped, the lag of the SensorHealth frames (wall time at send less the frame
 time they carry, median, p95, max), each fault's detection delay, false alarms, the monitor's CPU share,
-the intake queue's high-water mark and drops. ``--write FILE`` puts the table in FILE's marked
+the intake queue's high-water mark. A fault's delay is given in frame time (the decision's frame time
+less the onset's) and in wall time (when the first SensorHealth frame that says it went out, less the
+onset: what a receiver sees). The frames' times are the kernel's receive times (udp_multicast's, as
+SocketCAN's): the wall clock's. ``--write FILE`` puts the table in FILE's marked
 "shedding" section (docs/benchmarks.md; ``make bench`` keeps it).
 """
 
@@ -106,6 +109,58 @@ def child(a: argparse.Namespace) -> int:
     return 0
 
 
+def reader(a: argparse.Namespace) -> int:
+    """The Notifier's intake while the main thread computes in Python: frames it took of those sent."""
+    import can
+
+    from canmon.bus.live import FrameQueue
+
+    sys.setswitchinterval(a.switch)
+    with can.Bus(interface="udp_multicast", channel=GROUP) as bus:
+        queue = FrameQueue(10**7)
+        notifier = can.Notifier(bus, [queue], timeout=0.1)
+        print("ready", flush=True)
+        end = time.monotonic() + a.busy
+        x = 0
+        while time.monotonic() < end:  # the interpreter busy, as a monitor's hop in Python is
+            for i in range(1000):
+                x += i
+        notifier.stop()
+        print(len(queue), flush=True)
+    return 0
+
+
+def sender(a: argparse.Namespace) -> int:
+    """Send ``--frames`` frames at ``--fps``, paced."""
+    import can
+
+    with can.Bus(interface="udp_multicast", channel=GROUP) as bus:
+        t0 = time.perf_counter()
+        for i in range(a.frames):
+            bus.send(can.Message(arbitration_id=0x7F0, data=i.to_bytes(8, "little"), is_extended_id=False))
+            delay = t0 + (i + 1) / a.fps - time.perf_counter()
+            if delay > 0:
+                time.sleep(delay)
+    return 0
+
+
+def reader_table(fps: float, frames: int, rounds: int) -> str:
+    """The Notifier's intake beside a busy main thread, by GIL switch interval, unpinned (two cores)."""
+    got: dict[float, list[int]] = {0.005: [], 0.001: []}
+    for _ in range(rounds):  # in turns: a change of the machine's load hits both alike
+        for switch, counts in got.items():
+            rd = subprocess.Popen([sys.executable, __file__, "reader", "--switch", str(switch), "--busy",
+                                   str(frames / fps + 2.0)], stdout=subprocess.PIPE, text=True)
+            assert rd.stdout is not None and rd.stdout.readline().strip() == "ready"
+            subprocess.run([sys.executable, __file__, "sender", "--frames", str(frames), "--fps", str(fps)], check=True)
+            counts.append(int(rd.stdout.readline()))
+            rd.wait()
+    rows = [f"| {1000 * switch:g} | {frames:,} at {fps:,.0f}/s | "
+            + ", ".join(f"{100 * g / frames:.0f} %" for g in counts) + " |" for switch, counts in got.items()]
+    return ("| switch interval (ms) | frames sent | frames the Notifier took, each round |\n|---|---|---|\n"
+            + "\n".join(rows))
+
+
 # --- the run ---------------------------------------------------------------------------------------
 
 
@@ -168,12 +223,16 @@ def one_case(label: str, src: Path, slow: float, a: argparse.Namespace, bus: tup
 
     # the lag of the flags of the flight (the end's timeouts aside): wall time at send less their frame time
     lags = np.array([w - t for t, w in r["health_sent"] if t <= end])
-    hits: dict[str, float | None] = {}
+    # each fault's delay: in frame time (the decision's), and in wall time (the first SensorHealth frame at
+    # or after the decision went out; the frame times are the kernel's receive times: the wall clock's)
+    sent_at = sorted(r["health_sent"])
+    hits: dict[str, tuple[float, float]] = {}
     false = 0
     for t, ch, cls in r["detections"]:
         onset = next((start + s for k, s in faults.items() if k == f"{ch}:{cls}"), None)
         if onset is not None and t >= onset and f"{ch}:{cls}" not in hits:
-            hits[f"{ch}:{cls}"] = t - onset
+            wall = next((w for ft, w in sent_at if ft >= t - 1e-6), float("nan"))
+            hits[f"{ch}:{cls}"] = (t - onset, wall - onset)
         elif not any(k.startswith(f"{ch}:") and t >= start + s for k, s in faults.items()):
             false += 1
     c, live = r["counters"], r["live"]
@@ -188,13 +247,13 @@ def one_case(label: str, src: Path, slow: float, a: argparse.Namespace, bus: tup
 
 
 def table(rows: list[dict[str, Any]], faults: dict[str, float]) -> str:
-    def delay(x: float | None) -> str:
-        return "missed" if x is None else f"{x:.2f}"
+    def delay(x: tuple[float, float] | None) -> str:
+        return "missed" if x is None else f"{x[0]:.2f} / {x[1]:.2f}"
 
     names = [k.replace(":", " ") for k in faults]
     head = ("| case | frames sent | received | lost | counter errors | hops classified | skipped | lag median / p95 / "
-            "max (s) | " + " | ".join(f"{n} delay (s)" for n in names) + " | false alarms | monitor CPU (% of a core) "
-            "| queue high water (frames) |")
+            "max (s) | " + " | ".join(f"{n} delay, frame / wall (s)" for n in names)
+            + " | false alarms | monitor CPU (% of a core) | queue high water (frames) |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for r in rows:
         hw = "-" if r["high_water"] is None else f"{r['high_water']:,}"
@@ -207,6 +266,15 @@ def table(rows: list[dict[str, Any]], faults: dict[str, float]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] in (["reader"], ["sender"]):
+        p = argparse.ArgumentParser()
+        p.add_argument("mode")
+        p.add_argument("--switch", type=float, default=0.005)
+        p.add_argument("--busy", type=float, default=5.0)
+        p.add_argument("--frames", type=int, default=0)
+        p.add_argument("--fps", type=float, default=300.0)
+        a = p.parse_args(argv)
+        return reader(a) if a.mode == "reader" else sender(a)
     if argv[:1] == ["child"]:
         p = argparse.ArgumentParser()
         p.add_argument("child")
@@ -224,6 +292,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--drain", type=float, default=3.0, help="seconds after the flight before the monitor is stopped")
     p.add_argument("--stop-timeout", type=float, default=300.0)
     p.add_argument("--write", type=Path, metavar="FILE", help="put the table in FILE's shedding section")
+    p.add_argument("--reader-fps", type=float, default=4000.0,
+                   help="frames/s offered to the Notifier beside a busy main thread (0: no such table)")
     a = p.parse_args(argv)
     if a.bus == "udp_multicast" and not inside_own_netns():
         if os.geteuid() != 0:
@@ -253,6 +323,11 @@ def main(argv: list[str] | None = None) -> int:
                 rows.append(one_case(label.replace(" ", "_").replace(",", ""), src, slow, a, bus, work, faults))
                 rows[-1]["case"] = label
         body = table(rows, faults)
+        if a.bus == "udp_multicast" and a.reader_fps > 0:
+            print("the Notifier beside a busy main thread ...", file=sys.stderr, flush=True)
+            body += ("\n\nThe Notifier's intake while the main thread computes in Python (no hog, unpinned: two "
+                     "cores, where a thread that gives up the GIL for a system call waits for it again):\n\n"
+                     + reader_table(a.reader_fps, int(5 * a.reader_fps), 5))
     finally:
         if hog is not None:
             hog.kill()
@@ -264,7 +339,8 @@ def main(argv: list[str] | None = None) -> int:
                             text=True).stdout.strip()
     from canmon.perf import cpu_model
 
-    head = (f"{time.strftime('%Y-%m-%d')}: {cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
+    head = (f"Written by tools/bench/measure_shedding.py on {time.strftime('%Y-%m-%d')} (kept by `make bench`): "
+            f"{cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}; "
             f"bus {a.bus}{' in its own network namespace' if a.bus == 'udp_multicast' else ''}; monitor on core 0"
             f"{'' if a.no_hog else ' beside a CPU hog'}, emulator on core 1; {a.seconds:g} s flight at 300 frames/s; "
             f"baseline {a.baseline} ({commit}); slowed: {a.slow:g} s of Python CPU per window "
