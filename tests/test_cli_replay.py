@@ -164,7 +164,8 @@ def test_a_log_of_only_canmon_output_frames_is_an_error_naming_them(tmp_path: Pa
     flags = tmp_path / "only-flags.log"
     (tmp_path / "flags.log").rename(flags)
     rc, _, err = replay(tmp_path, flags, capsys)
-    assert rc == 1 and re.search(r"IDs seen: 0x180 SensorHealth x\d+, 0x181 MonitorStatus x\d+$", err.strip()), err
+    own = r"IDs seen: 0x180 SensorHealth x\d+, 0x181 MonitorStatus x\d+, 0x182 MonitorLoad x\d+$"
+    assert rc == 1 and re.search(own, err.strip()), err
 
 
 @pytest.mark.parametrize("name", ["missing.log", "notes.txt"])
