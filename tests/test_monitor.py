@@ -16,6 +16,7 @@ from canmon.errors import ModelError
 from canmon.health import FaultClass, Health
 from canmon.monitor import Monitor, MonitorConfig, line_ratio
 from canmon.monitor.checks import window_checks
+from canmon.monitor.core import FEED_FRAMES
 from canmon.redundancy.planes import window_residuals
 from canmon.redundancy.residual import HISTORY, ResidualModel
 from canmon.redundancy.stats import noise_ratio
@@ -507,6 +508,23 @@ class _Recording(_Wrapped):
     def classify(self, windows, channel, context=None, residual=None):  # noqa: ANN001, ANN201
         self.calls.append((windows.copy(), channel.copy(), None if residual is None else residual.copy()))
         return self.clf.classify(windows, channel, residual=residual)
+
+
+def test_a_batch_longer_than_a_step_is_taken_in_steps_with_the_same_flags(classifier: Classifier) -> None:
+    frames = flight(20.0, [{"channel": "T45", "class": "bias", "start_s": 9.0, "magnitude": 0.08}])
+    assert len(frames) > 1.4 * FEED_FRAMES
+    rec = _Recording(classifier)
+    m = Monitor(rec)
+    whole = m.feed(frames)
+    small: list[can.Message] = []
+    m2 = Monitor(classifier)
+    for a in range(0, len(frames), 500):
+        small += m2.feed(frames[a : a + 500])
+    assert as_tuples(whole) == as_tuples(small)
+    assert [d.channel for d in m.detections] == ["T45"]
+    # the memory a call holds is bounded by a step's hops: 9 windows a hop, a hop every 0.25 s of 300 frames/s
+    assert len(rec.calls) >= 2
+    assert max(len(x) for x, _, _ in rec.calls) <= 9 * (FEED_FRAMES // 75 + 1)
 
 
 def test_the_cnn_gets_each_windows_residual_as_its_training_data_had_it(classifier: Classifier) -> None:

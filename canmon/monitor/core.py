@@ -45,6 +45,12 @@ from canmon.monitor.windows import latest_windows
 from canmon.redundancy.lever import CONTROL_LAW, RESIDUAL_LEVER, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel
 
+# Frames the core takes in one step at most (14 s of a nine-channel bus): a replay's batch of 65,536
+# frames at once held 620 MiB of histories, windows and features for its 900 hops; in steps of 4,096
+# it holds 210 MiB, and runs no slower (its arrays stay in the caches). The flags are the same, as
+# they are for any batching.
+FEED_FRAMES = 4096
+
 
 class WindowClassifier(Protocol):
     """What the monitor needs of a classifier (``canmon.classifier.Classifier``)."""
@@ -185,6 +191,12 @@ class Monitor:
     def feed_arrays(self, ts: np.ndarray, ids: np.ndarray, data: np.ndarray, dlc: np.ndarray,
                     is_extended: np.ndarray, ignore: np.ndarray) -> list[can.Message]:
         """Feed frames as arrays (one row per frame, arrival order); returns the frames to send."""
+        if len(ts) > FEED_FRAMES:  # a long batch in steps: the same result, bounded memory
+            out: list[can.Message] = []
+            for a in range(0, len(ts), FEED_FRAMES):
+                s = slice(a, a + FEED_FRAMES)
+                out += self.feed_arrays(ts[s], ids[s], data[s], dlc[s], is_extended[s], ignore[s])
+            return out
         taken = self.intake.take(ts, ids, data, dlc, is_extended, ignore, self.clock)
         if taken is None:
             return []

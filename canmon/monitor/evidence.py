@@ -28,6 +28,43 @@ _LEVER_CACHE = 1024  # lever residual series kept: more than the hops of a batch
 # The echo check also weighs each evidence's change since BASELINE_LAG hops before (1.5 s: before the
 # onset of a bias found within that time), which a model's own offset without a channel does not move
 BASELINE_LAG = 6
+_KEY_COMBOS = 1 << 16  # ids of (the streams' offsets, the channels left out) a point's key can hold
+
+
+class _PointCache:
+    """The windows' residual predictions kept by their keys (int64, see ``window_residuals``): sorted
+    keys and their (9,) predictions, so that a batch of hops looks up all its points at once."""
+
+    def __init__(self) -> None:
+        self.keys = np.empty(0, np.int64)
+        self.values = np.empty((0, N_CH))
+
+    def __len__(self) -> int:
+        return len(self.keys)
+
+    def _find(self, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        at = np.minimum(np.searchsorted(self.keys, keys), max(len(self.keys) - 1, 0))
+        return at, (self.keys[at] == keys) if len(self.keys) else np.zeros(len(keys), bool)
+
+    def holds(self, keys: np.ndarray) -> np.ndarray:
+        return self._find(keys)[1]
+
+    def get(self, keys: np.ndarray) -> np.ndarray:
+        """The predictions of ``keys``, every one of them kept."""
+        at, found = self._find(keys)
+        assert found.all()
+        return self.values[at]
+
+    def add(self, keys: np.ndarray, values: np.ndarray) -> None:
+        """Keep new ``keys`` (none kept already, none twice)."""
+        k = np.concatenate([self.keys, keys])
+        order = np.argsort(k, kind="stable")
+        self.keys, self.values = k[order], np.concatenate([self.values, values])[order]
+
+    def keep_from(self, oldest: int) -> None:
+        """Forget the keys below ``oldest``."""
+        i = int(np.searchsorted(self.keys, oldest))
+        self.keys, self.values = self.keys[i:], self.values[i:]
 
 
 @dataclass
@@ -81,7 +118,8 @@ class ResidualEvidence:
         self.sigma_r = np.full(N_CH, np.nan)  # the latest hop's noise sigmas, units of R
         # the windows' residuals: the prediction at each point, kept while a window still holds it
         self._points = window_points(window)
-        self._point_cache: dict[tuple[int, int, int, int], np.ndarray] = {}
+        self._point_cache = _PointCache()
+        self._combos: dict[tuple[int, int, int], int] = {}  # (stream 1's, stream 2's offset, left-out bits) -> id
         # the lever model's residual series, by the readings it ran on (see lever_residuals)
         self._lever_cache: dict[bytes, np.ndarray] = {}
         # per recent hop: mean residual per channel (sigmas), the channels left out, the histories
@@ -93,6 +131,12 @@ class ResidualEvidence:
         self._want = np.zeros(N_CH, bool)
         self._base: dict[int | None, np.ndarray] = {}
         self._hop_means: list[np.ndarray] = []  # the last 8 hops' residual means, for the shape of a fault
+
+    def _combo_id(self, combo: tuple[int, int, int]) -> int:
+        """The id of (stream 1's and stream 2's offset from stream 0, the bits of the channels left out)."""
+        if combo not in self._combos:
+            self._combos[combo] = len(self._combos)
+        return self._combos[combo]
 
     @property
     def lever(self) -> bool:
@@ -149,44 +193,42 @@ class ResidualEvidence:
         valid = np.where(ok & (length >= W), np.minimum(n_points - 1, (length - HISTORY) // STEP), -1)  # newest k
         end = np.stack([st.base + before_tick[m][hops] for m, st in enumerate(self.intake.streams)], axis=1)
         bits = left_out @ (1 << np.arange(N_CH))
-
-        def key(h: int, k: int) -> tuple[int, int, int, int]:
-            e0 = int(end[h, 0]) - 1 - STEP * k
-            return e0, int(end[h, 1] - end[h, 0]), int(end[h, 2] - end[h, 0]), int(bits[h])
-
-        # the points not kept yet, each from the hop that holds it nearest its end
-        owner: dict[tuple[int, int, int, int], tuple[int, int]] = {}
-        for h in range(len(hops)):
-            for k in range(int(valid[h]) + 1):
-                kk = key(h, k)
-                if kk not in self._point_cache and (kk not in owner or owner[kk][1] > k):
-                    owner[kk] = (h, k)
-        newest: dict[int, int] = {}
-        for h, k in owner.values():
-            newest[h] = max(newest.get(h, -1), k)
-        groups: dict[tuple[int, int], list[int]] = {}
-        for h, k in newest.items():
-            groups.setdefault((int(bits[h]), k), []).append(h)
-        for (_, kmax), members in groups.items():
-            sel = np.array(members)
+        if len(self._combos) + len(hops) > _KEY_COMBOS:  # ids run out (streams that slip a lot): start again
+            self._combos, self._point_cache = {}, _PointCache()
+        # a point is kept by its sample (stream 0's absolute index), the other streams' offsets from it and
+        # the channels left out: one int64, the sample times _KEY_COMBOS plus the id of the other three
+        combo = np.array([self._combo_id((int(end[h, 1] - end[h, 0]), int(end[h, 2] - end[h, 0]), int(bits[h])))
+                          for h in range(len(hops))], np.int64)
+        cand_h, cand_k = np.nonzero(np.arange(n_points)[None, :] <= valid[:, None])  # each hop's points, k rising
+        keys = (end[cand_h, 0] - 1 - STEP * cand_k) * _KEY_COMBOS + combo[cand_h]
+        # the points not kept yet, each from the hop that holds it nearest its end (the first such hop)
+        new = ~self._point_cache.holds(keys)
+        order = np.lexsort((cand_h[new], cand_k[new], keys[new]))
+        nk, nh, nkk = keys[new][order], cand_h[new][order], cand_k[new][order]
+        first = np.ones(len(nk), bool)
+        first[1:] = nk[1:] != nk[:-1]
+        own_h, own_k, own_key = nh[first], nkk[first], nk[first]
+        newest = np.full(len(hops), -1)
+        np.maximum.at(newest, own_h, own_k)
+        todo = np.flatnonzero(newest >= 0)
+        for b, kmax in sorted({(int(bits[h]), int(newest[h])) for h in todo.tolist()}, key=lambda g: g[::-1]):
+            sel = todo[(bits[todo] == b) & (newest[todo] == kmax)]
             mask = left_out[sel[0]]
             T = HISTORY + STEP * kmax
             u = normalised(aligned_history(self.intake, hops[sel], before_tick, T), mask)
             at = T - 1 - STEP * np.arange(kmax + 1)
             pred = self.model.predict_normalised(bin_features(u, 0, at), mask)  # (g, kmax + 1, 9)
-            for j, h in enumerate(members):
-                for k in range(kmax + 1):
-                    kk = key(h, k)
-                    if owner.get(kk) == (h, k):
-                        self._point_cache[kk] = pred[j, k]
+            row = np.full(len(hops), -1)
+            row[sel] = np.arange(len(sel))
+            mine = row[own_h] >= 0
+            self._point_cache.add(own_key[mine], pred[row[own_h[mine]], own_k[mine]])
         # each window: its readings less the predictions of its points
         out = np.full((len(hops), W, N_CH), np.nan, np.float32)
         has = np.flatnonzero(valid >= 0)
         if len(has):
-            P = np.full((len(has), n_points, N_CH), np.nan)
-            for j, h in enumerate(has.tolist()):
-                for k in range(int(valid[h]) + 1):
-                    P[j, k] = self._point_cache[key(h, k)]
+            P = np.full((len(hops), n_points, N_CH), np.nan)
+            P[cand_h, cand_k] = self._point_cache.get(keys)
+            P = P[has]
             u = normalised(aligned_history(self.intake, hops[has], before_tick, W), None)
             r = (u - P[:, self._points]).astype(np.float32)
             if self.lever_model is not None:
@@ -201,7 +243,7 @@ class ResidualEvidence:
             out[has] = r
             oldest = int(end[:, 0].max()) - 1 - STEP * n_points - 2 * self._hop_samples
             if len(self._point_cache) > 4 * n_points:
-                self._point_cache = {kk: v for kk, v in self._point_cache.items() if kk[0] >= oldest}
+                self._point_cache.keep_from(oldest * _KEY_COMBOS)
         return out
 
     def residual_means(self, hist: np.ndarray, left_out: np.ndarray, lever: bool = True) -> np.ndarray:

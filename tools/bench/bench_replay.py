@@ -1,50 +1,128 @@
-"""Replay speed: the monitor core (decode, windows, features, INT8 CNN, decisions) over a log.
+"""Replay speed and memory: ``canmon replay`` of a one-hour nine-channel log, whole CLI, one core.
+
+    .venv/bin/python tools/bench/bench_replay.py [--seconds 3600] [--ref REV] [--rounds 2]
 
 Simulates a nine-channel 100 Hz flight (default one hour), writes it as a candump log, then times
-`canmon.bus.replay.replay` over it with the shipped model, on one thread: log parsing, decoding, windows,
-features and INT8 inference and decisions all included. Reports x real time.
+``canmon replay LOG`` (start-up, log parsing, decoding, windows, features, INT8 inference, decisions,
+the flags written) in its own process pinned to one core, with its peak RSS. With ``--ref`` the
+same log is replayed by another commit's CLI too (checked out into ``build/bench-against/<ref>``),
+the two taking turns ``--rounds`` times so that load from other processes hits them alike, and the
+flags both wrote are compared. Prints a markdown table: medians over the rounds, and the ratio.
 """
 
 from __future__ import annotations
 
 import argparse
+import filecmp
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OMP_NUM_THREADS", "1")
+import numpy as np
 
-from canmon.bus.logs import open_writer  # noqa: E402
-from canmon.bus.replay import replay  # noqa: E402
-from canmon.classifier import Classifier  # noqa: E402
-from canmon.monitor import Monitor  # noqa: E402
-from canmon.sim.emulator import Emulator  # noqa: E402
-from canmon.sim.scenario import parse_scenario  # noqa: E402
+from canmon.paths import ROOT
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_against import worktree  # noqa: E402
+
+# run from each tree's root in a fresh interpreter (``-c`` puts that tree's canmon first on the path):
+# the CLI as a user runs it, then this process's own peak RSS
+_RUN = r"""
+import resource, sys
+from canmon.cli import main
+try:
+    code = main(sys.argv[1:])
+finally:
+    print("maxrss_kib", resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, file=sys.stderr)
+raise SystemExit(code)
+"""
 
 
-def main() -> int:
+def write_log(path: Path, seconds: float) -> int:
+    from canmon.bus.logs import open_writer
+    from canmon.sim.emulator import Emulator
+    from canmon.sim.scenario import parse_scenario
+
+    em = Emulator(parse_scenario({"seed": 4, "manoeuvre": {"kind": "random"}}), start_time=1e6)
+    n = 0
+    with open_writer(path) as w:
+        for _ in range(int(seconds / 10)):
+            frames = em.step(1000)
+            w.write_messages(frames)
+            n += len(frames)
+    return n
+
+
+def replay_once(tree: Path, log: Path, out: Path) -> dict[str, float]:
+    """One ``canmon replay`` in ``tree``, pinned to one core: the process's wall time (start-up included),
+    the replay's own (its report's), the peak RSS, the frames read."""
+    report = out.with_suffix(".json")
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
+    pin = ["taskset", "-c", "0"] if _has_taskset() else []
+    t0 = time.perf_counter()
+    done = subprocess.run([*pin, sys.executable, "-c", _RUN, "replay", str(log), "--output", str(out),
+                           "--report", str(report)], cwd=tree, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"replay in {tree} failed ({done.returncode}):\n{done.stderr[-2000:]}")
+    rss = next(int(line.split()[1]) for line in done.stderr.splitlines() if line.startswith("maxrss_kib"))
+    r = json.loads(report.read_text())
+    return {"wall_s": wall, "replay_s": float(r["wall_s"]), "rss_mib": rss / 1024,
+            "frames": float(r["input"]["frames"])}
+
+
+def _has_taskset() -> bool:
+    from shutil import which
+
+    return which("taskset") is not None
+
+
+def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seconds", type=float, default=3600.0)
-    a = p.parse_args()
+    p.add_argument("--seconds", type=float, default=3600.0, help="flight length (default 3600)")
+    p.add_argument("--ref", help="another commit to replay the same log with, in turns (any git revision)")
+    p.add_argument("--rounds", type=int, default=2, help="turns of each side (default 2)")
+    a = p.parse_args(argv)
+    trees = {"this checkout": ROOT}
+    if a.ref:
+        trees[a.ref] = worktree(a.ref)
+    runs: dict[str, list[dict[str, float]]] = {k: [] for k in trees}
+    same = True
     with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "flight.log"
-        em = Emulator(parse_scenario({"seed": 4, "manoeuvre": {"kind": "random"}}), start_time=1e6)
-        with open_writer(path) as w:
-            for _ in range(int(a.seconds / 10)):
-                w.write_messages(em.step(1000))
-        with Classifier.load() as clf:
-            mon = Monitor(clf)
-            t0 = time.perf_counter()
-            res = replay(mon, path)
-            wall = time.perf_counter() - t0
-    print("| log | frames | wall (s) | x real time | windows classified (features + INT8 ONNX) |")
+        log = Path(d) / "flight.log"
+        write_log(log, a.seconds)
+        for _ in range(a.rounds if a.ref else 1):
+            for i, (name, tree) in enumerate(trees.items()):
+                runs[name].append(replay_once(tree, log, Path(d) / f"flags{i}.log"))
+        if a.ref:
+            same = filecmp.cmp(Path(d) / "flags0.log", Path(d) / "flags1.log", shallow=False)
+    mine = runs["this checkout"]
+    frames = int(mine[0]["frames"])
+    cores = "one core (taskset -c 0)" if _has_taskset() else "unpinned"
+    print(f"`canmon replay` of a {a.seconds:.0f} s nine-channel 100 Hz candump log ({frames:,} frames), whole CLI, "
+          f"{cores}; medians of {len(mine)} turn(s)\n")
+    print("| code | wall, whole CLI (s) | x real time | of it the replay (s) | peak RSS (MiB) |")
     print("|---|---:|---:|---:|---:|")
-    print(f"| {a.seconds:.0f} s, 9 channels, 100 Hz, candump | {res.stats.frames:,} | {wall:.2f} | "
-          f"{a.seconds / wall:.0f}x | {mon.counters.windows_classified:,} |")
-    return 0
+
+    def row(name: str, rs: list[dict[str, float]]) -> tuple[float, float]:
+        wall, rss = float(np.median([r["wall_s"] for r in rs])), float(np.median([r["rss_mib"] for r in rs]))
+        own = float(np.median([r["replay_s"] for r in rs]))
+        print(f"| {name} | {wall:.2f} | {a.seconds / wall:.0f}x | {own:.2f} | {rss:.0f} |")
+        return wall, rss
+
+    w_new, r_new = row("this checkout", mine)
+    if a.ref:
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", a.ref],
+                             check=True, capture_output=True, text=True).stdout.strip()
+        w_old, r_old = row(f"{a.ref} ({rev})", runs[a.ref])
+        print(f"\nthis checkout against {rev}: **{w_old / w_new:.2f}x** the speed, {r_new / r_old:.2f}x the peak RSS; "
+              f"flags written identical: **{same}**")
+    return 0 if same else 1
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    raise SystemExit(main())
