@@ -67,6 +67,11 @@ def test_learn_writes_a_bundle_the_monitor_loads_and_replays_with(learned, tmp_p
     card = json.loads(b.cnn_card.read_text())
     assert card["residual"]["lever"] == "residual" and card["window"] == 512
     assert any("validation on held-out recordings" in s for s in said)
+    # minutes held out cannot show 0.1 false alarms an hour (that takes 30 h without one): it says so
+    bounds = v["bounds"]
+    assert bounds["shows_target"] is False and bounds["hours_to_show_target"] == pytest.approx(30.0, abs=0.1)
+    assert bounds["false_alarms_per_hour_upper"] > 3.0 / v["campaign"]["fault_free_hours"] - 1e-6
+    assert any("cannot show the target of 0.1 false alarms an hour" in s for s in said)
     rcard = json.loads(b.residual.with_suffix(".json").read_text())
     assert set(rcard["nuisance"]) >= {"directions", "scale", "energy"}  # found or not, said in the card
     assert any("move in together" in s or "moving together" in s for s in said)

@@ -75,6 +75,12 @@ def summary(choice: Any, card: dict[str, Any]) -> list[str]:
             lines += [f"validation  {camp.get('faults')} faults: detection {_percent(camp.get('detection_rate'))}, "
                       f"isolation {_percent(camp.get('isolation_accuracy'))}; {camp.get('false_alarms_fault_free')} "
                       f"false alarms in {camp.get('fault_free_hours')} fault-free hours"]
+            bounds = v.get("bounds")
+            if isinstance(bounds, dict):
+                lines += [f"            at {100 * bounds.get('confidence', 0):.0f} % confidence: at most "
+                          f"{bounds.get('false_alarms_per_hour_upper')} false alarms an hour (target "
+                          f"{bounds.get('target_false_alarms_per_hour')}: "
+                          f"{'shown' if bounds.get('shows_target') else 'not shown, too few hours held out'})"]
     return lines
 
 

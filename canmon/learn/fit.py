@@ -35,6 +35,8 @@ import numpy as np
 from canmon.bundle import MANIFEST, sha256_of, write_manifest
 from canmon.channels import NAMES
 from canmon.errors import CanmonError
+from canmon.learn.confidence import assess
+from canmon.learn.confidence import lines as confidence_lines
 from canmon.learn.recordings import Recordings, read_recordings
 from canmon.learn.screening import Screened, screen
 from canmon.redundancy.kinds import RESIDUAL_LEVER
@@ -244,6 +246,7 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
     summary = summarise(records)
     validation = {"engine": "the recordings' own", "held_out_hours": round(_hours(val), 4),
                   "thresholds": thresholds, "campaign": summary,
+                  "bounds": assess(summary, cfg.false_alarms_per_hour),
                   "model_mismatch_in_validation": int(sum(bool(r.get("mismatch")) for r in records)),
                   "residual_tails": model.card.get("validation", {}).get("tails")}
     (tmp / "validation.json").write_text(json.dumps(validation, indent=2, default=float) + "\n")
@@ -411,6 +414,8 @@ def report_lines(validation: dict[str, Any], stages: dict[str, float], seconds: 
     for c, v in s["per_class"].items():
         lines.append(f"  {c:22s} {v['detected']:>4d}/{v['faults']:<4d} {100 * v['isolation']:>11.1f}% "
                      f"{v['delay_p50']:>9.2f}s {v['delay_p95']:>5.2f}s")
+    if "bounds" in validation:
+        lines += confidence_lines(validation["bounds"], s["fault_free_hours"])
     lines.append("  time: " + ", ".join(f"{k} {v:.0f} s" for k, v in stages.items()) + f"; total {seconds:.0f} s")
     return lines
 

@@ -33,6 +33,7 @@ import numpy as np
 from canmon.bus.codec import Codec
 from canmon.bus.logs import open_writer
 from canmon.channels import DT
+from canmon.learn.confidence import rate_upper
 from canmon.learn.fit import LearnConfig, learn
 from canmon.perf import machine
 from canmon.sim.simulation import random_flights
@@ -123,7 +124,9 @@ def table(doc: dict) -> list[str]:
     lines += ["", "| | detection | isolation | false alarms | fault-free hours |", "|---|---:|---:|---:|---:|",
               f"| learn's validation (held-out blocks) | {v['detected']}/{v['faults']} | "
               f"{100 * v['isolation_accuracy']:.1f} % | {v['false_alarms_fault_free']} "
-              f"(+{v['false_alarms_in_fault_flights']} in fault flights) | {v['fault_free_hours']:.2f} |"]
+              f"(+{v['false_alarms_in_fault_flights']} in fault flights; at most "
+              f"{rate_upper(v['false_alarms_fault_free'], v['fault_free_hours']):.1f}/h at 95 %) | "
+              f"{v['fault_free_hours']:.2f} |"]
     for name in ("learned", "shipped"):
         if name in doc:
             s = doc[name]
