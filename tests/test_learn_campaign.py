@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from canmon.health import FAULTS
 from canmon.hil.campaign import summarise
@@ -35,6 +36,9 @@ def test_the_shipped_bundle_on_its_own_engines_recordings_finds_the_faults() -> 
     assert classes_found(records) == {c.name: 1 for c in FAULTS}
     assert s["detected"] == 6 and s["isolation_accuracy"] == 1.0
     assert s["false_alarms_fault_free"] == 0 and s["fault_free_hours"] > 0
+    # seconds of healthy data bound the rate only loosely: 0 false alarms, at most 3/T an hour at 95 %
+    assert s["false_alarms_per_hour_upper"] == pytest.approx(-np.log(0.05) / s["fault_free_hours"])
+    assert 0.5 < s["detection_rate_lower"] < 1.0
     assert not any(r["mismatch"] for r in records)
     again = fly_recorded(cases, segs, sig, MODELS_DIR)
     assert [r["detections"] for r in again] == [r["detections"] for r in records]
@@ -68,5 +72,6 @@ def test_canmon_campaign_on_healthy_recordings(tmp_path, capsys) -> None:
                  "--json", str(summary)]) == 0
     out = capsys.readouterr().out
     assert json.loads(summary.read_text())["summary"]["faults"] == 6  # --json is written with --no-write too
-    assert "injected into the healthy recordings healthy.log" in out and "| detection rate | 100.00 % (6/6)" in out
+    assert "injected into the healthy recordings healthy.log" in out
+    assert "| detection rate | 100.00 % (6/6; at least 60.7 % at 95 %)" in out
     assert "canmon campaign --healthy" in out and "--model" not in out.split("Command:")[1].split("`")[1]

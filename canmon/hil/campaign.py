@@ -19,6 +19,7 @@ process pool, ``summarise`` and ``markdown`` make the report.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from canmon.channels import DT, NAMES
+from canmon.confidence import proportion_lower, rate_upper
 from canmon.health import CLASS_NAMES, FAULTS, FaultClass
 from canmon.sim.faults import Fault, random_fault
 from canmon.sim.simulation import random_flights
@@ -210,6 +212,9 @@ def summarise(records: list[dict]) -> dict:
         "isolation_accuracy": correct / max(1, detected_any), "correct": correct,
         "fault_free_hours": hours_clean, "false_alarms_fault_free": fa_clean,
         "false_alarms_per_hour": fa_clean / hours_clean if hours_clean else float("nan"),
+        # what the counts show at 95 % confidence (canmon.confidence)
+        "false_alarms_per_hour_upper": rate_upper(fa_clean, hours_clean),
+        "detection_rate_lower": proportion_lower(detected_any, total),
         "false_alarms_in_fault_flights": false_alarms_fault_flights,
         "per_class": per_class, "confusion": confusion.tolist(),
         "snr": {c: [{"bin": f"{lo}-{hi}", "n": n, "detected": d,
@@ -218,6 +223,16 @@ def summarise(records: list[dict]) -> dict:
                 for c, v in snr_table.items()},
         "x_realtime": flight_hours * 3600 / monitor_s if monitor_s else None,
     }
+
+
+def _upper(s: dict) -> str:
+    u = s.get("false_alarms_per_hour_upper")  # summaries written before the bounds have none
+    return f"; at most {u:.2g}/h at 95 %" if u is not None and math.isfinite(u) else ""
+
+
+def _lower(s: dict) -> str:
+    lo = s.get("detection_rate_lower")
+    return f"; at least {100 * lo:.1f} % at 95 %" if lo is not None else ""
 
 
 def markdown(s: dict, meta: dict) -> str:
@@ -230,10 +245,11 @@ def markdown(s: dict, meta: dict) -> str:
          f"Monitor: {meta['config']}. Machine: {meta['machine']}; {meta['wall_s']:.0f} s wall on "
          f"{meta['workers']} process{'es' if meta['workers'] != 1 else ''}. Command: `{meta['command']}`.", "",
          "| metric | result | target |", "|---|---|---|",
-         f"| detection rate | {100 * s['detection_rate']:.2f} % ({s['detected']}/{s['faults']}) | >= 99.5 % |",
+         f"| detection rate | {100 * s['detection_rate']:.2f} % ({s['detected']}/{s['faults']}{_lower(s)}) "
+         "| >= 99.5 % |",
          f"| isolation accuracy (of detected) | {100 * s['isolation_accuracy']:.2f} % | >= 99 % |",
          f"| false alarms, fault-free | {s['false_alarms_fault_free']} in {s['fault_free_hours']:.1f} h "
-         f"({s['false_alarms_per_hour']:.2f}/h) | 0 in 10 h |",
+         f"({s['false_alarms_per_hour']:.2f}/h{_upper(s)}) | 0 in 10 h |",
          "| false alarms in fault flights (other channel, or before onset) | "
          f"{s['false_alarms_in_fault_flights']} | 0 |",
          "", "| class | faults | detected | correct class | delay p50 (s) | delay p95 (s) | p95 target |",

@@ -34,9 +34,9 @@ import numpy as np
 
 from canmon.bundle import MANIFEST, sha256_of, write_manifest
 from canmon.channels import NAMES
+from canmon.confidence import assess
+from canmon.confidence import lines as confidence_lines
 from canmon.errors import CanmonError
-from canmon.learn.confidence import assess
-from canmon.learn.confidence import lines as confidence_lines
 from canmon.learn.recordings import Recordings, read_recordings
 from canmon.learn.screening import Screened, screen
 from canmon.redundancy.kinds import RESIDUAL_LEVER

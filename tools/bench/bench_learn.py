@@ -33,7 +33,7 @@ import numpy as np
 from canmon.bus.codec import Codec
 from canmon.bus.logs import open_writer
 from canmon.channels import DT
-from canmon.learn.confidence import rate_upper
+from canmon.confidence import rate_upper
 from canmon.learn.fit import LearnConfig, learn
 from canmon.perf import machine
 from canmon.sim.simulation import random_flights

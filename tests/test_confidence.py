@@ -1,4 +1,4 @@
-"""The bounds a validation's counts show (canmon.learn.confidence), against their textbook values."""
+"""The bounds a validation's counts show (canmon.confidence), against their textbook values."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from canmon.learn.confidence import assess, hours_to_show, lines, proportion_lower, rate_upper
+from canmon.confidence import assess, hours_to_show, lines, proportion_lower, rate_upper
 
 
 def test_no_false_alarm_in_t_hours_bounds_the_rate_at_three_over_t() -> None:
