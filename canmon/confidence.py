@@ -63,5 +63,6 @@ def lines(bounds: dict[str, Any], hours: float) -> list[str]:
         out.append(f"  the {hours:.2f} h held out cannot show the target of {bounds['target_false_alarms_per_hour']:g} "
                    f"false alarms an hour: that takes {bounds['hours_to_show_target']:.0f} healthy hours held out "
                    "without one; replay more recordings of the engine with this bundle "
-                   "(canmon replay LOG ... --model DIR) before trusting that rate")
+                   "(canmon replay LOG ... --model DIR --healthy: every flag a false alarm, the rate bounded) "
+                   "before trusting that rate")
     return out

@@ -41,6 +41,7 @@ from canmon.errors import CanmonError
 if TYPE_CHECKING:
     from canmon.monitor import Monitor
 
+HEALTHY = "healthy (--healthy)"  # the scenario of a log said to hold no fault, that has no sidecar
 FLEET_EXTRA = "fleet"  # pyproject's optional extra that brings Dask
 CONNECT_TIMEOUT_S = 20.0  # to reach a Dask scheduler
 TIME_DIGITS = 6  # frame times in a row are rounded to the microsecond (candump's resolution)
@@ -186,10 +187,23 @@ def _on_dask(paths: list[str], make_monitor: Callable[[], Monitor], address: str
     return [r for r in rows if r is not None]
 
 
+def as_healthy(rows: Sequence[FleetRow]) -> None:
+    """Rows of healthy recordings (``canmon replay --healthy``): every confirmed flag of a log without a
+    scenario sidecar is a false alarm (a log with a sidecar keeps its own ground truth)."""
+    for r in rows:
+        if r.ok and r.false_alarms is None:
+            r.scenario, r.false_alarms = HEALTHY, r.detections
+
+
 def summary(rows: Sequence[FleetRow], *, jobs: int, cluster: str | None, wall_s: float) -> dict[str, Any]:
-    """The fleet's JSON summary: counts, totals, the first flags by class, failed logs, and every row."""
+    """The fleet's JSON summary: counts, totals, the first flags by class, failed logs, every row; over the
+    logs whose ground truth is known, the false alarms, the hours and the rate's 95 % upper bound."""
+    from canmon.confidence import rate_upper
+
     ok = [r for r in rows if r.ok]
     known = [r for r in ok if r.false_alarms is not None]
+    false_alarms = sum(r.false_alarms or 0 for r in known)
+    hours = sum(r.span_s or 0.0 for r in known) / 3600
     classes: Counter[str] = Counter(cls for r in ok for cls, _ in r.first_flags.values())
     return {
         "logs": len(rows), "ok": len(ok), "failed": len(rows) - len(ok),
@@ -199,7 +213,9 @@ def summary(rows: Sequence[FleetRow], *, jobs: int, cluster: str | None, wall_s:
         "detections": sum(r.detections or 0 for r in ok),
         "flags_by_class": dict(sorted(classes.items())),
         "logs_with_scenario": len(known),
-        "false_alarms": sum(r.false_alarms or 0 for r in known) if known else None,
+        "false_alarms": false_alarms if known else None,
+        "false_alarm_hours": round(hours, 4) if known else None,
+        "false_alarms_per_hour_upper": round(rate_upper(false_alarms, hours), 4) if known and hours > 0 else None,
         "failed_logs": [{"log": r.log, "error": r.error} for r in rows if not r.ok],
         "rows": [r.record() for r in rows],
     }

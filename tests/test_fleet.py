@@ -122,6 +122,31 @@ def test_one_job_rows_are_the_single_replays_and_a_corrupt_log_is_a_failed_row(
     assert summary["failed_logs"] == [{"log": str(fleet_logs[2]), "error": corrupt["error"]}]
 
 
+def test_healthy_logs_count_every_flag_a_false_alarm_and_bound_the_rate(
+        fleet_logs: list[Path], tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from canmon.confidence import rate_upper
+    from canmon.fleet import HEALTHY
+
+    plain = tmp_path / "recorded.log"  # a user's recording: no sidecar, its faults unknown
+    plain.write_bytes(fleet_logs[0].read_bytes())  # it holds a T45 bias: said healthy, its flag is a false alarm
+    out = tmp_path / "healthy.csv"
+    assert main(["replay", str(plain), str(fleet_logs[1]), "--healthy", "--fleet-out", str(out)]) == 0
+    rows = rows_of(out)
+    assert (rows[0]["scenario"], rows[0]["false_alarms"], rows[0]["T45_class"]) == (HEALTHY, rows[0]["detections"],
+                                                                                    "bias")
+    assert int(rows[0]["false_alarms"]) >= 1
+    assert rows[1]["scenario"] == "default"  # a sidecar's ground truth is kept
+    doc = json.loads(out.with_suffix(".json").read_text())
+    hours = (float(rows[0]["span_s"]) + float(rows[1]["span_s"])) / 3600
+    assert doc["false_alarm_hours"] == pytest.approx(hours, abs=1e-4)
+    assert doc["false_alarms_per_hour_upper"] == pytest.approx(rate_upper(doc["false_alarms"], hours), rel=1e-3)
+    terminal = capsys.readouterr().out
+    assert f"false alarms: {doc['false_alarms']} in {hours:.2f} h of 2 logs whose faults are known: at most" in terminal
+    # one log alone with --healthy is a fleet of one: the same row and bound
+    assert main(["replay", str(plain), "--healthy"]) == 0
+    assert "of 1 log whose faults are known: at most" in capsys.readouterr().out
+
+
 def test_two_jobs_give_the_rows_of_one_job(fleet_logs: list[Path], one_job: tuple[Path, str],
                                           tmp_path: Path) -> None:
     out = tmp_path / "two.csv"

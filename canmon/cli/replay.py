@@ -21,8 +21,8 @@ from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
 
 FLEET_EPILOG = (
-    "A fleet: with several logs (or any of --jobs, --cluster, --fleet-out) each log is replayed by a fresh "
-    "monitor, the same as alone, and is one row: frames, errors, each channel's first flag (class and time), "
+    "A fleet: with several logs (or any of --jobs, --cluster, --fleet-out, --healthy) each log is replayed by a "
+    "fresh monitor, the same as alone, and is one row: frames, errors, each channel's first flag (class and time), "
     "false alarms where the log has a scenario sidecar (written by 'canmon emulate --log'), wall time, ok or "
     "failed with the error. A log that fails is a failed row, never a failed fleet. No per-log files are "
     "written (--output, --report and --realtime are for one log replayed alone). Exit status: 0 when at least "
@@ -53,12 +53,17 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                        help="replay the logs on the workers of a running Dask scheduler (tcp://HOST:PORT); its "
                             "workers must read the logs at the paths given; needs Dask, the optional extra: "
                             "pip install 'canmon[fleet]'")
+    g.add_argument("--healthy", action="store_true",
+                   help="the logs are healthy recordings of the engine: every flag is a false alarm (a log with a "
+                        "scenario sidecar keeps its own), and the summary bounds the false-alarm rate at 95 %% "
+                        "confidence: how a bundle from canmon learn is checked on more of its engine's flights")
     g.add_argument("--fleet-out", type=Path, metavar="PATH.csv",
                    help="write one CSV row per log here, and the fleet's JSON summary beside it (PATH.json)")
 
 
 def _is_fleet(args: argparse.Namespace) -> bool:
-    return len(args.input) > 1 or args.jobs is not None or args.cluster is not None or args.fleet_out is not None
+    return (len(args.input) > 1 or args.jobs is not None or args.cluster is not None or args.fleet_out is not None
+            or args.healthy)
 
 
 def _do_replay(args: argparse.Namespace) -> int:
@@ -122,7 +127,7 @@ def _replay_alone(args: argparse.Namespace) -> int:
 def _do_fleet(args: argparse.Namespace) -> int:
     import time
 
-    from canmon.fleet import csv_text, run_fleet, summary
+    from canmon.fleet import as_healthy, csv_text, run_fleet, summary
 
     alone = [flag for flag, given in (("--output", args.output), ("--report", args.report),
                                       ("--realtime", args.realtime)) if given]
@@ -144,6 +149,8 @@ def _do_fleet(args: argparse.Namespace) -> int:
     rows = run_fleet(args.input, make_monitor, jobs=jobs, cluster=args.cluster,
                      on_row=lambda r: print(f"  {r.status}: {r.log} ({r.wall_s:.1f} s)", file=sys.stderr, flush=True))
     wall = time.perf_counter() - t0
+    if args.healthy:
+        as_healthy(rows)
     doc = summary(rows, jobs=jobs, cluster=args.cluster, wall_s=wall)
     if out is not None:  # before anything is printed: a closed stdout must not lose them
         write_output(out, csv_text(rows), "--fleet-out")
@@ -159,6 +166,10 @@ def _do_fleet(args: argparse.Namespace) -> int:
               f"{flags if r.ok else r.error}")
     failed = doc["failed"]
     print(f"{len(rows)} logs: {doc['ok']} ok, {failed} failed; {wall:.1f} s wall {where}")
+    if doc["false_alarms_per_hour_upper"] is not None:
+        print(f"false alarms: {doc['false_alarms']} in {doc['false_alarm_hours']:.2f} h of {doc['logs_with_scenario']} "
+              f"log{'s' * (doc['logs_with_scenario'] != 1)} whose faults are known: at most "
+              f"{doc['false_alarms_per_hour_upper']:.2g} an hour at 95 % confidence")
     if out is not None:
         print(f"wrote {out} and {out.with_suffix('.json')}")
     if failed == len(rows):
