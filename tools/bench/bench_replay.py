@@ -75,6 +75,33 @@ def replay_once(tree: Path, log: Path, out: Path) -> dict[str, float]:
             "frames": float(r["input"]["frames"])}
 
 
+def cnn_share(log: Path) -> tuple[float, float, int]:
+    """This checkout's replay of ``log`` in this process with the classifier's calls timed: (CPU seconds of
+    the whole replay, of them in ``Classifier.classify`` (features + INT8 ONNX), windows classified). The
+    classify share bounds the replay's speed while every window of every hop is classified."""
+    from canmon.bus.replay import replay
+    from canmon.classifier import Classifier
+    from canmon.monitor import Monitor
+
+    spent = [0.0]
+    with Classifier.load(threads=1) as clf:
+        inner = clf.classify
+
+        def timed(*args: object, **kw: object) -> object:
+            t = time.process_time()
+            try:
+                return inner(*args, **kw)  # type: ignore[arg-type]
+            finally:
+                spent[0] += time.process_time() - t
+
+        clf.classify = timed  # type: ignore[method-assign]
+        mon = Monitor(clf)
+        t0 = time.process_time()
+        replay(mon, log)
+        total = time.process_time() - t0
+    return total, spent[0], mon.counters.windows_classified
+
+
 def _has_taskset() -> bool:
     from shutil import which
 
@@ -100,6 +127,7 @@ def main(argv: list[str] | None = None) -> int:
                 runs[name].append(replay_once(tree, log, Path(d) / f"flags{i}.log"))
         if a.ref:
             same = filecmp.cmp(Path(d) / "flags0.log", Path(d) / "flags1.log", shallow=False)
+        total_cpu, cnn_cpu, windows = cnn_share(log)
     mine = runs["this checkout"]
     frames = int(mine[0]["frames"])
     cores = "one core (taskset -c 0)" if _has_taskset() else "unpinned"
@@ -121,6 +149,10 @@ def main(argv: list[str] | None = None) -> int:
         w_old, r_old = row(f"{a.ref} ({rev})", runs[a.ref])
         print(f"\nthis checkout against {rev}: **{w_old / w_new:.2f}x** the speed, {r_new / r_old:.2f}x the peak RSS; "
               f"flags written identical: **{same}**")
+    print(f"\nwhere the time goes (this checkout, in-process, CPU): {total_cpu:.2f} s, of it "
+          f"{cnn_cpu:.2f} s ({100 * cnn_cpu / total_cpu:.0f} %) in features + INT8 ONNX for {windows:,} windows "
+          f"({1e6 * cnn_cpu / max(windows, 1):.0f} us each): with every window of every hop classified, the replay "
+          f"cannot pass {a.seconds / cnn_cpu:.0f}x real time on this core")
     return 0 if same else 1
 
 
