@@ -168,9 +168,17 @@ def test_corrupted_crc_skipped_counter_duplicate_unknown_and_silence(classifier:
     assert lost == {"T45", "T5", "P5"} and m.counters.timeouts == 3
     status = [codec.decode(f, choices=True)[1] for f in out if f.arbitration_id == codec.frame_ids["MonitorStatus"]]
     assert status and status[-1]["MonitorStatus_State"] == "degraded"
+    # each channel's loss is kept, from the tick its timeout ran out, open while it lasts ...
+    assert [(s.channel, s.end) for s in m.signal_lost] == [("T45", None), ("T5", None), ("P5", None)]
+    start = m.signal_lost[0].start
+    assert {s.start for s in m.signal_lost} == {start} and 1008.0 < start <= 1008.0 + m.config.timeout_s + 0.05
     m.feed(quiet[2 * 190 :])
     assert all(m.health[INDEX[ch]] != Health.signal_lost for ch in ("T45", "T5", "P5"))
     assert m.detections == []
+    # ... and closed at the tick it was back; the report has them
+    assert {s.end for s in m.signal_lost} == {m.signal_lost[0].end} and 1010.0 < m.signal_lost[0].end <= 1010.1
+    assert m.summary()["signal_lost"] == [{"channel": ch, "start": start, "end": m.signal_lost[0].end}
+                                          for ch in ("T45", "T5", "P5")]
 
 
 def test_timestamps_backwards_and_huge_gap_never_raise(classifier: Classifier) -> None:

@@ -19,7 +19,7 @@ if TYPE_CHECKING:
     from canmon.monitor.core import HopTrace, Monitor, WindowClassifier
     from canmon.monitor.evidence import HopView
     from canmon.monitor.intake import Counters
-    from canmon.monitor.status import Detection
+    from canmon.monitor.status import Detection, SignalLoss
 
 __all__ = [
     "MAX_TIME_S",
@@ -30,6 +30,7 @@ __all__ = [
     "HopView",
     "Monitor",
     "MonitorConfig",
+    "SignalLoss",
     "Thresholds",
     "WindowClassifier",
     "line_ratio",
@@ -49,7 +50,7 @@ def __getattr__(name: str) -> Any:
         from canmon.monitor import evidence as stage  # type: ignore[no-redef]
     elif name == "Counters":
         from canmon.monitor import intake as stage  # type: ignore[no-redef]
-    elif name == "Detection":
+    elif name in ("Detection", "SignalLoss"):
         from canmon.monitor import status as stage  # type: ignore[no-redef]
     else:
         raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -40,7 +40,7 @@ from canmon.monitor.config import MAX_TIME_S, N_CH, TICK_S, TICK_US, MonitorConf
 from canmon.monitor.decide import Decider
 from canmon.monitor.evidence import HopView, ResidualEvidence
 from canmon.monitor.intake import Counters, Intake
-from canmon.monitor.status import Detection, monitor_state, status_frame, summary
+from canmon.monitor.status import Detection, SignalLoss, monitor_state, status_frame, summary
 from canmon.monitor.windows import latest_windows
 from canmon.redundancy.lever import CONTROL_LAW, RESIDUAL_LEVER, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel
@@ -130,6 +130,11 @@ class Monitor:
     def detections(self) -> list[Detection]:
         """Every confirmed fault so far, in order."""
         return self.decider.detections
+
+    @property
+    def signal_lost(self) -> list[SignalLoss]:
+        """Every signal lost so far (and back, or not yet), in the order they began."""
+        return self.decider.signal_lost
 
     @property
     def last_class(self) -> list[FaultClass]:
@@ -246,7 +251,7 @@ class Monitor:
             while pending and pending[0][0] < b:
                 self.decider.reset(pending.pop(0)[1])
             row = lost[j].tolist()
-            changed = self.decider.update_lost(row) if row != self.decider.lost else False
+            changed = self.decider.update_lost(row, b) if row != self.decider.lost else False
             if is_hop[j]:
                 if self._window_residual and (
                         not np.array_equal(self.decider.latched_mask(), latched_when_classified)
@@ -368,6 +373,7 @@ class Monitor:
         return monitor_state(self.bus_error, self.health, self.decider.lost, self.decider.mismatch is not None, dbc)
 
     def summary(self) -> dict[str, object]:
-        """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC
-        fit (for reports)."""
-        return summary(self.counters, self.health, self.detections, self.decider.mismatch, self.intake.dbc_fit)
+        """Counters, first confirmed fault per channel, every detection, every signal lost, and whether the
+        models and the DBC fit (for reports)."""
+        return summary(self.counters, self.health, self.detections, self.decider.mismatch, self.intake.dbc_fit,
+                       self.signal_lost)

@@ -62,7 +62,7 @@ from canmon.monitor.rules import (
     residual_doubt,
     waits_for_next_vote,
 )
-from canmon.monitor.status import Detection
+from canmon.monitor.status import Detection, SignalLoss
 
 __all__ = ["DecisionState", "Decider", "EvidenceView", "decide_hop", "latched_mask",
            "lose_signal", "reset_channels"]
@@ -242,7 +242,8 @@ def latched_mask(latched: list[Health | None]) -> np.ndarray:
 class Decider:
     """Each channel's health, hop by hop: holds the :class:`DecisionState`, advances the residual
     evidence (``ev``) to each hop and applies :func:`decide_hop`; :meth:`decide` takes one hop's
-    :class:`HopView`. Keeps every detection and counts timeouts and resets in ``counters``."""
+    :class:`HopView`. Keeps every detection and every signal lost, and counts timeouts and resets in
+    ``counters``."""
 
     def __init__(self, config: MonitorConfig, ev: ResidualEvidence, counters: Counters) -> None:
         self.config = config
@@ -251,6 +252,8 @@ class Decider:
         self.counters = counters
         self.state = DecisionState()
         self.detections: list[Detection] = []
+        self.signal_lost: list[SignalLoss] = []  # in the order they began
+        self._lost_since: dict[int, int] = {}  # channel -> its open entry in signal_lost
         self.hop_evidence = np.full(N_CH, np.nan)  # the latest hop's evidence
 
     @property
@@ -284,9 +287,18 @@ class Decider:
         self.detections.extend(found)
         return changed
 
-    def update_lost(self, lost: list[bool]) -> bool:
+    def update_lost(self, lost: list[bool], at: float) -> bool:
+        """The channels' signals lost (or back) as ``lost`` says at the tick at frame time ``at``."""
+        before = self.state.lost
         self.state, changed, timeouts = lose_signal(self.state, lost)
         self.counters.timeouts += timeouts
+        for ch, (was, now) in enumerate(zip(before, lost)):
+            if now and not was:
+                self._lost_since[ch] = len(self.signal_lost)
+                self.signal_lost.append(SignalLoss(NAMES[ch], at))
+            elif was and not now and ch in self._lost_since:
+                i = self._lost_since.pop(ch)
+                self.signal_lost[i] = SignalLoss(NAMES[ch], self.signal_lost[i].start, at)
         return changed
 
     def reset(self, ch: int) -> None:

@@ -1,5 +1,5 @@
 """What the monitor says of itself: its state for ``MonitorStatus``, the status frame, and the summary
-of a run (counters, first confirmed fault per channel, every detection)."""
+of a run (counters, first confirmed fault per channel, every detection, every signal lost)."""
 
 from __future__ import annotations
 
@@ -23,6 +23,16 @@ class Detection:
     channel: str
     health: Health
     probability: float
+
+
+@dataclass(frozen=True)
+class SignalLoss:
+    """A channel's signal lost: from the tick its timeout ran out to the tick it was back (None: lost
+    still at the end of the run). Frame times, as a detection's."""
+
+    channel: str
+    start: float
+    end: float | None = None
 
 
 def monitor_state(bus_error: bool, health: Sequence[Health], lost: Sequence[bool],
@@ -81,9 +91,9 @@ def dbc_line(misfit: DbcMisfit, start: float = 0.0) -> str:
 
 def summary(counters: Counters, health: Sequence[Health], detections: Sequence[Detection],
             mismatch: tuple[float, tuple[int, ...]] | None = None,
-            dbc_fit: DbcFit | None = None) -> dict[str, object]:
-    """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC
-    fit the engine (for reports)."""
+            dbc_fit: DbcFit | None = None, signal_lost: Sequence[SignalLoss] = ()) -> dict[str, object]:
+    """Counters, first confirmed fault per channel, every detection, every signal lost, and whether the
+    models and the DBC fit the engine (for reports)."""
     first: dict[str, dict[str, object]] = {}
     for d in detections:
         first.setdefault(d.channel, {"class": d.health.name, "time": d.time, "probability": d.probability})
@@ -93,6 +103,8 @@ def summary(counters: Counters, health: Sequence[Health], detections: Sequence[D
         "first_fault": {ch: first.get(ch) for ch in NAMES},
         "detections": [{"time": d.time, "channel": d.channel, "class": d.health.name,
                         "probability": d.probability} for d in detections],
+        # in the order they began; end None: lost still when the run ended
+        "signal_lost": [{"channel": s.channel, "start": s.start, "end": s.end} for s in signal_lost],
         "model_mismatch": None if mismatch is None else {
             "time": mismatch[0], "channels": [NAMES[c] for c in mismatch[1]], "advice": MISMATCH_ADVICE},
         # per channel found: when; the span's frames out of range then (from `since`); and from its first
