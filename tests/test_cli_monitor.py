@@ -180,3 +180,50 @@ def test_a_live_monitor_with_a_dbc_that_is_not_the_ecus_says_so_once(home: Path,
     states = {codec.decode(m, choices=True)[1][f"{STATUS_MESSAGE}_State"] for m in heard
               if m.arbitration_id == codec.frame_ids[STATUS_MESSAGE]}
     assert "dbc_mismatch" in {str(s) for s in states}
+
+
+def test_the_monitors_summary_at_the_end_shows_signal_lost_errors_and_faults_in_flight_time(
+        home: Path, channel_name: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A flight's frames on a real (virtual) bus, EngineSensors3 silent for half a second and one frame with a bad
+    CRC: the summary after the run says what its report says."""
+    import json
+    import threading
+    import time
+
+    from can.interfaces import virtual
+
+    scenario = {"seed": 8, "manoeuvre": {"kind": "steps"},
+                "faults": [{"channel": "T5", "class": "open_circuit", "start_s": 4.0}]}
+    frames = [m for m in Emulator(parse_scenario(scenario), start_time=100.0).step(1000)
+              if not (m.arbitration_id == 0x102 and 101.0 <= m.timestamp < 101.5)]
+    bad = frames[30]
+    frames[30] = can.Message(timestamp=bad.timestamp, arbitration_id=bad.arbitration_id, is_extended_id=False,
+                             data=bytes([bad.data[0] ^ 0xFF]) + bytes(bad.data[1:]))
+    _canrc(home, channel_name)
+
+    def send() -> None:
+        with can.Bus(interface="virtual", channel=channel_name, preserve_timestamps=True) as bus:
+            deadline = time.monotonic() + 20
+            while len(virtual.channels.get(channel_name, [])) < 2 and time.monotonic() < deadline:
+                time.sleep(0.05)  # until the monitor's bus is open (it opens and closes it once first)
+            time.sleep(0.3)
+            for m in frames:
+                bus.send(m)
+
+    sender = threading.Thread(target=send)
+    sender.start()
+    report = tmp_path / "live.json"
+    try:
+        assert main(["monitor", "--duration", "5", "--no-table", "--report", str(report)]) == 0
+    finally:
+        sender.join()
+    out = capsys.readouterr().out
+    r = json.loads(report.read_text())
+    lines = out.splitlines()
+    assert f"sensor frames accepted: {len(frames) - 1:,} of {len(frames):,}; errors: crc 1, counter 1" in lines, out
+    lost = next(s for s in r["signal_lost"] if s["channel"] == "T45")
+    assert 101.0 < lost["start"] < 101.2 and 101.5 < lost["end"] < 101.6
+    assert (f"signal lost: T45 T5 P5 t={lost['start'] - 100:.2f}-{lost['end'] - 100:.2f} s "
+            f"({lost['end'] - lost['start']:.2f} s)") in lines, out
+    det = next(d for d in r["detections"] if d["channel"] == "T5")
+    assert f"T5       {det['class']:24s} {det['time'] - 100:12.2f}  " in out, out

@@ -271,3 +271,57 @@ def test_the_terminal_gives_flight_time_and_the_first_frames_date_the_report_abs
     assert row[1] == "open_circuit" and 4.0 < float(row[2]) < 6.0
     first = json.loads(report.read_text())["first_fault"]["T5"]
     assert first["class"] == "open_circuit" and f"{first['time'] - 1800000000.0:.2f}" == row[2]
+
+
+# --- the summary on the terminal: what the report knows ------------------------------------------------------
+
+
+def test_the_summary_shows_signal_lost_errors_other_frames_and_the_clock_as_the_report_does(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    frames = flight_frames(12.0)  # from t=100 s; a T5 open circuit at 4 s
+    # EngineSensors1 (PLA T1 NL) silent from 102 to 105 s; nothing at all from 108 to 111 s
+    kept = [m for m in frames if not (m.arbitration_id == 0x100 and 102.0 <= m.timestamp < 105.0)
+            and not 108.0 <= m.timestamp < 111.0]
+    bad = kept[30]
+    kept[30] = can.Message(timestamp=bad.timestamp, arbitration_id=bad.arbitration_id, is_extended_id=False,
+                           data=bytes([bad.data[0] ^ 0xFF]) + bytes(bad.data[1:]))  # a bad CRC
+    kept[60:60] = [can.Message(timestamp=kept[60].timestamp, arbitration_id=0x3C5, is_extended_id=False,
+                               data=b"\x01", channel="can0")] * 2  # a car's frames
+    kept[90:90] = [can.Message(timestamp=kept[90].timestamp - 0.5, arbitration_id=0x7FF, is_extended_id=False,
+                               data=b"", channel="can0")]  # half a second back in time
+    log = write_log(tmp_path / "rough.log", kept)
+    report = tmp_path / "report.json"
+    assert main(["replay", str(log), "--output", str(tmp_path / "flags.log"), "--report", str(report)]) == 0
+    out = capsys.readouterr().out
+    r = json.loads(report.read_text())
+    c = r["counters"]
+    assert (c["crc_errors"], c["unknown_ids"], c["timestamps_backwards"], c["gaps_skipped"]) == (1, 3, 1, 1)
+    lines = out.splitlines()
+    assert f"sensor frames accepted: {c['sensor_frames']:,} of {c['frames']:,}; errors: crc 1, counter 1" in lines
+    assert "other frames: 3 with IDs not canmon's (0x3C5 x2, 0x7FF x1)" in lines
+    assert ("time: 1 timestamp backwards (each taken at the time before it); 1 silence of over 2 s without any "
+            "frame (skipped over)") in lines
+    # every signal lost of the report, the channels lost together on one line, in flight time
+    lost = r["signal_lost"]
+    assert [s["channel"] for s in lost] == ["PLA", "T1", "NL"] + ["PLA", "T1", "NL", "NH", "T25", "P3", "T45", "T5",
+                                                                  "P5"]
+    first, gap = lost[0], lost[3]
+    assert 102.0 < first["start"] < 102.2 and 105.0 < first["end"] < 105.1
+    shown = [ln for ln in lines if ln.startswith("signal lost: ")]
+    assert shown == [f"signal lost: PLA T1 NL t={first['start'] - 100:.2f}-{first['end'] - 100:.2f} s "
+                     f"({first['end'] - first['start']:.2f} s)",
+                     f"signal lost: {' '.join(s['channel'] for s in lost[3:])} t={gap['start'] - 100:.2f}-"
+                     f"{gap['end'] - 100:.2f} s ({gap['end'] - gap['start']:.2f} s)"], out
+    # a confirmed fault: its class and its flight time, as the report's detection
+    (det,) = r["detections"]
+    assert det["channel"] == "T5" and f"T5       {det['class']:24s} {det['time'] - 100:12.2f}  " in out, out
+    assert "probability" not in out
+
+
+def test_a_clean_log_says_errors_none_and_nothing_more(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, out, _ = replay(tmp_path, write_log(tmp_path / "clean.log", flight_frames()), capsys)
+    assert rc == 0
+    assert "sensor frames accepted: 1,800 of 1,800; errors: none" in out.splitlines()
+    assert not re.search(r"^(other frames|time|signal lost|confirmed later): ", out, re.M), out

@@ -357,6 +357,6 @@ def test_cli_emulate_turbofan_writes_a_log_replay_reads(tmp_path: Path, capsys: 
     capsys.readouterr()
     assert main(["replay", str(log), "--output", str(tmp_path / "flags.log")]) == 0
     out = capsys.readouterr().out
-    assert "1500 frames" in out and "frames accepted 1500, crc errors 0" in out
+    assert "1500 frames" in out and "sensor frames accepted: 1,500 of 1,500; errors: none" in out
     with pytest.raises(SystemExit):
         main(["emulate", "--engine", "turbojet", "--fast", "--duration", "1"])

@@ -46,6 +46,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
 
     from canmon.bus.live import run_live, silence_warning
     from canmon.bus.logs import open_writer
+    from canmon.cli._summary import summary_lines
     from canmon.cli._times import start_header
     from canmon.monitor.status import status_counts
 
@@ -60,6 +61,7 @@ def _do_monitor(args: argparse.Namespace) -> int:
         writer = stack.enter_context(open_writer(args.log)) if args.log else None
         stop = stack.enter_context(stop_on_signals())
         update = None
+        headed: list[bool] = []  # what t=0 is was said (the live table's title says it)
         if not args.no_table and sys.stdout.isatty():
             from rich.live import Live
 
@@ -69,7 +71,6 @@ def _do_monitor(args: argparse.Namespace) -> int:
             update = lambda: live_view.update(table(monitor))  # noqa: E731
         else:
             last: list[str] = []
-            headed: list[bool] = []
 
             def update() -> None:
                 now = [h.name for h in monitor.health]
@@ -103,12 +104,17 @@ def _do_monitor(args: argparse.Namespace) -> int:
         stats = run_live(monitor, lambda: open_bus(choice), stop=stop, log=writer.write if writer else None,
                          on_update=update_and_tell, on_event=lambda e: print(e, file=sys.stderr, flush=True),
                          duration_s=args.duration, silence_warning=silence_warning(choice.name, choice.interface))
+    if args.report:  # before anything is printed: a closed stdout must not lose it
+        write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
+                     "--report")
     print(f"frames in {stats.frames_in}, out {stats.frames_out}; cpu {stats.cpu_s:.2f} s over {stats.wall_s:.2f} s "
           f"({100 * stats.cpu_s / max(stats.wall_s, 1e-9):.1f} % of a core)", file=sys.stderr)
     print(f"status counts: {status_counts(monitor.codec, monitor.counters)}", file=sys.stderr)
-    if args.report:
-        write_output(args.report, json.dumps({**monitor.summary(), "live": vars(stats)}, indent=2, default=str),
-                     "--report")
+    if monitor.counters.frames:  # nothing heard: the lines above say so
+        if monitor.intake.start is not None and not headed:
+            print(start_header(monitor.intake.start))
+        for line in summary_lines(monitor):
+            print(line)
     return EXIT_BROKEN_PIPE if pipe_closed else 0
 
 

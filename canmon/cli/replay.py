@@ -16,7 +16,8 @@ from canmon.cli._monitor_args import (
     mismatch_line,
     monitor_builder,
 )
-from canmon.cli._times import flight_s, start_header
+from canmon.cli._summary import summary_lines
+from canmon.cli._times import start_header
 from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
 
@@ -96,19 +97,11 @@ def _replay_alone(args: argparse.Namespace) -> int:
         print(f"  malformed: {s.path} {bad}", file=sys.stderr)
     if s.malformed_count > 10:
         print(f"  ... {s.malformed_count - 10} more malformed lines (see --report)", file=sys.stderr)
-    c = monitor.counters
     warning = unused_input(result, monitor)
     if warning is not None:
         print(f"canmon replay: warning: {warning}", file=sys.stderr)
-    print(f"frames accepted {c.sensor_frames}, crc errors {c.crc_errors}, dlc errors {c.dlc_errors}, "
-          f"range errors {c.range_errors}, counter errors {c.counter_errors}, duplicates {c.duplicates}, "
-          f"unknown ids {c.unknown_ids}, timeouts {c.timeouts}")
-    first = monitor.summary()["first_fault"]
-    assert isinstance(first, dict)
-    print(f"{'channel':8s} {'first confirmed fault':24s} {'t, s':>12s}  final health")
-    for i, (ch, f) in enumerate(first.items()):
-        what, when = ("-", "") if f is None else (f["class"], f"{flight_s(monitor, f['time']):.2f}")
-        print(f"{ch:8s} {what:24s} {when:>12s}  {monitor.health[i].name}")
+    for line in summary_lines(monitor, result.ids_seen):
+        print(line)
     if monitor.decider.mismatch is not None:
         print(mismatch_line(monitor))
     for line in dbc_lines(monitor, args.dbc):  # the exit stays 0: the replay ran; its flags may not hold
