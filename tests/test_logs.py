@@ -326,6 +326,29 @@ def test_log_is_read_once_and_closes(tmp_path: Path) -> None:
     log.close()
 
 
+@pytest.mark.parametrize("suffix", [".log", ".log.gz", ".asc", ".blf", ".trc"])
+def test_bytes_read_go_up_to_the_files_size_on_disk(tmp_path: Path, suffix: str) -> None:
+    # what the progress bar of a replay shows (canmon replay on a terminal)
+    path = write(tmp_path / f"frames{suffix}", uniform_messages(20500))  # the last batch ends at the end
+    size = path.stat().st_size
+    with open_log(path, chunk_lines=2000) as log:
+        done, total = log.bytes_read()
+        assert total == size and 0 <= done < size  # a header may be read already
+        seen = []
+        for _ in log:
+            done, total = log.bytes_read()
+            assert total == size
+            seen.append(done)
+    assert seen == sorted(seen) and seen[0] < size and seen[-1] == size, seen
+    assert log.bytes_read() == (size, size)  # closed: the last read
+
+
+def test_bytes_read_are_not_known_where_python_can_opens_the_file(tmp_path: Path) -> None:
+    path = write(tmp_path / "frames.db", uniform_messages(100))
+    with open_log(path) as log:
+        assert log.bytes_read() is None
+
+
 # --- writers --------------------------------------------------------------------------------------------
 
 

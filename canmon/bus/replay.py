@@ -57,10 +57,12 @@ class ReplayResult:
 
 
 def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | None = None,
-           realtime: bool = False, on_output: Callable[[list[can.Message]], None] | None = None) -> ReplayResult:
-    """Feed the log at ``path`` (or a `LogFile` opened already, not yet read) to ``monitor``."""
+           realtime: bool = False, on_output: Callable[[list[can.Message]], None] | None = None,
+           on_progress: Callable[[int], None] | None = None) -> ReplayResult:
+    """Feed the log at ``path`` (or a `LogFile` opened already, not yet read) to ``monitor``;
+    ``on_progress`` is called with the frames fed so far after each batch (each frame with ``realtime``)."""
     t0 = time.perf_counter()
-    n_out = 0
+    n_out = fed = 0
     first = last = None
     ids: Counter[int] = Counter()
     with path if isinstance(path, LogFile) else open_log(path) as log:
@@ -70,6 +72,9 @@ def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | 
                 n_out += _emit(monitor.feed(msg), writer, on_output)
                 first = msg.timestamp if first is None else first
                 last = msg.timestamp
+                fed += 1
+                if on_progress is not None:
+                    on_progress(fed)
         else:
             for batch in log:
                 values, counts = np.unique(batch.arbitration_id, return_counts=True)
@@ -79,6 +84,9 @@ def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | 
                 if len(batch):
                     first = float(batch.timestamp[0]) if first is None else first
                     last = float(batch.timestamp[-1])
+                fed += len(batch)
+                if on_progress is not None:
+                    on_progress(fed)
         stats = log.stats
     wall = time.perf_counter() - t0
     span = float(last - first) if first is not None and last is not None else 0.0

@@ -43,12 +43,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...), and "
                                             "the scenario and its faults beside it in LOG.scenario.json (so a "
                                             "replay of several logs counts false alarms)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress output (with --fast and a duration, a progress bar where stderr is a terminal)")
 
 
 def _do_emulate(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_writer
-    from canmon.sim.emulator import Emulator, run
+    from canmon.channels import DT
+    from canmon.cli._progress import Progress
+    from canmon.sim.emulator import Emulator, EmulatorStats, run
     from canmon.sim.groundtruth import write_sidecar
     from canmon.sim.scenario import Scenario, load_scenario
 
@@ -73,8 +76,16 @@ def _do_emulate(args: argparse.Namespace) -> int:
             f"({choice.where()}), "
             f"{'realtime' if args.realtime else 'fast'}, "
             f"{'until stopped' if duration is None else f'{duration:g} s'}")
+        # --fast runs ahead of the clock: a bar shows how far, on a terminal (canmon.cli._progress)
+        bar = stack.enter_context(Progress("emulating", duration, force_terminal=None if (
+            duration is not None and not args.realtime and not args.quiet) else False))
+
+        def progress(st: EmulatorStats) -> None:
+            if bar.due():
+                bar.update(st.samples * DT, f"{st.samples * DT:.0f} of {duration:g} s simulated")
+
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,
-                    log=writer.write if writer else None, stop=stop, on_event=say)
+                    log=writer.write if writer else None, stop=stop, on_event=say, on_progress=progress)
     wall = time.perf_counter() - t0
     if args.log:  # the faults the run put on the channels: the scenario's and those obeyed from the bus
         write_sidecar(args.log, scenario=scenario.name, engine=scenario.engine, seed=emulator.sim.seed,

@@ -6,7 +6,9 @@ import argparse
 import contextlib
 import json
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from canmon.cli._common import define_arguments, output_path, write_output
 from canmon.cli._monitor_args import (
@@ -17,9 +19,13 @@ from canmon.cli._monitor_args import (
     monitor_builder,
 )
 from canmon.cli._summary import summary_lines
-from canmon.cli._times import start_header
+from canmon.cli._times import flight_s, start_header
 from canmon.cli._types import positive_int
 from canmon.errors import CanmonError
+
+if TYPE_CHECKING:
+    from canmon.bus.logs import LogFile
+    from canmon.monitor import Monitor
 
 FLEET_EPILOG = (
     "A fleet: with several logs (or any of --jobs, --cluster, --fleet-out) each log is replayed by a fresh "
@@ -82,7 +88,8 @@ def _replay_alone(args: argparse.Namespace) -> int:
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(open_log(args.input))  # a log that cannot be opened leaves no empty output
         writer = stack.enter_context(open_writer(output))
-        result = replay(monitor, log, writer=writer, realtime=args.realtime)
+        result = replay(monitor, log, writer=writer, realtime=args.realtime,
+                        on_progress=_progress_bar(stack, log, monitor))
     s = result.stats
     if args.report:  # before anything is printed: a closed stdout must not lose it
         write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
@@ -110,6 +117,27 @@ def _replay_alone(args: argparse.Namespace) -> int:
     if args.report:
         print(f"wrote {args.report}")
     return 0
+
+
+def _progress_bar(stack: contextlib.ExitStack, log: LogFile, monitor: Monitor) -> Callable[[int], None]:
+    """A bar of the log's bytes read (of those of frames fed, with --realtime) and the flight time reached,
+    on a terminal (canmon.cli._progress); gone before the summary is printed."""
+    import math
+
+    from canmon.cli._progress import Progress
+
+    size = log.bytes_read()
+    bar = stack.enter_context(Progress(f"replaying {log.path.name}", None if size is None else size[1]))
+
+    def progress(fed: int) -> None:
+        if not bar.due():
+            return
+        read = log.bytes_read()
+        done = 0.0 if read is None else read[0] * fed / max(log.stats.frames, 1)
+        clock = monitor.clock
+        bar.update(done, f"t={flight_s(monitor, clock):.0f} s" if math.isfinite(clock) else "")
+
+    return progress
 
 
 def _do_fleet(args: argparse.Namespace) -> int:

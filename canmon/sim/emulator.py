@@ -121,13 +121,14 @@ def run(
     stop: threading.Event | None = None,
     on_event: Callable[[str], None] | None = None,
     speed: float = 1.0,
+    on_progress: Callable[[EmulatorStats], None] | None = None,
 ) -> EmulatorStats:
     """Send the emulator's frames on ``bus`` until ``duration_s`` (None: until ``stop`` is set).
 
     Realtime pacing is drift-free: sample k is due at start + k * 10 ms on the monotonic clock,
     whatever the lateness of earlier sends; ``speed`` > 1 runs that schedule faster (the frames'
     timestamps stay simulated time). Frames received on the bus are passed to
-    :meth:`Emulator.handle` between blocks of 0.1 s.
+    :meth:`Emulator.handle` between blocks of 0.1 s; ``on_progress`` is given the stats after each block.
     """
     stop = stop or threading.Event()
     stats = EmulatorStats()
@@ -172,6 +173,8 @@ def run(
                     if log is not None:
                         log(msg)
             stats.samples += n
+            if on_progress is not None:
+                on_progress(stats)
     finally:
         notifier.stop()
     return stats

@@ -9,7 +9,7 @@ from typing import IO, Any, BinaryIO, cast
 
 from canmon.errors import LogFormatError
 
-__all__ = ["open_binary"]
+__all__ = ["disk_position", "open_binary"]
 
 
 class _Gunzip(io.RawIOBase):
@@ -65,3 +65,16 @@ def open_binary(path: Path, buffered: bool = True) -> IO[bytes]:
         return cast(IO[bytes], io.BufferedReader(gunzip) if buffered else gunzip)
     except OSError as exc:
         raise LogFormatError(f"cannot open log '{path}': {exc.strerror or exc}") from None
+
+
+def disk_position(stream: IO[Any]) -> int | None:
+    """How far reading ``stream`` (from `open_binary`, or a text wrapper of it) has got into the file on
+    disk, in bytes, read-ahead included (of a ``.gz``: its compressed bytes); None once it is closed."""
+    f: Any = getattr(stream, "buffer", stream)  # a text wrapper's bytes
+    f = getattr(f, "raw", f)  # a buffered reader's file
+    if isinstance(f, _Gunzip):
+        f = f._raw
+    try:
+        return int(f.tell())
+    except (ValueError, OSError):  # closed
+        return None

@@ -19,7 +19,7 @@ from can.io.generic import MessageReader, TextIOMessageReader
 
 from canmon.bus.logs.batch import DEFAULT_CHUNK_LINES, FrameBatch, LogStats
 from canmon.bus.logs.candump import iter_candump_batches
-from canmon.bus.logs.compressed import open_binary
+from canmon.bus.logs.compressed import disk_position, open_binary
 from canmon.bus.logs.formats import READ_SUFFIXES, format_of
 from canmon.bus.logs.pycan import PYCAN_READERS, BinaryFrames, CountingLines, TextFrames, batches_of
 from canmon.errors import CanmonError, LogFormatError
@@ -40,6 +40,8 @@ class LogFile:
         self._started = False
         self._closed = False
         self._stream: IO[Any] | None = None
+        self._size: int | None = None  # on disk, once asked (bytes_read)
+        self._read = 0  # bytes read, when last asked
         self._reader: MessageReader | None = None
         self._batches: Iterator[FrameBatch] = iter(())
         self._batches = self._open(reader_kwargs)
@@ -82,6 +84,17 @@ class LogFile:
             self.stats.add(batch)
             yield batch
         self.close()
+
+    def bytes_read(self) -> tuple[int, int] | None:
+        """(bytes read so far, the file's size on disk), for a progress bar: once the file is closed, the
+        last read; None where python-can's reader opens the file itself (``.mf4``, ``.db``)."""
+        if self._stream is None:
+            return None
+        if self._size is None:
+            self._size = self.path.stat().st_size
+        done = disk_position(self._stream) if not self._closed else None
+        self._read = self._read if done is None else done
+        return self._read, self._size
 
     def messages(self) -> Iterator[can.Message]:
         """The frames as `can.Message`s, batch by batch."""
