@@ -300,7 +300,7 @@ def test_the_summary_shows_signal_lost_errors_other_frames_and_the_clock_as_the_
     assert (c["crc_errors"], c["unknown_ids"], c["timestamps_backwards"], c["gaps_skipped"]) == (1, 3, 1, 1)
     lines = out.splitlines()
     assert f"sensor frames accepted: {c['sensor_frames']:,} of {c['frames']:,}; errors: crc 1, counter 1" in lines
-    assert "other frames: 3 with IDs not canmon's (0x3C5 x2, 0x7FF x1)" in lines
+    assert "other frames: 3 with unknown IDs (0x3C5 x2, 0x7FF x1)" in lines
     assert ("time: 1 timestamp backwards (each taken at the time before it); 1 silence of over 2 s without any "
             "frame (skipped over)") in lines
     # every signal lost of the report, the channels lost together on one line, in flight time
@@ -325,3 +325,42 @@ def test_a_clean_log_says_errors_none_and_nothing_more(tmp_path: Path, capsys: p
     assert rc == 0
     assert "sensor frames accepted: 1,800 of 1,800; errors: none" in out.splitlines()
     assert not re.search(r"^(other frames|time|signal lost|confirmed later): ", out, re.M), out
+
+
+# --- --plot: a picture of the replay -------------------------------------------------------------------------
+
+
+def png_size(path: Path) -> tuple[int, int]:
+    """(width, height) from a PNG's header (its IHDR chunk)."""
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR", head
+    return int.from_bytes(head[16:20], "big"), int.from_bytes(head[20:24], "big")
+
+
+def test_plot_draws_the_replay_and_changes_no_flag(tmp_path: Path, emulated_log: Path,
+                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("matplotlib")
+    plain, drawn, png = tmp_path / "plain.flags.log", tmp_path / "drawn.flags.log", tmp_path / "pictures" / "r.png"
+    assert main(["replay", str(emulated_log), "--output", str(plain)]) == 0
+    capsys.readouterr()
+    assert main(["replay", str(emulated_log), "--output", str(drawn), "--plot", str(png)]) == 0
+    out = capsys.readouterr().out
+    assert out.strip().endswith(f"wrote {png}")
+    width, height = png_size(png)
+    assert (width, height) == (1100, 1395) and png.stat().st_size > 50_000  # nine rows of readings
+    assert drawn.read_text() == plain.read_text()
+
+
+def test_plot_with_several_logs_or_a_format_it_cannot_write_is_refused_before_the_run(
+        tmp_path: Path, emulated_log: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "fleet.png"
+    assert main(["replay", str(emulated_log), str(emulated_log), "--plot", str(png)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("canmon replay: error: --plot is for one log replayed alone; with several logs"), err
+    flags = tmp_path / "flags.log"
+    (tmp_path / "folder.png").mkdir()
+    for bad, rule in ((tmp_path / "r.jpg", "must end in .png, .svg, .pdf"), (tmp_path / "folder.png", "is a folder")):
+        assert main(["replay", str(emulated_log), "--output", str(flags), "--plot", str(bad)]) == 1
+        err = capsys.readouterr().err
+        assert err.startswith(f"canmon replay: error: --plot '{bad}' ") and rule in err, err
+    assert not png.exists() and not flags.exists()

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -21,7 +21,7 @@ import can
 import numpy as np
 
 from canmon.bus.codec import SENSOR_MESSAGES
-from canmon.bus.logs import LogFile, LogStats, LogWriter, open_log
+from canmon.bus.logs import FrameBatch, LogFile, LogStats, LogWriter, open_log
 from canmon.monitor import Monitor
 
 _IDS_SHOWN = 8  # most frequent IDs named in a message about the input
@@ -58,16 +58,21 @@ class ReplayResult:
 
 def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | None = None,
            realtime: bool = False, on_output: Callable[[list[can.Message]], None] | None = None,
-           on_progress: Callable[[int], None] | None = None) -> ReplayResult:
-    """Feed the log at ``path`` (or a `LogFile` opened already, not yet read) to ``monitor``;
-    ``on_progress`` is called with the frames fed so far after each batch (each frame with ``realtime``)."""
+           on_progress: Callable[[int], None] | None = None,
+           on_input: Callable[[FrameBatch], None] | None = None) -> ReplayResult:
+    """Feed the log at ``path`` (or a `LogFile` opened already, not yet read) to ``monitor``.
+
+    ``on_output`` is given the frames the monitor sends, ``on_input`` each batch of the log as it is read,
+    ``on_progress`` the frames fed so far after each batch (each frame with ``realtime``)."""
     t0 = time.perf_counter()
     n_out = fed = 0
     first = last = None
     ids: Counter[int] = Counter()
     with path if isinstance(path, LogFile) else open_log(path) as log:
+        batches = _observed(log, on_input)
         if realtime:
-            for msg in can.MessageSync(log.messages(), timestamps=True, gap=0.0):
+            frames = (msg for batch in batches for msg in batch.to_messages())
+            for msg in can.MessageSync(frames, timestamps=True, gap=0.0):
                 ids[msg.arbitration_id] += 1
                 n_out += _emit(monitor.feed(msg), writer, on_output)
                 first = msg.timestamp if first is None else first
@@ -76,7 +81,7 @@ def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | 
                 if on_progress is not None:
                     on_progress(fed)
         else:
-            for batch in log:
+            for batch in batches:
                 values, counts = np.unique(batch.arbitration_id, return_counts=True)
                 ids.update(dict(zip(values.tolist(), counts.tolist(), strict=True)))
                 out = monitor.feed_batch(batch)
@@ -91,6 +96,13 @@ def replay(monitor: Monitor, path: str | Path | LogFile, *, writer: LogWriter | 
     wall = time.perf_counter() - t0
     span = float(last - first) if first is not None and last is not None else 0.0
     return ReplayResult(stats, n_out, wall, span, monitor.summary(), dict(ids))
+
+
+def _observed(log: LogFile, on_input: Callable[[FrameBatch], None] | None) -> Iterator[FrameBatch]:
+    for batch in log:
+        if on_input is not None:
+            on_input(batch)
+        yield batch
 
 
 def _emit(out: list[can.Message], writer: LogWriter | None,

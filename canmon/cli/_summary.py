@@ -37,7 +37,7 @@ def count_lines(monitor: Monitor, ids_seen: Mapping[int, int] | None = None) -> 
     lines = [f"sensor frames accepted: {c.sensor_frames:,} of {c.frames:,}; errors: {errors or 'none'}"]
     other = []
     if c.unknown_ids:
-        other.append(f"{c.unknown_ids:,} with IDs not canmon's{_ids_of_others(monitor, ids_seen)}")
+        other.append(f"{c.unknown_ids:,} with unknown IDs{_ids_of_others(monitor, ids_seen)}")
     for n, what in ((c.ignored, "extended, remote, error or CAN FD frames"),
                     (c.echoes, "the monitor's own (SensorHealth, MonitorStatus)"),
                     (c.commands, "FaultInject / FaultClear"), (c.reset_frames, "MonitorReset (obeyed)")):

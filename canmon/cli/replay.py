@@ -26,13 +26,14 @@ from canmon.errors import CanmonError
 if TYPE_CHECKING:
     from canmon.bus.logs import LogFile
     from canmon.monitor import Monitor
+    from canmon.timeline import Timeline
 
 FLEET_EPILOG = (
     "A fleet: with several logs (or any of --jobs, --cluster, --fleet-out) each log is replayed by a fresh "
     "monitor, the same as alone, and is one row: frames, errors, each channel's first flag (class and time), "
     "false alarms where the log has a scenario sidecar (written by 'canmon emulate --log'), wall time, ok or "
     "failed with the error. A log that fails is a failed row, never a failed fleet. No per-log files are "
-    "written (--output, --report and --realtime are for one log replayed alone). Exit status: 0 when at least "
+    "written (--output, --report, --plot and --realtime are for one log replayed alone). Exit status: 0 when at least "
     "one log was replayed, 1 when every log failed (or the monitor, the cluster or --fleet-out cannot be set up).")
 
 
@@ -52,6 +53,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                                                "'.flags.log', candump format; the suffix picks the format)")
     p.add_argument("--report", type=Path, help="write a JSON report")
     p.add_argument("--realtime", action="store_true", help="pace the frames by their timestamps")
+    p.add_argument("--plot", type=Path, metavar="PNG",
+                   help="draw the replay: each channel's readings, its flag periods shaded, each confirmed fault "
+                        "marked (.png, .svg or .pdf; needs matplotlib: pip install 'canmon[plot]')")
     g = p.add_argument_group("fleet (several logs)")
     where = g.add_mutually_exclusive_group()
     where.add_argument("--jobs", type=positive_int, metavar="N",
@@ -85,17 +89,22 @@ def _replay_alone(args: argparse.Namespace) -> int:
         args.input.with_name(args.input.name.split(".")[0] + ".flags.log")
     if args.report:
         output_path(args.report, "--report")
+    picture = _timeline(args.plot, monitor) if args.plot else None
     with contextlib.ExitStack() as stack:
         log = stack.enter_context(open_log(args.input))  # a log that cannot be opened leaves no empty output
         writer = stack.enter_context(open_writer(output))
         result = replay(monitor, log, writer=writer, realtime=args.realtime,
-                        on_progress=_progress_bar(stack, log, monitor))
+                        on_progress=_progress_bar(stack, log, monitor),
+                        on_input=picture.add_input if picture else None,
+                        on_output=picture.add_output if picture else None)
     s = result.stats
     if args.report:  # before anything is printed: a closed stdout must not lose it
         write_output(args.report, json.dumps(result.report(), indent=2, default=str), "--report")
     unusable = no_sensor_frame(result, monitor)
     if unusable is not None:
         raise CanmonError(unusable)
+    if picture is not None:  # before anything is printed, as the report
+        _draw(picture, args.plot, monitor, args.input)
     print(f"{s.path}: {s.frames} frames in {s.lines} lines ({s.skipped} skipped, {s.malformed_count} malformed); "
           f"{result.span_s:.1f} s of traffic in {result.wall_s:.2f} s = {result.speed:,.0f}x real time")
     if monitor.intake.start is not None:
@@ -116,7 +125,35 @@ def _replay_alone(args: argparse.Namespace) -> int:
     print(f"wrote {result.output_frames} frames to {output}")
     if args.report:
         print(f"wrote {args.report}")
+    if args.plot:
+        print(f"wrote {args.plot}")
     return 0
+
+
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
+
+
+def _timeline(path: Path, monitor: Monitor) -> Timeline:
+    """What --plot draws, gathered during the replay; the path, and matplotlib, checked before it."""
+    import importlib.util
+
+    from canmon.timeline import Timeline
+
+    if path.suffix.lower() not in PLOT_SUFFIXES:
+        raise CanmonError(f"--plot '{path}' must end in {', '.join(PLOT_SUFFIXES)} (the suffix picks the format)")
+    output_path(path, "--plot")
+    if importlib.util.find_spec("matplotlib") is None:
+        raise CanmonError("--plot needs matplotlib: pip install 'canmon[plot]'")
+    return Timeline(monitor.codec)
+
+
+def _draw(picture: Timeline, path: Path, monitor: Monitor, log: Path) -> None:
+    assert monitor.intake.start is not None  # the log held sensor frames (no_sensor_frame)
+    try:
+        picture.draw(path, monitor.intake.start, detections=monitor.detections,
+                     title=f"canmon replay {log.name}: readings, flags and confirmed faults")
+    except OSError as e:
+        raise CanmonError(f"writing --plot '{path}' failed: {e.strerror or e}") from None
 
 
 def _progress_bar(stack: contextlib.ExitStack, log: LogFile, monitor: Monitor) -> Callable[[int], None]:
@@ -146,7 +183,7 @@ def _do_fleet(args: argparse.Namespace) -> int:
     from canmon.fleet import csv_text, run_fleet, summary
 
     alone = [flag for flag, given in (("--output", args.output), ("--report", args.report),
-                                      ("--realtime", args.realtime)) if given]
+                                      ("--realtime", args.realtime), ("--plot", args.plot)) if given]
     if alone:
         raise CanmonError(f"{', '.join(alone)} {'is' if len(alone) == 1 else 'are'} for one log replayed alone; "
                           f"with several logs (or --jobs, --cluster, --fleet-out) use --fleet-out PATH.csv for "

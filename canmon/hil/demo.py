@@ -15,12 +15,12 @@ from pathlib import Path
 from typing import Any
 
 import can
-import numpy as np
 
 from canmon.bus.codec import Codec, FaultCommand
 from canmon.channels import INDEX, NAMES
 from canmon.health import FaultClass
 from canmon.monitor import Monitor
+from canmon.monitor.status import Detection
 from canmon.sim.emulator import Emulator
 from canmon.sim.emulator import run as run_emulator
 from canmon.sim.scenario import parse_scenario
@@ -140,55 +140,25 @@ def run_demo(monitor: Monitor, out_dir: Path, *, speed: float = 20.0, realtime: 
                        "cpu_s": live.cpu_s}}
     (out_dir / "demo-report.json").write_text(json.dumps(report, indent=2, default=str))
     try:
-        timeline(log_path, out_dir / "demo-timeline.png", start, rig.sent, codec)
+        timeline(log_path, out_dir / "demo-timeline.png", start, rig.sent, codec, monitor.detections)
         report["timeline"] = str(out_dir / "demo-timeline.png")
     except ImportError:
         report["timeline"] = None  # matplotlib not installed: pip install 'canmon[plot]'
     return report
 
 
-def timeline(log_path: Path, png: Path, start: float, injected: list[tuple[float, Injection]], codec: Codec) -> None:
-    """Signals (range-normalised), fault onsets and the monitor's flags, one row per channel."""
-    import matplotlib
+def timeline(log_path: Path, png: Path, start: float, injected: list[tuple[float, Injection]], codec: Codec,
+             detections: list[Detection] | None = None) -> None:
+    """The flight's readings, its injected faults, the monitor's flags and confirmed faults, one row per
+    channel (`canmon.timeline`), from demo.log (which holds the monitor's SensorHealth frames too)."""
+    from canmon.bus.logs import open_log
+    from canmon.timeline import Timeline
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from canmon.bus.logs import read_log
-    from canmon.channels import HI, LO
-    from canmon.health import Health
-
-    frames = read_log(log_path).frames
-    ids = frames.arbitration_id.astype(np.int64)
-    dec = codec.decode_sensor_batch(ids, frames.data, frames.dlc, frames.is_extended)
-    health_id = codec.frame_ids["SensorHealth"]
-    fig, axes = plt.subplots(len(NAMES), 1, figsize=(11, 14), sharex=True)
-    hrows = np.flatnonzero(ids == health_id)
-    ht = frames.timestamp[hrows] - start
-    msgs = [can.Message(arbitration_id=health_id, data=bytes(frames.data[i, :8]), is_extended_id=False)
-            for i in hrows]
-    hstates = np.array([[int(codec.decode(m)[1][f"{ch}_Health"]) for ch in NAMES] for m in msgs]).reshape(-1, 9)
-    for ch, ax in enumerate(axes):
-        m, slot = np.argwhere(codec.channel_index == ch)[0]
-        rows = dec.ok & (dec.index == m)
-        t = frames.timestamp[rows] - start
-        y = (dec.values[rows, slot] - LO[ch]) / (HI[ch] - LO[ch])
-        ax.plot(t, y, lw=0.6, color="tab:blue")
-        ax.set_ylim(-0.05, 1.05)
-        ax.set_ylabel(NAMES[ch], rotation=0, ha="right")
-        for tt, inj in injected:
-            if inj.channel == NAMES[ch]:
-                ax.axvline(tt, color="red", ls=":", lw=1)
-                ax.text(tt, 0.9, f" {inj.command.fault.name}", color="red", fontsize=7)
-        if len(ht):
-            flag = hstates[:, ch]
-            faulty = (flag >= 1) & (flag <= 6)
-            ax.fill_between(ht, 0, 1, where=faulty, color="orange", alpha=0.3, step="post", lw=0)
-            for code in np.unique(flag[faulty]):
-                first = ht[np.argmax(flag == code)]
-                ax.text(first, 0.05, f" flag: {Health(int(code)).name}", color="darkorange", fontsize=7)
-    axes[-1].set_xlabel("flight time (s): red = fault injected, orange = monitor flag")
-    fig.suptitle("canmon demo: signals (fraction of range), injected faults and flags")
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
-    plt.close(fig)
+    picture = Timeline(codec)
+    with open_log(log_path) as log:
+        for batch in log:
+            picture.add_input(batch)
+            picture.add_output(batch)
+    picture.draw(png, start, detections=detections or [],
+                 injected=[(t, inj.channel, inj.command.fault.name) for t, inj in injected],
+                 title="canmon demo: readings, injected faults, flags and confirmed faults")
