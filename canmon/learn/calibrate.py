@@ -51,15 +51,9 @@ def cluster_maxima(x: np.ndarray, u: float, gap: int) -> np.ndarray:
     return np.maximum.reduceat(x[over], starts)
 
 
-def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hour: float,
-                config: MonitorConfig | None = None, monitored: np.ndarray | None = None) -> dict[str, Any]:
-    """Per channel, the multiplier of the model's error that puts the need where healthy evidence
-    crosses it at the target's rate; ``traces``: per fault-free case, its hops' (evidence, model error)
-    ``(hops, 2, 9)`` (``canmon.learn.campaign.fly_recorded(traces=True)``); ``hours``: their length.
-    -> {"tail_scale": [9 floats], "per_channel": {name: what was measured}}."""
-    cfg = config or MonitorConfig()
-    n_ch = len(NAMES)
-    monitored = np.ones(n_ch, bool) if monitored is None else np.asarray(monitored, bool)
+def _statistics(traces: Sequence[np.ndarray], cfg: MonitorConfig) -> list[np.ndarray]:
+    """Per fault-free case, per hop and channel: the evidence over the model's error, kept over the last
+    ``confirm_slow`` hops where it also clears ``residual_sigmas`` (0 where not)."""
     stats = []  # per case: (hops, 9)
     for t in traces:
         if not len(t):
@@ -69,6 +63,36 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
             ratio = np.where(me > 0, e / me, 0.0)
         clears = np.isfinite(e) & (e >= cfg.thresholds.residual_sigmas)
         stats.append(_kept_over(np.nan_to_num(ratio, nan=0.0), clears, cfg.confirm_slow))
+    return stats
+
+
+def _tail(cols: list[np.ndarray], gap: int) -> tuple[float, np.ndarray]:
+    """The peaks-over-threshold level of one channel's statistic (``cols``: per case) and its clusters'
+    excesses over it: the first of ``TAIL_QUANTILES`` of the hops whose evidence counts at all (most hops'
+    does not: a point mass at 0) with ``MIN_PEAKS`` excursions, or the last tried."""
+    x = np.concatenate(cols) if cols else np.zeros(0)
+    positive = x[x > 0]
+    u, peaks = float(x.max()) if len(x) else 0.0, np.zeros(0)
+    for q in TAIL_QUANTILES:
+        if not len(positive):
+            break
+        u = float(np.quantile(positive, q))
+        peaks = np.concatenate([cluster_maxima(col, u, gap) for col in cols]) - u
+        if len(peaks) >= MIN_PEAKS:
+            break
+    return u, peaks
+
+
+def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hour: float,
+                config: MonitorConfig | None = None, monitored: np.ndarray | None = None) -> dict[str, Any]:
+    """Per channel, the multiplier of the model's error that puts the need where healthy evidence
+    crosses it at the target's rate; ``traces``: per fault-free case, its hops' (evidence, model error)
+    ``(hops, 2, 9)`` (``canmon.learn.campaign.fly_recorded(traces=True)``); ``hours``: their length.
+    -> {"tail_scale": [9 floats], "per_channel": {name: what was measured}}."""
+    cfg = config or MonitorConfig()
+    n_ch = len(NAMES)
+    monitored = np.ones(n_ch, bool) if monitored is None else np.asarray(monitored, bool)
+    stats = _statistics(traces, cfg)
     per_channel_target = false_alarms_per_hour / max(1, int(monitored.sum()))  # alarms an hour a channel
     scales = np.ones(n_ch)
     report: dict[str, Any] = {}
@@ -78,17 +102,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
         if not monitored[c] or not len(x):
             report[name] = {"hops": int(len(x))}
             continue
-        # the threshold: a high quantile of the hops whose evidence counts at all (most hops' does not:
-        # a point mass at 0), lowered where too few excursions pass it to fit their tail
-        positive = x[x > 0]
-        u, peaks = float(x.max()), np.zeros(0)
-        for q in TAIL_QUANTILES:
-            if not len(positive):
-                break
-            u = float(np.quantile(positive, q))
-            peaks = np.concatenate([cluster_maxima(col, u, cfg.confirm_slow) for col in cols]) - u
-            if len(peaks) >= MIN_PEAKS:
-                break
+        u, peaks = _tail(cols, cfg.confirm_slow)
         if len(peaks) >= MIN_PEAKS and peaks.mean() > 0:
             beta = float(peaks.mean())  # the exponential's scale, by its maximum likelihood
             rate = len(peaks) / hours  # excursions over u an hour
