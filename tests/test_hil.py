@@ -70,19 +70,27 @@ def test_the_suite_parses_and_covers_every_class_on_several_channels_and_conditi
 
 @pytest.mark.parametrize(("change", "key"), [
     ({"bogus": 1}, "'bogus'"),
-    ({"inject": [{"at_s": 5, "channel": "T99", "class": "bias"}]}, "inject[0].channel"),
-    ({"inject": [{"at_s": 5, "channel": "T45", "class": "normal"}]}, "inject[0].class"),
-    ({"inject": [{"at_s": 5, "channel": "T45", "class": "bias", "rate": 0.1}]}, "inject[0].rate"),
-    ({"inject": [{"at_s": 5, "channel": "T45", "class": "periodic_disturbance", "frequency": 50}]},
-     "inject[0].frequency"),
-    ({"inject": [{"at_s": 5, "channel": "T45", "class": "spike", "pulses": 1.5}]}, "inject[0].pulses"),
-    ({"inject": [{"at_s": 50, "channel": "T45", "class": "bias"}]}, "inject[0].at_s"),
+    ({"faults": [{"start_s": 5, "channel": "T99", "class": "bias"}]}, "faults[0].channel"),
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "normal"}]}, "faults[0].class"),
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "bias", "rate": 0.1}]}, "faults[0].rate"),
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "periodic_disturbance", "frequency_hz": 50}]},
+     "faults[0].frequency_hz"),
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "spike", "pulses": 1.5}]}, "faults[0].pulses"),
+    ({"faults": [{"start_s": 50, "channel": "T45", "class": "bias"}]}, "faults[0].start_s"),
+    # what a FaultInject frame cannot carry: canmon emulate flies it, canmon hil cannot send it
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "periodic_disturbance", "phase": 1.0}]},
+     "faults[0].phase"),
+    ({"faults": [{"start_s": 5, "channel": "T45", "class": "spike", "pulses": [[0, 1, 0.2], [0.3, 3, -0.1]]}]},
+     "faults[0].pulses"),
+    ({"duration_s": 300, "faults": [{"start_s": 5, "channel": "T45", "class": "bias", "duration_s": 200}]},
+     "faults[0].duration_s"),
     ({"expect": [{"channel": "T45", "class": "bias", "within_s": 1}]}, "expect[0].channel"),
-    ({"inject": [{"at_s": 8, "channel": "T45", "class": "bias"}],
+    ({"faults": [{"start_s": 8, "channel": "T45", "class": "bias"}],
       "expect": [{"channel": "T45", "class": "bias", "within_s": 3}]}, "expect[0].within_s"),
     ({"manoeuvre": {"kind": "loop"}}, "manoeuvre.kind"),
     ({"flight": {"altitude_m": 20000}}, "flight.altitude_m"),
     ({"no_other_flags": "yes"}, "no_other_flags"),
+    ({"duration_s": 900}, "duration_s"),
 ])
 def test_scenario_mistakes_name_the_file_and_the_key(change: dict, key: str) -> None:
     with pytest.raises(ScenarioError, match=r"^my\.toml: key .*" + key.replace("[", r"\[").replace("]", r"\]")):
@@ -100,13 +108,13 @@ def test_emulator_file_keeps_flight_and_manoeuvre_and_has_no_faults(tmp_path: Pa
 
 def test_injections_reach_the_emulator_as_the_faults_they_describe() -> None:
     codec = Codec()
-    doc = {**BASE, "inject": [
-        {"at_s": 4, "channel": "T45", "class": "short_circuit", "level": 0.02},
-        {"at_s": 4, "channel": "NL", "class": "open_circuit", "level": 0.01, "duration_s": 2.5},
-        {"at_s": 4, "channel": "P3", "class": "spike", "magnitude": -0.2, "pulses": 3},
-        {"at_s": 4, "channel": "T5", "class": "bias", "magnitude": 0.08},
-        {"at_s": 4, "channel": "P5", "class": "drift", "rate": -0.06},
-        {"at_s": 4.05, "channel": "T1", "class": "periodic_disturbance", "magnitude": 0.07, "frequency": 12.0},
+    doc = {**BASE, "faults": [
+        {"start_s": 4, "channel": "T45", "class": "short_circuit", "level": 0.02},
+        {"start_s": 4, "channel": "NL", "class": "open_circuit", "level": 0.01, "duration_s": 2.5},
+        {"start_s": 4, "channel": "P3", "class": "spike", "magnitude": -0.2, "pulses": 3},
+        {"start_s": 4, "channel": "T5", "class": "bias", "magnitude": 0.08},
+        {"start_s": 4, "channel": "P5", "class": "drift", "rate": -0.06},
+        {"start_s": 4.05, "channel": "T1", "class": "periodic_disturbance", "magnitude": 0.07, "frequency_hz": 12.0},
     ]}
     s = parse_hil_scenario(doc)
     emu = Emulator(parse_scenario(BASE))
@@ -120,6 +128,22 @@ def test_injections_reach_the_emulator_as_the_faults_they_describe() -> None:
     assert faults[3].magnitude == pytest.approx(0.08) and faults[4].rate == pytest.approx(-0.06)
     assert (faults[5].magnitude, faults[5].frequency_hz) == (pytest.approx(0.07), 12.0)
     assert s.injections[5].acts_at_s == pytest.approx(4.1)  # the emulator acts at 0.1 s block boundaries
+    # and they are the faults canmon emulate schedules from the same file (the sizes at FaultInject's resolution)
+    scheduled = parse_scenario(doc).faults
+    for f, g in zip(faults, scheduled):
+        assert (f.kind, f.channel, f.duration_s) == (g.kind, g.channel, g.duration_s)
+        assert (f.level, f.magnitude, f.rate, f.frequency_hz) == pytest.approx(
+            (g.level, g.magnitude, g.rate, g.frequency_hz), abs=1e-4)
+    assert faults[2].pulses == scheduled[2].pulses
+
+
+def test_sizes_left_out_are_drawn_once_with_the_seed_and_sent_as_drawn() -> None:
+    doc = {**BASE, "faults": [{"start_s": 4, "channel": "T5", "class": "bias"},
+                              {"start_s": 4, "channel": "P3", "class": "spike"}]}
+    bias, spike = parse_scenario(doc).faults
+    sent = parse_hil_scenario(doc).injections
+    assert sent[0].magnitude == bias.magnitude != 0
+    assert (sent[1].pulses, sent[1].magnitude) == (len(spike.pulses), spike.pulses[0].amplitude)
 
 
 # --- evaluation ----------------------------------------------------------------------------------
@@ -140,7 +164,7 @@ def _timeline(events: dict[float, dict[str, Health]], end: float = 10.0) -> list
     return out
 
 
-BIAS = parse_hil_scenario({**BASE, "inject": [{"at_s": 5, "channel": "T45", "class": "bias"}],
+BIAS = parse_hil_scenario({**BASE, "faults": [{"start_s": 5, "channel": "T45", "class": "bias"}],
                            "expect": [{"channel": "T45", "class": "bias", "within_s": 3}]})
 
 
@@ -250,9 +274,9 @@ def test_the_server_is_stopped_when_the_body_fails(tmp_path: Path) -> None:
 
 def test_cli_checks_every_file_before_starting_anything(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     bad = tmp_path / "bad.toml"
-    bad.write_text('duration_s = 10\n[[inject]]\nat_s = 5\nchannel = "T45"\nclass = "bogus"\n')
+    bad.write_text('duration_s = 10\n[[faults]]\nstart_s = 5\nchannel = "T45"\nclass = "bogus"\n')
     assert main(["hil", str(SUITE / SUBSET[0]), str(bad), "--out", str(tmp_path / "out")]) == 1
-    assert f"{bad}: key 'inject[0].class'" in capsys.readouterr().err
+    assert f"{bad}: key 'faults[0].class'" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
     assert main(["hil", str(tmp_path / "nope.toml")]) == 1
     assert "nope.toml: no such scenario" in capsys.readouterr().err

@@ -30,10 +30,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, faults; the format canmon hil "
+                                                 "reads too: docs/scenarios.md)")
     p.add_argument("--engine", choices=ENGINES,
                    help="engine model, overriding the scenario's 'engine' (default: the scenario's, else turboshaft)")
-    p.add_argument("--duration", type=positive_float, help="seconds to run (default: the scenario's; forever if none)")
+    p.add_argument("--duration", type=positive_float,
+                   help="seconds to run (default: the scenario's duration_s; forever without --scenario)")
     p.add_argument("--seed", type=nonnegative_int, help="random seed (default: the scenario's)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true", default=True,
@@ -73,6 +75,10 @@ def _do_emulate(args: argparse.Namespace) -> int:
             f"({choice.where()}), "
             f"{'realtime' if args.realtime else 'fast'}, "
             f"{'until stopped' if duration is None else f'{duration:g} s'}")
+        if scenario.harness_keys:  # the file is also a HIL scenario: say what of it this run leaves out
+            keys = ", ".join({"expect": "[[expect]]", "bus": "[bus]"}.get(k, k) for k in scenario.harness_keys)
+            say(f"{scenario.source}: {keys}: for canmon hil, which checks the monitor against them; "
+                "emulate flies the flight and its faults")
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,
                     log=writer.write if writer else None, stop=stop, on_event=say)
     wall = time.perf_counter() - t0

@@ -21,7 +21,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                     "'canmon monitor --no-table' and 'canmon emulate' as its clients, send FaultInject frames "
                     "at the scenario's times, and check the monitor's SensorHealth frames against the "
                     "scenario's expectations. Real time. Exit status 0 only if every scenario passes. "
-                    "File format: docs/hil.md.")
+                    "File format (the one canmon emulate reads): docs/scenarios.md.")
     p.set_defaults(func=_do_hil)
     define_arguments(p, _add_arguments)
 

@@ -44,7 +44,7 @@ class ExpectationResult:
     expected: str
     within_s: float
     injected: str
-    at_s: float
+    start_s: float
     onset_s: float | None  # where the emulator put it; None: it never obeyed the command
     seen: str | None  # the first flag on the channel at or after the onset
     seen_s: float | None
@@ -94,7 +94,8 @@ def evaluate(scenario: HilScenario, onsets: Sequence[float | None], health: Sequ
             else:
                 reason = ""
         results.append(ExpectationResult(
-            channel=e.channel, expected=e.fault.name, within_s=e.within_s, injected=inj.describe(), at_s=inj.at_s,
+            channel=e.channel, expected=e.fault.name, within_s=e.within_s, injected=inj.describe(),
+            start_s=inj.start_s,
             onset_s=onset, seen=seen, seen_s=seen_s, delay_s=delay, latency_s=latency, passed=not reason,
             reason=reason))
     flags: list[Flag] = []

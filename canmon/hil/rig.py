@@ -6,7 +6,7 @@ For one scenario (:func:`canmon.hil.scenario.load_hil_scenario`) :func:`run_scen
    client, on which an :class:`canmon.hil.observer.Observer` listens;
 2. starts ``canmon monitor --no-table`` and waits until its live loop runs;
 3. starts ``canmon emulate`` with the scenario's flight and manoeuvre (no scheduled faults);
-4. sends a ``FaultInject`` frame for every ``[[inject]]`` at its time, as a rig's fault-insertion
+4. sends a ``FaultInject`` frame for every ``[[faults]]`` table at its time, as a rig's fault-insertion
    unit would, and optionally extra frames of an unknown id (``load_fps``) to load the bus;
 5. waits for the flight to end and the monitor to have drained the bus, stops everything;
 6. replays the monitor's log (:func:`replay_check`), checks the ``SensorHealth`` frames it heard
@@ -226,7 +226,7 @@ def _collect(result: ScenarioResult, scenario: HilScenario, obs: Observer, emula
                       "detections": report.get("detections", [])}
     start = obs.start_ts
     onsets = _parse_onsets(emu_err, scenario.injections)
-    result.injections = [{"at_s": inj.at_s, "acts_at_s": round(inj.acts_at_s, 6), "sent_at_s": s[0],
+    result.injections = [{"start_s": inj.start_s, "acts_at_s": round(inj.acts_at_s, 6), "sent_at_s": s[0],
                           "onset_s": o, "what": inj.describe()}
                          for inj, s, o in zip(scenario.injections, sent_at, onsets)]
     end_s = (obs.latest_ts - start) if start is not None and obs.latest_ts is not None else 0.0

@@ -1,8 +1,10 @@
-"""HIL scenario files: a flight for the emulator, the faults to inject over the bus, what the monitor must show.
+"""HIL scenario files: the flight for the emulator, the faults to inject over the bus, what the monitor must show.
 
-The file format is documented in ``docs/hil.md``. :func:`load_hil_scenario` reads one file,
-:func:`parse_hil_scenario` checks a parsed document (every mistake is a ``ScenarioError`` naming the
-file and the key), :func:`find_scenarios` expands folders into their files.
+The file format is the one ``canmon emulate`` reads (:mod:`canmon.sim.scenario`, described in
+``docs/scenarios.md``): that module parses the flight and the ``[[faults]]``, this one the harness's
+keys (``[[expect]]``, ``no_other_flags``, ``[bus]``) and what a FaultInject frame cannot carry.
+:func:`load_hil_scenario` reads one file, :func:`parse_hil_scenario` checks a parsed document (every
+mistake is a ``ScenarioError`` naming the file and the key), :func:`find_scenarios` expands folders.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from canmon.bus.codec import FaultCommand
 from canmon.channels import INDEX, NAMES
 from canmon.errors import ScenarioError
 from canmon.health import FAULTS, FaultClass
+from canmon.sim.faults import Fault, spread_pulses
 from canmon.sim.scenario import parse_scenario, read_toml
 
 __all__ = [
@@ -32,45 +35,46 @@ __all__ = [
 ]
 
 BLOCK_S = 0.1  # the emulator obeys bus commands between blocks of 0.1 s (canmon.sim.emulator.BLOCK)
-
-_TOP_KEYS = {"name", "description", "duration_s", "seed", "no_other_flags", "flight", "manoeuvre", "noise",
-             "bus", "inject", "expect"}
-_INJECT_KEYS = {"at_s", "channel", "class", "level", "magnitude", "rate", "frequency", "pulses", "duration_s"}
-_PARAMS: dict[FaultClass, set[str]] = {  # which size keys apply to which class
-    FaultClass.short_circuit: {"level"},
-    FaultClass.open_circuit: {"level"},
-    FaultClass.spike: {"magnitude", "pulses"},
-    FaultClass.bias: {"magnitude"},
-    FaultClass.drift: {"rate"},
-    FaultClass.periodic_disturbance: {"magnitude", "frequency"},
-}
+DURATION_S = (1.0, 600.0)  # a rig flight: long enough to start, short enough to run in a suite
+FAULT_DURATION_MAX_S = 127.5  # FaultInject_Duration's range (dbc/engine.dbc)
+_EMULATOR_KEYS = ("name", "duration_s", "seed", "engine", "flight", "manoeuvre", "noise")
 _FAULT_NAMES = tuple(f.name for f in FAULTS)
 
 
 @dataclass(frozen=True)
 class Injection:
-    """One ``[[inject]]``: a FaultInject frame sent at ``at_s`` seconds of flight."""
+    """One ``[[faults]]`` table as canmon hil sends it: a FaultInject frame, acting at ``start_s``
+    seconds of flight (rounded up to the emulator's next 0.1 s block)."""
 
-    at_s: float
+    start_s: float
     channel: str
     fault: FaultClass
     level: float = 0.0  # short/open circuit: distance from the rail, fraction of R
     magnitude: float = 0.0  # bias offset (signed), periodic amplitude, spike amplitude (signed), fraction of R
     rate: float = 0.0  # drift, R per second (signed)
-    frequency: float = 0.0  # periodic disturbance, Hz
+    frequency_hz: float = 0.0  # periodic disturbance
     pulses: int = 0  # spike: number of pulses
     duration_s: float = 0.0  # 0: until the end of the flight
 
+    @classmethod
+    def of(cls, f: Fault) -> Injection:
+        """The FaultInject form of a parsed fault (its sizes as given, or as drawn with the scenario's seed)."""
+        spike = f.kind is FaultClass.spike
+        return cls(start_s=f.start_s, channel=f.channel, fault=f.kind, level=f.level,
+                   magnitude=f.pulses[0].amplitude if spike else f.magnitude, rate=f.rate,
+                   frequency_hz=f.frequency_hz, pulses=len(f.pulses) if spike else 0,
+                   duration_s=f.duration_s or 0.0)
+
     @property
     def acts_at_s(self) -> float:
-        """The emulator block boundary where the fault should start: ``at_s`` rounded up to 0.1 s."""
-        return math.ceil(self.at_s / BLOCK_S - 1e-6) * BLOCK_S
+        """The emulator block boundary where the fault should start: ``start_s`` rounded up to 0.1 s."""
+        return math.ceil(self.start_s / BLOCK_S - 1e-6) * BLOCK_S
 
     def command(self) -> FaultCommand:
-        """The FaultInject command (zero sizes are drawn by the emulator from the fault table)."""
+        """The FaultInject command."""
         k = self.fault
         magnitude = self.level if k in (FaultClass.short_circuit, FaultClass.open_circuit) else self.magnitude
-        frequency = float(self.pulses) if k is FaultClass.spike else self.frequency
+        frequency = float(self.pulses) if k is FaultClass.spike else self.frequency_hz
         return FaultCommand(channel=INDEX[self.channel], fault=k, magnitude=magnitude, rate=self.rate,
                             frequency=frequency, start_delay=0.0, duration=self.duration_s)
 
@@ -79,7 +83,7 @@ class Injection:
         size = {FaultClass.short_circuit: f"level {self.level:g} R", FaultClass.open_circuit: f"level {self.level:g} R",
                 FaultClass.spike: f"{self.pulses or '?'} x {self.magnitude:+g} R",
                 FaultClass.bias: f"{self.magnitude:+g} R", FaultClass.drift: f"{self.rate:+g} R/s",
-                FaultClass.periodic_disturbance: f"{self.magnitude:g} R at {self.frequency:g} Hz"}[k]
+                FaultClass.periodic_disturbance: f"{self.magnitude:g} R at {self.frequency_hz:g} Hz"}[k]
         return f"{self.channel} {k.name} ({size})"
 
 
@@ -94,13 +98,13 @@ class Expectation:
 
 @dataclass
 class HilScenario:
-    """One scenario file: the emulator's flight, the injections sent over the bus, the expectations."""
+    """One scenario file: the emulator's flight, the faults sent over the bus, the expectations."""
 
     name: str
     source: str
     duration_s: float
     seed: int
-    emulator: dict[str, Any]  # the emulator's scenario (name, duration_s, seed, flight, manoeuvre, noise)
+    emulator: dict[str, Any]  # the emulator's scenario: the file's, without the faults and the harness's keys
     injections: list[Injection] = field(default_factory=list)
     expectations: list[Expectation] = field(default_factory=list)
     no_other_flags: bool = True
@@ -112,7 +116,7 @@ class HilScenario:
         return next(i for i, inj in enumerate(self.injections) if inj.channel == e.channel)
 
     def emulator_toml(self) -> str:
-        """The emulator's scenario file: everything but the injections, which come over the bus."""
+        """The emulator's scenario file: everything but the faults, which come over the bus."""
         return _toml(self.emulator)
 
 
@@ -149,49 +153,30 @@ def _fault_class(src: str, key: str, value: Any) -> FaultClass:
     return FaultClass[value]
 
 
-def _injection(src: str, i: int, t: Any, duration: float) -> Injection:
-    key = f"inject[{i}]"
-    t = _keys(src, key + ".", t, _INJECT_KEYS)
-    for required in ("at_s", "channel", "class"):
-        if required not in t:
-            raise _fail(src, f"{key}.{required}", "missing")
-    at = _num(src, f"{key}.at_s", t["at_s"], 0.0, duration)
-    ch = _channel(src, f"{key}.channel", t["channel"])
-    k = _fault_class(src, f"{key}.class", t["class"])
-    for p in ("level", "magnitude", "rate", "frequency", "pulses"):
-        if p in t and p not in _PARAMS[k]:
-            raise _fail(src, f"{key}.{p}", f"does not apply to {k.name} (it takes: {', '.join(sorted(_PARAMS[k]))})")
-    kw: dict[str, Any] = {}
-    limits = {"level": (0.0, 0.5), "magnitude": (-1.0, 1.0), "rate": (-3.0, 3.0), "frequency": (0.25, 49.75),
-              "duration_s": (0.0, 127.5)}  # FaultInject's signal ranges, frequency below Nyquist
-    for p, (lo, hi) in limits.items():
-        if p in t:
-            kw[p] = _num(src, f"{key}.{p}", t[p], lo, hi)
-    if "pulses" in t:
-        if isinstance(t["pulses"], bool) or not isinstance(t["pulses"], int) or not 1 <= t["pulses"] <= 63:
-            raise _fail(src, f"{key}.pulses", f"expected an integer in [1, 63], got {t['pulses']!r}")
-        kw["pulses"] = t["pulses"]
-    if k is FaultClass.periodic_disturbance and "magnitude" in kw and kw["magnitude"] < 0:
-        raise _fail(src, f"{key}.magnitude", "a periodic amplitude must not be negative")
-    return Injection(at_s=at, channel=ch, fault=k, **kw)
+def _injection(src: str, i: int, table: dict[str, Any], fault: Fault, duration: float) -> Injection:
+    """A parsed fault as a FaultInject frame; what the frame cannot carry is an error naming the key."""
+    key = f"faults[{i}]"
+    if fault.start_s > duration:
+        raise _fail(src, f"{key}.start_s", f"{fault.start_s:g} s is after the end of the flight ({duration:g} s)")
+    if "phase" in table:
+        raise _fail(src, f"{key}.phase", "a FaultInject frame carries no phase, so canmon hil cannot send it: "
+                                         "leave it out (the emulator draws it)")
+    if isinstance(table.get("pulses"), list) and fault.pulses != spread_pulses(len(fault.pulses),
+                                                                              fault.pulses[0].amplitude):
+        raise _fail(src, f"{key}.pulses", "a FaultInject frame carries a count of pulses and one amplitude, not a "
+                                          "list: write pulses = N and magnitude for canmon hil")
+    if (fault.duration_s or 0.0) > FAULT_DURATION_MAX_S:
+        raise _fail(src, f"{key}.duration_s", f"a FaultInject frame carries at most {FAULT_DURATION_MAX_S:g} s "
+                                              "(0 or absent: until the end of the flight)")
+    return Injection.of(fault)
 
 
 def parse_hil_scenario(data: dict[str, Any], source: str = "<string>") -> HilScenario:
     """A parsed TOML document -> HilScenario; every mistake is a ScenarioError naming file and key."""
-    _keys(source, "", data, _TOP_KEYS)
-    for required in ("duration_s",):
-        if required not in data:
-            raise _fail(source, required, "missing")
-    duration = _num(source, "duration_s", data["duration_s"], 1.0, 600.0)
-    seed = data.get("seed", 0)
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
-        raise _fail(source, "seed", f"expected a non-negative integer, got {seed!r}")
-    name = str(data.get("name", Path(source).stem))
-    emu: dict[str, Any] = {"name": name, "duration_s": duration, "seed": seed}
-    for k in ("flight", "manoeuvre", "noise"):
-        if k in data:
-            emu[k] = data[k]
-    parse_scenario(emu, source)  # the emulator's own checks, with this file's name, now rather than later
+    sc = parse_scenario(data, source)  # the format's own checks: flight, manoeuvre, noise, faults
+    duration = _num(source, "duration_s", sc.duration_s, *DURATION_S)
+    emu: dict[str, Any] = {"name": sc.name, "duration_s": duration, "seed": sc.seed}
+    emu.update({k: data[k] for k in _EMULATOR_KEYS if k in data and k not in emu})
     no_other = data.get("no_other_flags", True)
     if not isinstance(no_other, bool):
         raise _fail(source, "no_other_flags", f"expected true or false, got {no_other!r}")
@@ -199,11 +184,11 @@ def parse_hil_scenario(data: dict[str, Any], source: str = "<string>") -> HilSce
     if "bus" in data:
         bus = _keys(source, "bus.", data["bus"], {"load_fps"})
         load = _num(source, "bus.load_fps", bus.get("load_fps", 0.0), 0.0, 5000.0)
-    inj_raw, exp_raw = data.get("inject", []), data.get("expect", [])
-    for k, v in (("inject", inj_raw), ("expect", exp_raw)):
-        if not isinstance(v, list):
-            raise _fail(source, k, f"expected an array of tables ([[{k}]])")
-    injections = [_injection(source, i, t, duration) for i, t in enumerate(inj_raw)]
+    exp_raw = data.get("expect", [])
+    if not isinstance(exp_raw, list):
+        raise _fail(source, "expect", "expected an array of tables ([[expect]])")
+    injections = [_injection(source, i, t, f, duration) for i, (t, f) in enumerate(zip(data.get("faults", []),
+                                                                                         sc.faults))]
     expectations: list[Expectation] = []
     for i, t in enumerate(exp_raw):
         key = f"expect[{i}]"
@@ -216,17 +201,17 @@ def parse_hil_scenario(data: dict[str, Any], source: str = "<string>") -> HilSce
                         _num(source, f"{key}.within_s", t["within_s"], 0.05, 60.0))
         on_channel = [inj for inj in injections if inj.channel == e.channel]
         if len(on_channel) != 1:
-            raise _fail(source, f"{key}.channel", f"{len(on_channel)} injections on {e.channel}: an expectation "
-                                                  "needs exactly one [[inject]] on its channel")
+            raise _fail(source, f"{key}.channel", f"{len(on_channel)} faults on {e.channel}: an expectation "
+                                                  "needs exactly one [[faults]] table on its channel")
         if on_channel[0].acts_at_s + e.within_s > duration + 1e-9:
             raise _fail(source, f"{key}.within_s", f"the flight ends at {duration:g} s, before the onset "
                                                    f"{on_channel[0].acts_at_s:g} s + {e.within_s:g} s")
         if any(x.channel == e.channel for x in expectations):
             raise _fail(source, f"{key}.channel", f"a second expectation on {e.channel}")
         expectations.append(e)
-    return HilScenario(name=name, source=source, duration_s=duration, seed=seed, emulator=emu,
+    return HilScenario(name=sc.name, source=source, duration_s=duration, seed=sc.seed, emulator=emu,
                        injections=injections, expectations=expectations, no_other_flags=no_other,
-                       load_fps=load, description=str(data.get("description", "")))
+                       load_fps=load, description=sc.description)
 
 
 def load_hil_scenario(path: str | os.PathLike[str]) -> HilScenario:

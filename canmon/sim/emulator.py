@@ -18,7 +18,7 @@ import numpy as np
 from canmon.bus.codec import FAULT_CLEAR, FAULT_INJECT, Codec, FaultCommand, FrameError
 from canmon.channels import DT, NAMES
 from canmon.health import FaultClass
-from canmon.sim.faults import Fault, Pulse, random_fault
+from canmon.sim.faults import Fault, random_fault, spread_pulses
 from canmon.sim.scenario import Scenario
 from canmon.sim.simulation import Simulator
 
@@ -105,9 +105,7 @@ class Emulator:
         if k is FaultClass.spike and (cmd.magnitude or cmd.frequency):
             count = int(cmd.frequency) or len(f.pulses)
             amp = cmd.magnitude or f.pulses[0].amplitude
-            delays = np.linspace(0.0, 0.5, count) if count > 1 else np.zeros(1)
-            pulses = tuple(Pulse(float(np.round(d / DT) * DT), 2, float(amp)) for d in delays)
-            return Fault(name, k, start, duration, pulses=pulses)
+            return Fault(name, k, start, duration, pulses=spread_pulses(count, amp))
         return f
 
 

@@ -23,6 +23,7 @@ SPIKE_AMPLITUDE = (0.05, 0.3)
 SPIKE_COUNT = (1, 5)
 SPIKE_WIDTH = (1, 3)  # samples
 SPIKE_SPAN_S = 0.5  # the pulses fall within this time after onset
+SPREAD_WIDTH = 2  # samples: the width of each pulse of :func:`spread_pulses`
 BIAS_OFFSET = (0.02, 0.15)
 DRIFT_RATE = (0.02, 0.2)  # R per second
 PERIODIC_AMPLITUDE = (0.02, 0.15)
@@ -118,6 +119,14 @@ class Fault:
         if k is FaultClass.drift:
             return abs(self.rate) * ch.range * max(0.0, min(at_s, self.end_s) - self.start_s)
         return abs(self.magnitude) * ch.range
+
+
+def spread_pulses(count: int, amplitude: float) -> tuple[Pulse, ...]:
+    """``count`` pulses of one ``amplitude``, evenly spread over :data:`SPIKE_SPAN_S` from the onset,
+    each :data:`SPREAD_WIDTH` samples wide: the spike a FaultInject frame describes (its Frequency
+    field is the count), and a scenario's ``pulses = N``."""
+    delays = np.linspace(0.0, SPIKE_SPAN_S, count) if count > 1 else np.zeros(1)
+    return tuple(Pulse(float(np.round(d / DT) * DT), SPREAD_WIDTH, float(amplitude)) for d in delays)
 
 
 def random_fault(

@@ -1,37 +1,18 @@
-"""Flights to simulate: flight condition, manoeuvre (the PLA profile) and scheduled faults (TOML).
+"""Flights to simulate: flight condition, manoeuvre (the PLA profile) and faults, from a TOML file.
 
-A scenario file looks like::
-
-    name = "climb with a T45 bias"
-    duration_s = 60
-    seed = 7
-    engine = "turboshaft"     # or "turbofan" (canmon.sim.turbofan); the default is the turboshaft
-
-    [flight]
-    altitude_m = 3000
-    mach = 0.3
-
-    [manoeuvre]
-    kind = "steps"            # hold | steps | ramps | random | profile
-    levels = ["idle", "cruise", "max"]   # named levels are the chosen engine's
-    hold_s = [3, 8]
-
-    [[faults]]
-    channel = "T45"
-    class = "bias"
-    start_s = 20
-    magnitude = 0.08          # parameters left out are drawn from the fault table with the seed
-
-The flight condition must lie in the chosen engine's envelope (turboshaft: 0-6 km, Mach 0-0.6;
-turbofan: 0-8 km, Mach 0 to :func:`canmon.sim.turbofan.mach_limit`). Every mistake is a
-:class:`ScenarioError` naming the file, the key and the problem.
+One scenario format serves ``canmon emulate``, which schedules the ``[[faults]]`` in the simulation,
+and ``canmon hil``, which sends them over the bus as FaultInject frames and checks the monitor's
+flags against ``[[expect]]``; ``docs/scenarios.md`` describes every key. This module reads all of it
+but the harness's own keys (:data:`HARNESS_KEYS`), which it accepts and leaves to
+:mod:`canmon.hil.scenario`. Every mistake is a :class:`ScenarioError` naming the file, the key and
+the problem; the spellings of the old HIL format are refused with the key that replaced them.
 """
 
 from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -42,7 +23,7 @@ from canmon.errors import ScenarioError
 from canmon.health import CLASS_NAMES, FaultClass
 from canmon.sim import turbofan
 from canmon.sim.engine import IDLE_PLA, MAX_PLA, PLA_LEVELS, FlightCondition
-from canmon.sim.faults import Fault, Pulse, random_fault
+from canmon.sim.faults import Fault, Pulse, random_fault, spread_pulses
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -130,6 +111,8 @@ class Scenario:
     faults: list[Fault] = field(default_factory=list)
     source: str = "<built-in>"
     engine: str = "turboshaft"  # one of ENGINES
+    description: str = ""
+    harness_keys: tuple[str, ...] = ()  # the HARNESS_KEYS the file holds: canmon hil's, not flown
 
     def make_manoeuvre(self, seed: int | None = None) -> Manoeuvre:
         """The lever profile; what the scenario leaves out is the engine's (levels, idle start)."""
@@ -137,11 +120,29 @@ class Scenario:
         return Manoeuvre(seed=self.seed if seed is None else seed, **fields)
 
 
-# --- loading -----------------------------------------------------------------------------------
+# --- loading ---------------------------------------------------------------------------------
 
-_TOP_KEYS = {"name", "duration_s", "seed", "engine", "flight", "manoeuvre", "noise", "faults"}
+_TOP_KEYS = {"name", "description", "duration_s", "seed", "engine", "flight", "manoeuvre", "noise", "faults"}
+HARNESS_KEYS = ("bus", "expect", "no_other_flags")  # canmon hil's checks (canmon.hil.scenario); emulate ignores them
 _FAULT_KEYS = {"channel", "class", "start_s", "duration_s", "level", "magnitude", "rate", "frequency_hz",
                "phase", "pulses"}
+SIZE_KEYS: dict[FaultClass, tuple[str, ...]] = {  # the size keys that apply to each class
+    FaultClass.short_circuit: ("level",),
+    FaultClass.open_circuit: ("level",),
+    FaultClass.spike: ("magnitude", "pulses"),
+    FaultClass.bias: ("magnitude",),
+    FaultClass.drift: ("rate",),
+    FaultClass.periodic_disturbance: ("magnitude", "frequency_hz", "phase"),
+}
+# The ranges a FaultInject frame carries (dbc/engine.dbc; the frequency in 0.25 Hz steps, below the
+# 50 Hz Nyquist frequency), so that a file means the same scheduled by emulate or sent by hil.
+_LIMITS = {"level": (0.0, 0.5), "magnitude": (-1.0, 1.0), "rate": (-3.0, 3.0), "frequency_hz": (0.25, 49.75),
+           "phase": (-10.0, 10.0)}
+PULSES_MAX = 63  # a FaultInject frame's Frequency field holds the count of a spike's pulses
+_FORMAT = "one scenario format for canmon emulate and canmon hil: docs/scenarios.md"
+_RENAMED_TOP = {"inject": "renamed: write [[faults]] for [[inject]], and in it start_s for at_s and frequency_hz "
+                          f"for frequency ({_FORMAT})"}
+_RENAMED_FAULT = {"at_s": f"renamed to start_s ({_FORMAT})", "frequency": f"renamed to frequency_hz ({_FORMAT})"}
 
 
 def _fail(src: str, key: str, problem: str) -> ScenarioError:
@@ -173,8 +174,11 @@ def _level(src: str, key: str, value: Any, levels: dict[str, float] = PLA_LEVELS
     return _number(src, key, value, 0.0, 110.0)
 
 
-def _check_keys(src: str, prefix: str, table: dict[str, Any], allowed: set[str]) -> None:
+def _check_keys(src: str, prefix: str, table: dict[str, Any], allowed: set[str],
+                renamed: dict[str, str] | None = None) -> None:
     for k in table:
+        if renamed and k in renamed:
+            raise _fail(src, f"{prefix}{k}", renamed[k])
         if k not in allowed:
             raise _fail(src, f"{prefix}{k}", f"unknown key (allowed: {', '.join(sorted(allowed))})")
 
@@ -214,11 +218,30 @@ def _manoeuvre(src: str, m: Any, levels: dict[str, float] = PLA_LEVELS) -> dict[
     return out
 
 
+def _pulses(src: str, key: str, value: Any) -> int | tuple[Pulse, ...]:
+    """``pulses``: a count (spread like a FaultInject's spike) or a list of [delay_s, width_samples, amplitude]."""
+    if isinstance(value, int) and not isinstance(value, bool):
+        if not 1 <= value <= PULSES_MAX:
+            raise _fail(src, key, f"expected a count in [1, {PULSES_MAX}], got {value!r}")
+        return value
+    if not isinstance(value, list) or not value:
+        raise _fail(src, key, f"expected a count in [1, {PULSES_MAX}] or a list of [delay_s, width_samples, "
+                              f"amplitude], got {value!r}")
+    parsed = []
+    for j, p in enumerate(value):
+        if not (isinstance(p, list) and len(p) == 3):
+            raise _fail(src, f"{key}[{j}]", f"expected [delay_s, width_samples, amplitude], got {p!r}")
+        width = _number(src, f"{key}[{j}]", p[1], 1, 100)
+        parsed.append(Pulse(_number(src, f"{key}[{j}]", p[0], 0.0), int(width),
+                            _number(src, f"{key}[{j}]", p[2], -1.0, 1.0)))
+    return tuple(parsed)
+
+
 def _fault(src: str, i: int, f: Any, rng: np.random.Generator) -> Fault:
     key = f"faults[{i}]"
     if not isinstance(f, dict):
         raise _fail(src, key, "expected a table")
-    _check_keys(src, key + ".", f, _FAULT_KEYS)
+    _check_keys(src, key + ".", f, _FAULT_KEYS, _RENAMED_FAULT)
     for required in ("channel", "class", "start_s"):
         if required not in f:
             raise _fail(src, f"{key}.{required}", "missing")
@@ -228,31 +251,25 @@ def _fault(src: str, i: int, f: Any, rng: np.random.Generator) -> Fault:
         raise _fail(src, f"{key}.class",
                     f"unknown fault class {f['class']!r}: expected one of {', '.join(CLASS_NAMES[1:])}")
     kind = FaultClass[f["class"]]
+    for k in (*_LIMITS, "pulses"):
+        if k in f and k not in SIZE_KEYS[kind]:
+            raise _fail(src, f"{key}.{k}", f"does not apply to {kind.name} (it takes: {', '.join(SIZE_KEYS[kind])})")
     start = _number(src, f"{key}.start_s", f["start_s"], 0.0)
-    duration = _number(src, f"{key}.duration_s", f["duration_s"], 0.0) if "duration_s" in f else None
-    drawn = random_fault(kind, f["channel"], start, rng, duration)
-    params: dict[str, Any] = {}
-    limits = {"level": (0.0, 0.5), "magnitude": (-1.0, 1.0), "rate": (-5.0, 5.0), "frequency_hz": (0.0, 50.0),
-              "phase": (-10.0, 10.0)}
-    for k, (lo, hi) in limits.items():
-        if k in f:
-            params[k] = _number(src, f"{key}.{k}", f[k], lo, hi)
-    if "frequency_hz" in params and params["frequency_hz"] >= 50.0:
-        raise _fail(src, f"{key}.frequency_hz", "must be below the 50 Hz Nyquist frequency")
-    if "pulses" in f:
-        pulses = f["pulses"]
-        if not isinstance(pulses, list) or not pulses:
-            raise _fail(src, f"{key}.pulses", "expected a list of [delay_s, width_samples, amplitude]")
-        parsed = []
-        for j, p in enumerate(pulses):
-            if not (isinstance(p, list) and len(p) == 3):
-                raise _fail(src, f"{key}.pulses[{j}]", f"expected [delay_s, width_samples, amplitude], got {p!r}")
-            width = _number(src, f"{key}.pulses[{j}]", p[1], 1, 100)
-            parsed.append(Pulse(_number(src, f"{key}.pulses[{j}]", p[0], 0.0), int(width),
-                                _number(src, f"{key}.pulses[{j}]", p[2], -1.0, 1.0)))
-        params["pulses"] = tuple(parsed)
-    from dataclasses import replace
-
+    duration = _number(src, f"{key}.duration_s", f["duration_s"], 0.0) if "duration_s" in f else 0.0
+    # drawn first, whatever the file gives, so that each fault's draws do not depend on the keys of another
+    drawn = random_fault(kind, f["channel"], start, rng, duration or None)  # 0: until the end
+    params: dict[str, Any] = {k: _number(src, f"{key}.{k}", f[k], *lim) for k, lim in _LIMITS.items() if k in f}
+    if kind is FaultClass.periodic_disturbance and params.get("magnitude", 0.0) < 0:
+        raise _fail(src, f"{key}.magnitude", "a periodic amplitude must not be negative")
+    if kind is FaultClass.spike and ("pulses" in f or "magnitude" in f):
+        pulses = _pulses(src, f"{key}.pulses", f["pulses"]) if "pulses" in f else len(drawn.pulses)
+        magnitude = params.pop("magnitude", None)
+        if isinstance(pulses, int):  # a count: as the emulator spreads a FaultInject's spike
+            params["pulses"] = spread_pulses(pulses, drawn.pulses[0].amplitude if magnitude is None else magnitude)
+        elif magnitude is not None:
+            raise _fail(src, f"{key}.magnitude", "not with a list of pulses: the list gives each pulse's amplitude")
+        else:
+            params["pulses"] = pulses
     return replace(drawn, **params)
 
 
@@ -282,13 +299,18 @@ def _flight(src: str, fl: Any, engine: str) -> FlightCondition:
 
 def parse_scenario(data: dict[str, Any], source: str = "<string>", engine: str | None = None) -> Scenario:
     """A parsed TOML document -> Scenario. ``engine``, if given, overrides the document's ``engine``
-    key (``canmon emulate --engine``): the flight and named levels are then checked against it."""
-    _check_keys(source, "", data, _TOP_KEYS)
-    sc = Scenario(source=source)
+    key (``canmon emulate --engine``): the flight and named levels are then checked against it.
+    ``source`` names the file in errors, and its stem is the name where the file gives none."""
+    _check_keys(source, "", data, _TOP_KEYS | set(HARNESS_KEYS), _RENAMED_TOP)
+    sc = Scenario(source=source, harness_keys=tuple(k for k in HARNESS_KEYS if k in data))
     if engine is not None or "engine" in data:
         sc.engine = _engine(source, engine if engine is not None else data["engine"])
     if "name" in data:
         sc.name = str(data["name"])
+    elif not source.startswith("<"):
+        sc.name = Path(source).stem
+    if "description" in data:
+        sc.description = str(data["description"])
     if "duration_s" in data:
         sc.duration_s = _number(source, "duration_s", data["duration_s"], 0.01)
     if "seed" in data:
