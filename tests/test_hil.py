@@ -197,6 +197,17 @@ def test_evaluate_flags_elsewhere_before_the_onset_and_signal_lost_are_unexpecte
     assert flags == []
 
 
+def test_evaluate_a_fault_no_expectation_checks_explains_its_channels_flags_from_its_onset() -> None:
+    unchecked = parse_hil_scenario({**BASE, "faults": [{"start_s": 5, "channel": "T45", "class": "bias"}]})
+    tl = _timeline({4.0: {"P3": Health.spike}, 5.5: {"T45": Health.drift}, 6.0: {"T45": Health.bias}})
+    res, flags, never = evaluate(unchecked, [5.0], tl, 10.0)
+    assert res == [] and never == [] and [(f.channel, f.state) for f in flags] == [("P3", "spike")]
+    _, flags, _ = evaluate(unchecked, [5.0], _timeline({4.0: {"T45": Health.bias}}), 10.0)
+    assert [(f.channel, f.t) for f in flags] == [("T45", 4.0)]  # before its onset, a flag is a flag
+    _, flags, _ = evaluate(unchecked, [None], _timeline({6.0: {"T45": Health.bias}}), 10.0)
+    assert [(f.channel, f.t) for f in flags] == [("T45", 6.0)]  # never injected: nothing to explain it
+
+
 def test_evaluate_a_monitor_that_never_says_normal_fails() -> None:
     free = parse_hil_scenario(BASE)
     tl = [HealthSample(t, t, (A,) * len(NAMES)) for t in np.arange(0, 10, 0.1)]
@@ -327,6 +338,35 @@ def test_hil_subset_passes_at_400_frames_per_second_without_losing_a_frame(tmp_p
         f = r["frames"]
         assert f["lost"] == 0 and f["monitor_sequence_errors"] == 0 and f["load_received"] == f["load_sent"], f
         assert f["monitor_input_fps"] >= 390, f
+    assert doc["passed"], _summary(doc)
+
+
+EMULATE_ONLY = """
+# written for canmon emulate: a flight and a scheduled fault, no name, no [[expect]]
+duration_s = 8
+seed = 21
+[flight]
+altitude_m = 3000
+mach = 0.3
+[manoeuvre]
+kind = "hold"
+start = "cruise"
+[[faults]]
+channel = "T45"
+class = "bias"
+start_s = 6.0
+magnitude = 0.08
+"""
+
+
+def test_a_scenario_written_for_emulate_runs_on_the_rig(tmp_path: Path) -> None:
+    path = tmp_path / "cruise_bias.toml"
+    path.write_text(EMULATE_ONLY)
+    assert main(["emulate", "--scenario", str(path), "--fast", "-q", "--log", str(tmp_path / "emu.log")]) == 0
+    doc = _run([path], tmp_path / "hil")
+    (r,) = doc["results"]
+    assert r["name"] == "cruise_bias" and r["expectations"] == []
+    assert [(i["start_s"], i["onset_s"], i["what"]) for i in r["injections"]] == [(6.0, 6.0, "T45 bias (+0.08 R)")]
     assert doc["passed"], _summary(doc)
 
 

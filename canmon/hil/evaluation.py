@@ -60,11 +60,18 @@ def evaluate(scenario: HilScenario, onsets: Sequence[float | None], health: Sequ
 
     ``onsets[i]`` is the flight time at which injection i started (None: never). Returns the
     expectation results, the unexplained flags, and channels that never reported ``normal``
-    (a monitor that never classified anything would pass a fault-free flight otherwise).
+    (a monitor that never classified anything would pass a fault-free flight otherwise). A flag on
+    the channel of an injection that no expectation checks (a scenario written for ``canmon
+    emulate``: faults, no ``[[expect]]``) is explained from that injection's onset on, whatever its class.
     """
     health = [h for h in health if h.t <= end_s + 1e-9]
     results: list[ExpectationResult] = []
-    explained: dict[int, tuple[Health, float]] = {}  # channel -> (class, from time)
+    explained: dict[int, tuple[Health | None, float]] = {}  # channel -> (class, None: any; from time)
+    checked = {e.channel for e in scenario.expectations}
+    for inj, onset in zip(scenario.injections, onsets):
+        ch = INDEX[inj.channel]
+        if inj.channel not in checked and onset is not None and onset < explained.get(ch, (None, math.inf))[1]:
+            explained[ch] = (None, onset)
     for e in scenario.expectations:
         i = scenario.injection_for(e)
         inj, onset = scenario.injections[i], onsets[i]
@@ -103,7 +110,7 @@ def evaluate(scenario: HilScenario, onsets: Sequence[float | None], health: Sequ
     for h in health:
         for ch, s in enumerate(h.states):
             if s not in FLAGS_OK and s != prev[ch]:
-                ok = ch in explained and s == explained[ch][0] and h.t >= explained[ch][1] - 1e-9
+                ok = ch in explained and explained[ch][0] in (None, s) and h.t >= explained[ch][1] - 1e-9
                 if not ok:
                     flags.append(Flag(NAMES[ch], s.name, h.t))
             prev[ch] = s
