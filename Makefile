@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip install -q --disable-pip-version-check -c constraints.txt
 
-.PHONY: demo test test-slow lint fuzz bench soak model residual campaign clean venv dev
+.PHONY: demo test test-slow test-vcan lint fuzz bench soak model residual campaign clean venv dev
 
 $(VENV)/.runtime: pyproject.toml constraints.txt
 	$(PYTHON) -m venv $(VENV)
@@ -32,6 +32,11 @@ test: lint
 
 test-slow: $(VENV)/.dev
 	$(PY) -m pytest -q -m slow
+
+# the qemu vcan VM rig alone (tests/test_vcan_vm.py: real SocketCAN, minutes; skips with the reason where
+# qemu or can-utils are missing)
+test-vcan: $(VENV)/.dev
+	$(PY) -m pytest -q tests/test_vcan_vm.py
 
 # the frame-intake properties of tests/test_fuzz.py with FUZZ_EXAMPLES examples per target (the two slow
 # targets a fiftieth of them), a fixed seed and no per-test timeout; prints how every frame was accounted for
