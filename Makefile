@@ -34,7 +34,7 @@ test-slow: $(VENV)/.dev
 	$(PY) -m pytest -q -m slow
 
 # the qemu vcan VM rig alone (tests/test_vcan_vm.py: real SocketCAN, minutes; skips with the reason where
-# qemu or can-utils are missing)
+# qemu or can-utils are missing), with the unit tests of its stage report
 test-vcan: $(VENV)/.dev
 	$(PY) -m pytest -q tests/test_vcan_vm.py
 

@@ -1,6 +1,6 @@
 """Host side of the vcan VM rig: compare what the live monitor said on vcan0 with the replay of candump's log.
 
-usage: python tools/vcan-vm/check.py OUTDIR [--vm-rc N] [--vm-wall S] [--host-replay]
+usage: python tools/vcan-vm/check.py OUTDIR [--vm-rc N] [--vm-wall S] [--timeout S] [--console LOG] [--host-replay]
 
 OUTDIR holds what ``inside.sh`` wrote in the VM: candump.log (``candump -L vcan0``, everything on the
 bus), monitor.log (the live monitor's --log: its input and its own output frames), replay.flags.log
@@ -14,6 +14,10 @@ bus), monitor.log (the live monitor's --log: its input and its own output frames
 It also measures whether the monitor kept up inside the VM: its lag (when a SensorHealth frame hit
 the bus minus the frame time it speaks for) and the rates on the bus. Writes OUTDIR/vcan-result.json;
 exit status 0 only if 1-3 hold and every process in the VM exited 0.
+
+A run that did not finish (the VM timed out, ended without a result, or inside.sh gave up) has no
+logs to check: the result then says the stage it reached (:func:`stage_report`, from steps.txt,
+the logs and the VM's kernel console), e.g. "VM booted, monitor not ready after 600 s; ...".
 """
 
 from __future__ import annotations
@@ -72,11 +76,86 @@ def host_replay(candump: Path, model: Path | None) -> list[tuple[float, bytes]]:
     return [(round(m.timestamp, 6), bytes(m.data)) for m in out if m.arbitration_id == HEALTH]
 
 
+# inside.sh's steps (its `say` lines in steps.txt, guest seconds first), in the order it says them:
+# the step's prefix, the stage a run whose last step it is has reached, the logs that show what came next
+STAGES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
+    ("start", "VM booted, the venv python not yet run", ()),
+    ("the venv python does not run in the VM", "VM booted, the venv python does not run in it", ()),
+    ("python ok", "VM booted, monitor not ready", ("monitor.err", "monitor.out")),
+    ("rmem_default", "VM booted, monitor not ready", ("monitor.err", "monitor.out")),
+    ("monitor ready", "monitor ready, emulator and replay not imported", ("emulator.err", "replay.out")),
+    ("emulator and replay imported", "emulator and replay imported, flight not started", ("emulator.err",)),
+    ("flight start", "flight started, no sensor frame on vcan0", ("emulator.err",)),
+    ("first sensor frame", "phase A flying (the emulator runs), not done", ("emulator.err",)),
+    ("flight done", "phase A flown, monitor not drained", ("monitor.out",)),
+    ("phase A: last sensor frame", "phase A flown, monitor not drained", ("monitor.out",)),
+    ("phase A: monitor drained", "phase A drained, phase B not started", ("monitor.out",)),
+    ("phase B start", "phase B playing (canplayer), not done", ("monitor.out",)),
+    ("phase B done", "phase B played, monitor not drained", ("monitor.out",)),
+    ("phase B: last sensor frame", "phase B played, monitor not drained", ("monitor.out",)),
+    ("phase B: monitor drained", "flights done, monitor not stopped", ("monitor.err",)),
+    ("monitor stopped", "monitor stopped, candump not stopped", ("candump.err",)),
+    ("candump stopped", "candump stopped, replay of its log not done", ("replay.out",)),
+    ("replay done", "replay done, VM not powered off", ()),
+)
+NOTES = ("process ",)  # stop_wait's "process PID ignored SIGTERM for N s: killed": a note, no stage
+_GAVE_UP = re.compile(r": (not within \d+ s|process \d+ died)$")  # waitfor's failures: the step was not reached
+
+
+def _tail(path: Path, n: int) -> list[str]:
+    if not path.is_file():
+        return []
+    lines = [ln.strip()[:200] for ln in path.read_text(errors="replace").splitlines() if ln.strip()]
+    return lines[-n:]
+
+
+def stage_report(out: Path, console: Path | None, timeout_s: float | None, vm_rc: int | None, lines: int = 6) -> str:
+    """What a run that did not finish reached, from what it left: OUTDIR/steps.txt (inside.sh's steps,
+    written through the VM's writable share as they happen), its logs, and the VM's kernel console.
+
+    Names the stage ("VM booted, monitor not ready after 600 s"), the last step said, and the last
+    ``lines`` lines of the logs that show what the stage was waiting for."""
+    steps = [ln.split(" ", 1) for ln in _tail(out / "steps.txt", 10_000) if " " in ln]
+    said = [(t, msg) for t, msg in steps if not msg.startswith(NOTES)]
+    reached = [(t, msg) for t, msg in said if not _GAVE_UP.search(msg)]
+    console_lines = _tail(console, 10_000) if console is not None else []
+    logs: tuple[str, ...] = ()
+    if reached:
+        msg = reached[-1][1]
+        stage, logs = next(((st, lg) for prefix, st, lg in STAGES if msg.startswith(prefix)),
+                           (f"after step {msg!r}", ()))
+    elif any("vcanvm-init: running command" in ln for ln in console_lines):
+        stage = "VM booted, inside.sh not started"
+    elif any("vcanvm-init: stage1 up" in ln for ln in console_lines):
+        stage = "the VM's kernel is up, its command not started"
+    else:
+        stage = "the VM did not boot (no command started)"
+    if vm_rc == 124:
+        text = f"{stage} after {timeout_s:g} s" if timeout_s else f"{stage} when the VM timed out"
+    elif vm_rc == 125:
+        text = f"{stage}; then the VM ended without a result"
+    elif vm_rc:
+        text = f"{stage}; the VM command exited {vm_rc}"
+    else:
+        text = stage
+    if said:
+        text += f"; last step: {said[-1][1]} (at {said[-1][0]} s guest time)"
+    shown = [(name, _tail(out / name, lines)) for name in logs]
+    if not reached or vm_rc == 125 or not any(tail for _, tail in shown):
+        shown.append(("the VM's console", console_lines[-lines:]))
+    for name, tail in shown:
+        if tail:
+            text += f"; last lines of {name}: " + " | ".join(tail)
+    return text
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--vm-rc", type=int)
     ap.add_argument("--vm-wall", type=float)
+    ap.add_argument("--timeout", type=float, help="the VM's time limit (VCANVM_TIMEOUT), for the stage report")
+    ap.add_argument("--console", type=Path, help="the VM's kernel console log (VCANVM_LOG), for the stage report")
     ap.add_argument("--host-replay", action="store_true", help="also replay candump.log on this host (other CPU)")
     ap.add_argument("--model", type=Path, help="model for --host-replay (default: the shipped one)")
     a = ap.parse_args(argv)
@@ -89,16 +168,19 @@ def main(argv: list[str] | None = None) -> int:
         else []
     res["steps_guest_s"] = {s: float(t) for t, s in steps}
     problems: list[str] = []
-    if a.vm_rc not in (0, None):
-        problems.append(f"the VM command exited with {a.vm_rc}")
     need = ("candump.log", "monitor.log", "replay.flags.log", "monitor.json")
     missing = [n for n in need if not (out / n).exists()]
-    if missing:
-        problems.append("missing: " + ", ".join(missing))
+    if a.vm_rc in (124, 125) or missing:  # the run did not finish: say how far it got
+        res["stage"] = stage_report(out, a.console, a.timeout, a.vm_rc)
+        problems.append(res["stage"])
+        if missing:
+            problems.append("missing: " + ", ".join(missing))
         res.update(passed=False, problems=problems)
         (out / "vcan-result.json").write_text(json.dumps(res, indent=2))
         print("\n".join(f"FAIL {p}" for p in problems))
         return 1
+    if a.vm_rc not in (0, None):
+        problems.append(f"the VM command exited with {a.vm_rc}")
     bus, live_log, rep_log = frames(out / "candump.log"), frames(out / "monitor.log"), frames(out / "replay.flags.log")
     report = json.loads((out / "monitor.json").read_text())
     sensor_bus = pick(bus, SENSORS)
