@@ -2,7 +2,8 @@
 
 The modules, in the order they build on each other:
 
-- :mod:`~canmon.hil.scenario`: the scenario file (injections, expectations), parsing, finding files;
+- :mod:`~canmon.hil.scenario`: the harness's reading of a scenario file (faults as FaultInject frames,
+  expectations), finding files;
 - :mod:`~canmon.hil.evaluation`: SensorHealth frames checked against the expectations (pure);
 - :mod:`~canmon.hil.processes`: child processes, the python-can-remote bus server, remote buses;
 - :mod:`~canmon.hil.observer`: the harness's listener on the bus;
