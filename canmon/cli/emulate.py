@@ -30,10 +30,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def _add_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
-    p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, scheduled faults)")
+    p.add_argument("--scenario", type=Path, help="scenario TOML (flight, manoeuvre, faults; the format canmon hil "
+                                                 "reads too: docs/scenarios.md)")
     p.add_argument("--engine", choices=ENGINES,
                    help="engine model, overriding the scenario's 'engine' (default: the scenario's, else turboshaft)")
-    p.add_argument("--duration", type=positive_float, help="seconds to run (default: the scenario's; forever if none)")
+    p.add_argument("--duration", type=positive_float,
+                   help="seconds to run (default: the scenario's duration_s; forever without --scenario)")
     p.add_argument("--seed", type=nonnegative_int, help="random seed (default: the scenario's)")
     pace = p.add_mutually_exclusive_group()
     pace.add_argument("--realtime", dest="realtime", action="store_true", default=True,
@@ -43,12 +45,15 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--log", type=Path, help="write every frame to this log (.log candump, .asc, .blf, ...), and "
                                             "the scenario and its faults beside it in LOG.scenario.json (so a "
                                             "replay of several logs counts false alarms)")
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    p.add_argument("-q", "--quiet", action="store_true",
+                   help="no progress output (with --fast and a duration, a progress bar where stderr is a terminal)")
 
 
 def _do_emulate(args: argparse.Namespace) -> int:
     from canmon.bus.logs import open_writer
-    from canmon.sim.emulator import Emulator, run
+    from canmon.channels import DT
+    from canmon.cli._progress import Progress
+    from canmon.sim.emulator import Emulator, EmulatorStats, run
     from canmon.sim.groundtruth import write_sidecar
     from canmon.sim.scenario import Scenario, load_scenario
 
@@ -73,8 +78,20 @@ def _do_emulate(args: argparse.Namespace) -> int:
             f"({choice.where()}), "
             f"{'realtime' if args.realtime else 'fast'}, "
             f"{'until stopped' if duration is None else f'{duration:g} s'}")
+        if scenario.harness_keys:  # the file is also a HIL scenario: say what of it this run leaves out
+            keys = ", ".join({"expect": "[[expect]]", "bus": "[bus]"}.get(k, k) for k in scenario.harness_keys)
+            say(f"{scenario.source}: {keys}: for canmon hil, which checks the monitor against them; "
+                "emulate flies the flight and its faults")
+        # --fast runs ahead of the clock: a bar shows how far, on a terminal (canmon.cli._progress)
+        bar = stack.enter_context(Progress("emulating", duration, force_terminal=None if (
+            duration is not None and not args.realtime and not args.quiet) else False))
+
+        def progress(st: EmulatorStats) -> None:
+            if bar.due():
+                bar.update(st.samples * DT, f"{st.samples * DT:.0f} of {duration:g} s simulated")
+
         stats = run(emulator, bus, duration_s=duration, realtime=args.realtime,
-                    log=writer.write if writer else None, stop=stop, on_event=say)
+                    log=writer.write if writer else None, stop=stop, on_event=say, on_progress=progress)
     wall = time.perf_counter() - t0
     if args.log:  # the faults the run put on the channels: the scenario's and those obeyed from the bus
         write_sidecar(args.log, scenario=scenario.name, engine=scenario.engine, seed=emulator.sim.seed,

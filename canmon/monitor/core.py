@@ -43,10 +43,16 @@ from canmon.monitor.config import MAX_TIME_S, N_CH, TICK_S, TICK_US, MonitorConf
 from canmon.monitor.decide import Decider
 from canmon.monitor.evidence import HopView, ResidualEvidence
 from canmon.monitor.intake import Counters, Intake
-from canmon.monitor.status import Detection, monitor_state, status_frame, summary
+from canmon.monitor.status import Detection, SignalLoss, monitor_state, status_frame, summary
 from canmon.monitor.windows import latest_windows
 from canmon.redundancy.lever import CONTROL_LAW, RESIDUAL_LEVER, LeverModel
 from canmon.redundancy.residual import HISTORY, STEP, ResidualModel
+
+# Frames the core takes in one step at most (14 s of a nine-channel bus): a replay's batch of 65,536
+# frames at once held 620 MiB of histories, windows and features for its 900 hops; in steps of 4,096
+# it holds 210 MiB, and runs no slower (its arrays stay in the caches). The flags are the same, as
+# they are for any batching.
+FEED_FRAMES = 4096
 
 
 class WindowClassifier(Protocol):
@@ -145,6 +151,11 @@ class Monitor:
         return self.decider.detections
 
     @property
+    def signal_lost(self) -> list[SignalLoss]:
+        """Every signal lost so far (and back, or not yet), in the order they began."""
+        return self.decider.signal_lost
+
+    @property
     def last_class(self) -> list[FaultClass]:
         """Each channel's latest window's class, for display."""
         return self.decider.last_class
@@ -211,6 +222,12 @@ class Monitor:
                     is_extended: np.ndarray, ignore: np.ndarray, shed_before: float | None = None) -> list[can.Message]:
         """Feed frames as arrays (one row per frame, arrival order); returns the frames to send
         (``shed_before``: as :meth:`feed`'s)."""
+        if len(ts) > FEED_FRAMES:  # a long batch in steps: the same result, bounded memory
+            out: list[can.Message] = []
+            for a in range(0, len(ts), FEED_FRAMES):
+                s = slice(a, a + FEED_FRAMES)
+                out += self.feed_arrays(ts[s], ids[s], data[s], dlc[s], is_extended[s], ignore[s], shed_before)
+            return out
         taken = self.intake.take(ts, ids, data, dlc, is_extended, ignore, self.clock)
         if taken is None:
             return []
@@ -276,7 +293,7 @@ class Monitor:
             while pending and pending[0][0] < b:
                 self.decider.reset(pending.pop(0)[1])
             row = lost[j].tolist()
-            changed = self.decider.update_lost(row) if row != self.decider.lost else False
+            changed = self.decider.update_lost(row, b) if row != self.decider.lost else False
             if skipped[j]:
                 self.counters.hops_skipped += 1
                 self._since_skip = 0
@@ -406,6 +423,7 @@ class Monitor:
         return monitor_state(self.bus_error, self.health, self.decider.lost, mismatch, dbc, self.shedding)
 
     def summary(self) -> dict[str, object]:
-        """Counters, first confirmed fault per channel, every detection, and whether the models and the DBC
-        fit (for reports)."""
-        return summary(self.counters, self.health, self.detections, self.decider.mismatch, self.intake.dbc_fit)
+        """Counters, first confirmed fault per channel, every detection, every signal lost, and whether the
+        models and the DBC fit (for reports)."""
+        return summary(self.counters, self.health, self.detections, self.decider.mismatch, self.intake.dbc_fit,
+                       self.signal_lost)

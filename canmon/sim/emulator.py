@@ -18,7 +18,7 @@ import numpy as np
 from canmon.bus.codec import FAULT_CLEAR, FAULT_INJECT, Codec, FaultCommand, FrameError
 from canmon.channels import DT, NAMES
 from canmon.health import FaultClass
-from canmon.sim.faults import Fault, Pulse, random_fault
+from canmon.sim.faults import Fault, random_fault, spread_pulses
 from canmon.sim.scenario import Scenario
 from canmon.sim.simulation import Simulator
 
@@ -105,9 +105,7 @@ class Emulator:
         if k is FaultClass.spike and (cmd.magnitude or cmd.frequency):
             count = int(cmd.frequency) or len(f.pulses)
             amp = cmd.magnitude or f.pulses[0].amplitude
-            delays = np.linspace(0.0, 0.5, count) if count > 1 else np.zeros(1)
-            pulses = tuple(Pulse(float(np.round(d / DT) * DT), 2, float(amp)) for d in delays)
-            return Fault(name, k, start, duration, pulses=pulses)
+            return Fault(name, k, start, duration, pulses=spread_pulses(count, amp))
         return f
 
 
@@ -121,13 +119,14 @@ def run(
     stop: threading.Event | None = None,
     on_event: Callable[[str], None] | None = None,
     speed: float = 1.0,
+    on_progress: Callable[[EmulatorStats], None] | None = None,
 ) -> EmulatorStats:
     """Send the emulator's frames on ``bus`` until ``duration_s`` (None: until ``stop`` is set).
 
     Realtime pacing is drift-free: sample k is due at start + k * 10 ms on the monotonic clock,
     whatever the lateness of earlier sends; ``speed`` > 1 runs that schedule faster (the frames'
     timestamps stay simulated time). Frames received on the bus are passed to
-    :meth:`Emulator.handle` between blocks of 0.1 s.
+    :meth:`Emulator.handle` between blocks of 0.1 s; ``on_progress`` is given the stats after each block.
     """
     stop = stop or threading.Event()
     stats = EmulatorStats()
@@ -172,6 +171,8 @@ def run(
                     if log is not None:
                         log(msg)
             stats.samples += n
+            if on_progress is not None:
+                on_progress(stats)
     finally:
         notifier.stop()
     return stats
