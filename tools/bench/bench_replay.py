@@ -1,19 +1,19 @@
 """Replay speed and memory: ``canmon replay`` of a one-hour nine-channel log, whole CLI, one core.
 
     .venv/bin/python tools/bench/bench_replay.py [--seconds 3600] [--ref REV] [--rounds 2]
+    .venv/bin/python tools/bench/bench_replay.py --seconds 3600 --repeat 10    # a 10 h log: peak RSS
 
 Simulates a nine-channel 100 Hz flight (default one hour), writes it as a candump log, then times
 ``canmon replay LOG`` (start-up, log parsing, decoding, windows, features, INT8 inference, decisions,
 the flags written) in its own process pinned to one core, with its peak RSS. With ``--ref`` the
 same log is replayed by another commit's CLI too (checked out into ``build/bench-against/<ref>``),
 the two taking turns ``--rounds`` times so that load from other processes hits them alike, and the
-flags both wrote are compared. Prints a markdown table: medians over the rounds, and the ratio.
+SensorHealth frames both wrote are compared. Prints a markdown table: medians over the rounds, and the ratio.
 """
 
 from __future__ import annotations
 
 import argparse
-import filecmp
 import json
 import os
 import subprocess
@@ -22,9 +22,12 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
+for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):  # one thread, as the CLI runs are given
+    os.environ.setdefault(_v, "1")
 
-from canmon.paths import ROOT
+import numpy as np  # noqa: E402
+
+from canmon.paths import ROOT  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_against import worktree  # noqa: E402
@@ -55,6 +58,19 @@ def write_log(path: Path, seconds: float) -> int:
             w.write_messages(frames)
             n += len(frames)
     return n
+
+
+def repeat_log(path: Path, seconds: float, times: int) -> None:
+    """The candump log at ``path`` written ``times`` over, each copy ``seconds`` later than the one before:
+    a long log for the memory bound without simulating it all (the copies join with a jump, which the
+    monitor flags; its memory is what is measured)."""
+    lines = path.read_text().splitlines(keepends=True)
+    with path.open("w") as f:
+        for i in range(times):
+            shift = i * seconds
+            for line in lines:
+                stamp, rest = line.split(")", 1)
+                f.write(f"({float(stamp[1:]) + shift:.6f}){rest}")
 
 
 def replay_once(tree: Path, log: Path, out: Path) -> dict[str, float]:
@@ -102,6 +118,13 @@ def cnn_share(log: Path) -> tuple[float, float, int]:
     return total, spent[0], mon.counters.windows_classified
 
 
+def _health_lines(path: Path) -> list[str]:
+    from canmon.bus.codec import Codec
+
+    tag = f" {Codec().frame_ids['SensorHealth']:03X}#"
+    return [line for line in path.read_text().splitlines() if tag in line]
+
+
 def _has_taskset() -> bool:
     from shutil import which
 
@@ -113,6 +136,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=3600.0, help="flight length (default 3600)")
     p.add_argument("--ref", help="another commit to replay the same log with, in turns (any git revision)")
     p.add_argument("--rounds", type=int, default=2, help="turns of each side (default 2)")
+    p.add_argument("--repeat", type=int, default=1, metavar="N",
+                   help="the simulated log written N times over, end to end (--seconds 3600 --repeat 10: a 10 h log "
+                        "for the memory bound)")
     a = p.parse_args(argv)
     trees = {"this checkout": ROOT}
     if a.ref:
@@ -122,12 +148,15 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as d:
         log = Path(d) / "flight.log"
         write_log(log, a.seconds)
+        if a.repeat > 1:
+            repeat_log(log, a.seconds, a.repeat)
+            a.seconds *= a.repeat
         for _ in range(a.rounds if a.ref else 1):
             for i, (name, tree) in enumerate(trees.items()):
                 runs[name].append(replay_once(tree, log, Path(d) / f"flags{i}.log"))
-        if a.ref:
-            same = filecmp.cmp(Path(d) / "flags0.log", Path(d) / "flags1.log", shallow=False)
-        total_cpu, cnn_cpu, windows = cnn_share(log)
+        if a.ref:  # the flags: every SensorHealth frame (a newer commit may send other frames beside them)
+            same = _health_lines(Path(d) / "flags0.log") == _health_lines(Path(d) / "flags1.log")
+        share = cnn_share(log) if a.repeat == 1 else None  # a memory run: the speed is the shorter log's
     mine = runs["this checkout"]
     frames = int(mine[0]["frames"])
     cores = "one core (taskset -c 0)" if _has_taskset() else "unpinned"
@@ -148,7 +177,10 @@ def main(argv: list[str] | None = None) -> int:
                              check=True, capture_output=True, text=True).stdout.strip()
         w_old, r_old = row(f"{a.ref} ({rev})", runs[a.ref])
         print(f"\nthis checkout against {rev}: **{w_old / w_new:.2f}x** the speed, {r_new / r_old:.2f}x the peak RSS; "
-              f"flags written identical: **{same}**")
+              f"SensorHealth frames identical: **{same}**")
+    if share is None:
+        return 0 if same else 1
+    total_cpu, cnn_cpu, windows = share
     print(f"\nwhere the time goes (this checkout, in-process, CPU): {total_cpu:.2f} s, of it "
           f"{cnn_cpu:.2f} s ({100 * cnn_cpu / total_cpu:.0f} %) in features + INT8 ONNX for {windows:,} windows "
           f"({1e6 * cnn_cpu / max(windows, 1):.0f} us each): with every window of every hop classified, the replay "
