@@ -47,7 +47,11 @@ def test_the_queue_gives_a_hop_at_a_time_and_where_the_fresh_frames_begin() -> N
     assert q.fresh_from(time.monotonic() + 1.0) == pytest.approx(START + 1.09)  # all stale: the newest
     chunk = q.take(0.25)
     assert len(chunk) == 25 and chunk[0].timestamp == START and len(q) == 85
-    assert len(q.take()) == 85
+    # behind, the frames of the hops skipped go at once: all those before the fresh ones
+    stale = q.take_before(START + 1.0)
+    assert len(stale) == 75 and stale[-1].timestamp == pytest.approx(START + 0.99) and len(q) == 10
+    assert len(q.take_before(START)) == 1  # at least one: a turn always makes progress
+    assert len(q.take()) == 9
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,9 @@ while the core computes; the GIL's switch interval is shortened while the runner
 that thread gets the interpreter within a millisecond of a frame's arrival. The core gets frames in
 small batches (whatever arrived within ``poll_s``, 50 ms: flags leave at most that much later than
 their decision time); its results do not depend on the batching. When the oldest frame held has
-waited more than ``max_lag_s`` (1 s), the runner is behind: it feeds one hop of frame time at a time
-and has the core skip the hops before the first frame that arrived within ``max_lag_s``
-(``Monitor.feed(shed_before=)``), the oldest first, until it has caught up; MonitorStatus says
+waited more than ``max_lag_s`` (1 s), the runner is behind: it has the core skip the hops before the
+first frame that arrived within ``max_lag_s`` (``Monitor.feed(shed_before=)``, their frames in one call),
+the oldest first, then feeds one hop of frame time at a time until it has caught up; MonitorStatus says
 ``degraded`` meanwhile (docs/decisions/load-shedding.md). When
 the bus falls silent the runner lets frame time pass by the wall clock (``Monitor.advance_to``), so
 ``signal_lost`` still shows. When the bus fails, the runner
@@ -113,6 +113,18 @@ class FrameQueue(can.Listener):
             end = frames[0][1].timestamp + span_s
             taken = [frames.popleft()[1]]
             while frames and frames[0][1].timestamp < end:
+                taken.append(frames.popleft()[1])
+            return taken
+
+    def take_before(self, t: float) -> list[can.Message]:
+        """The oldest frames held with a frame time before ``t`` (at least one; a timestamp that is not a
+        number ends them too)."""
+        with self._lock:
+            frames = self._frames
+            if not frames:
+                return []
+            taken = [frames.popleft()[1]]
+            while frames and frames[0][1].timestamp < t:
                 taken.append(frames.popleft()[1])
             return taken
 
@@ -259,8 +271,10 @@ def run_live(
                     if shed is not None and not math.isfinite(shed):
                         shed = None
                     # at most a hop of frame time at a time: the core's work comes in chunks, and between
-                    # them the runner sees how far behind it is
-                    frames = queue.take(hop_s)
+                    # them the runner sees how far behind it is; behind, the frames of the hops it skips go
+                    # in one call (they cost the core their ticks only: a turn a hop of them would be the
+                    # lag itself on a CPU whose turn takes longer than a hop)
+                    frames = queue.take_before(shed) if shed is not None else queue.take(hop_s)
                     more = len(queue) > 0
                     monitor.frames_dropped = stats.frames_dropped + queue.dropped
                     if frames:

@@ -74,12 +74,14 @@ wait $EMU; ERC=$?
 say "flight done, emulator rc=$ERC"
 # The monitor may lag behind the bus. Once it has fed every queued frame, 0.2 s of silence makes it
 # let time pass by the clock: a status line with signal_lost, timed after the last sensor frame on
-# the bus, says it has drained (candump's timestamps and the monitor's clock are both the kernel's).
+# the bus, says it has drained (candump's timestamps and the monitor's clock are both the kernel's;
+# the monitor prints flight time, seconds since the first sensor frame, so the last one is taken as that).
 drain() {
+  FIRST=$(grep -m 1 -E '^\([0-9.]+\) vcan0 10[012]#' $GATE/candump.log | cut -d')' -f1 | tr -d '(')
   LAST=$(grep -E '^\([0-9.]+\) vcan0 10[012]#' $GATE/candump.log | tail -n 1 | cut -d')' -f1 | tr -d '(')
   say "$1: last sensor frame at $LAST"
-  drained() { awk -v t="$LAST" -F'[= ]' '/^t=/ && $2 + 0 > t + 0.1 && /signal_lost/ { f = 1 } END { exit !f }' \
-    "$OUT/monitor.out"; }
+  drained() { awk -v t="$LAST" -v t0="$FIRST" -F'[= ]' \
+    '/^t=/ && $2 + 0 > t - t0 + 0.1 && /signal_lost/ { f = 1 } END { exit !f }' "$OUT/monitor.out"; }
   waitfor "$1: monitor drained" $MON 120 drained
   say "$1: monitor drained"
 }
