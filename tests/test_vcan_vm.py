@@ -32,7 +32,7 @@ RIG = Path(__file__).resolve().parent.parent / "tools" / "vcan-vm"
 HOST_TOOLS = ("qemu-system-x86_64", "candump", "cangen", "depmod", "stdbuf")
 
 
-VM_TIMEOUT_S = 600  # the rig's VCANVM_TIMEOUT; the monitor alone is ready 103-200 s into the VM (README there)
+VM_TIMEOUT_S = 600  # the rig's VCANVM_TIMEOUT; the monitor is ready 46-200 s into the VM (README there)
 
 
 def _env(tmp_path: Path) -> dict[str, str]:
