@@ -99,6 +99,29 @@ def _canrc(home: Path, channel: str) -> None:
     (home / ".canrc").write_text(f"[default]\ninterface = virtual\nchannel = {channel}\n")
 
 
+def _send_to_monitor(channel: str, frames: list[can.Message], listen_s: float = 0.0) -> list[can.Message]:
+    """On the virtual bus ``channel``, once the monitor's bus is open (it opens and closes it once first),
+    send ``frames``; then listen ``listen_s`` and return what was heard (for a thread beside ``main``)."""
+    import time
+
+    from can.interfaces import virtual
+
+    heard: list[can.Message] = []
+    with can.Bus(interface="virtual", channel=channel, preserve_timestamps=True) as bus:
+        deadline = time.monotonic() + 20
+        while len(virtual.channels.get(channel, [])) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.3)
+        for m in frames:
+            bus.send(m)
+        end = time.monotonic() + listen_s
+        while time.monotonic() < end:
+            m = bus.recv(0.1)
+            if m is not None:
+                heard.append(m)
+    return heard
+
+
 def _choice(*argv: str) -> BusChoice:  # the bus `canmon emulate ARGV` would open
     return bus_choice(build_parser().parse_args(["emulate", *argv]))
 
@@ -152,9 +175,6 @@ def test_a_live_monitor_with_a_dbc_that_is_not_the_ecus_says_so_once(home: Path,
     """The emulator's frames of 15 s on a real (virtual) bus, the monitor given the DBC with T45's scale 2.5x
     the ECU's: one warning on the terminal, MonitorStatus dbc_mismatch."""
     import threading
-    import time
-
-    from can.interfaces import virtual
 
     from canmon.bus.codec import STATUS_MESSAGE
 
@@ -170,22 +190,7 @@ def test_a_live_monitor_with_a_dbc_that_is_not_the_ecus_says_so_once(home: Path,
     frames = read_log(log).frames.to_messages()
     _canrc(home, channel_name)
     heard: list[can.Message] = []
-
-    def send() -> None:
-        with can.Bus(interface="virtual", channel=channel_name, preserve_timestamps=True) as bus:
-            deadline = time.monotonic() + 20
-            while len(virtual.channels.get(channel_name, [])) < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)  # until the monitor's bus is open (it opens and closes it once first)
-            time.sleep(0.3)
-            for m in frames:
-                bus.send(m)
-            end = time.monotonic() + 4
-            while time.monotonic() < end:
-                m = bus.recv(0.1)
-                if m is not None:
-                    heard.append(m)
-
-    sender = threading.Thread(target=send)
+    sender = threading.Thread(target=lambda: heard.extend(_send_to_monitor(channel_name, frames, listen_s=4)))
     sender.start()
     try:
         assert main(["monitor", "--dbc", str(dbc), "--duration", "5", "--no-table"]) == 0
@@ -208,9 +213,7 @@ def test_the_monitors_summary_at_the_end_shows_signal_lost_errors_and_faults_in_
     CRC: the summary after the run says what its report says."""
     import json
     import threading
-    import time
 
-    from can.interfaces import virtual
 
     scenario = {"seed": 8, "manoeuvre": {"kind": "steps"},
                 "faults": [{"channel": "T5", "class": "open_circuit", "start_s": 4.0}]}
@@ -220,17 +223,7 @@ def test_the_monitors_summary_at_the_end_shows_signal_lost_errors_and_faults_in_
     frames[30] = can.Message(timestamp=bad.timestamp, arbitration_id=bad.arbitration_id, is_extended_id=False,
                              data=bytes([bad.data[0] ^ 0xFF]) + bytes(bad.data[1:]))
     _canrc(home, channel_name)
-
-    def send() -> None:
-        with can.Bus(interface="virtual", channel=channel_name, preserve_timestamps=True) as bus:
-            deadline = time.monotonic() + 20
-            while len(virtual.channels.get(channel_name, [])) < 2 and time.monotonic() < deadline:
-                time.sleep(0.05)  # until the monitor's bus is open (it opens and closes it once first)
-            time.sleep(0.3)
-            for m in frames:
-                bus.send(m)
-
-    sender = threading.Thread(target=send)
+    sender = threading.Thread(target=_send_to_monitor, args=(channel_name, frames))
     sender.start()
     report = tmp_path / "live.json"
     try:
