@@ -107,26 +107,23 @@ class FrameQueue(can.Listener):
             if span_s is None:
                 held, self._frames = self._frames, deque()
                 return [m for _, m in held]
-            frames = self._frames
-            if not frames:
-                return []
-            end = frames[0][1].timestamp + span_s
-            taken = [frames.popleft()[1]]
-            while frames and frames[0][1].timestamp < end:
-                taken.append(frames.popleft()[1])
-            return taken
+            return self._pop_before(self._frames[0][1].timestamp + span_s) if self._frames else []
 
     def take_before(self, t: float) -> list[can.Message]:
         """The oldest frames held with a frame time before ``t`` (at least one; a timestamp that is not a
         number ends them too)."""
         with self._lock:
-            frames = self._frames
-            if not frames:
-                return []
-            taken = [frames.popleft()[1]]
-            while frames and frames[0][1].timestamp < t:
-                taken.append(frames.popleft()[1])
-            return taken
+            return self._pop_before(t)
+
+    def _pop_before(self, t: float) -> list[can.Message]:
+        """(The lock held) the oldest frames with a frame time before ``t``, at least one when any is held."""
+        frames = self._frames
+        if not frames:
+            return []
+        taken = [frames.popleft()[1]]
+        while frames and frames[0][1].timestamp < t:
+            taken.append(frames.popleft()[1])
+        return taken
 
     def fresh_from(self, since: float) -> float | None:
         """The frame time of the first frame held that arrived at or after ``since`` (wall time), else of
