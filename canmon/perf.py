@@ -7,7 +7,7 @@ of a simulated flight, one group of nine per monitor hop, with their residuals: 
 ``tools/bench/bench_inference.py``, ``bench_against.py`` and ``profile_classify.py`` time.
 Torch-free: the training code's evaluation uses it too. ``SlowClassifier`` makes the monitor's
 classification as slow as a slower CPU would (the tests and ``tools/bench/measure_shedding.py`` of
-load shedding).
+load shedding). ``worktree`` checks out another commit for the benchmarks that time it beside this one.
 """
 
 from __future__ import annotations
@@ -149,3 +149,15 @@ class SlowClassifier:
         else:
             time.sleep(max(0.0, until - clock()))
         return out
+
+
+def worktree(ref: str) -> Path:
+    """build/bench-against/<ref>: that commit's tree (a git worktree of this checkout, made once, reused)."""
+    from canmon.paths import ROOT
+
+    path = ROOT / "build" / "bench-against" / ref
+    if not (path / "canmon").is_dir():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--force", "--detach", str(path), ref],
+                       check=True, capture_output=True)
+    return path

@@ -25,7 +25,7 @@ import numpy as np
 
 from canmon.classifier import Classifier
 from canmon.paths import ROOT
-from canmon.perf import hop_windows
+from canmon.perf import hop_windows, worktree
 
 # run in each tree's own interpreter, from that tree's root: ``python -c`` puts the working directory
 # first on the module path, so ``canmon`` is that tree's. Self-contained: an older tree has no canmon.perf.
@@ -70,16 +70,6 @@ def hop_inputs(models: list[str], path: Path) -> None:
         g, r = hop_windows(window)
         arrays[f"x{i}"], arrays[f"residual{i}"] = g[len(g) // 2], r[len(g) // 2]
     np.savez(path, **arrays)
-
-
-def worktree(ref: str) -> Path:
-    """build/bench-against/<ref>: that commit's tree (made once, reused)."""
-    path = ROOT / "build" / "bench-against" / ref
-    if not (path / "canmon").is_dir():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--force", "--detach", str(path), ref],
-                       check=True, capture_output=True)
-    return path
 
 
 def main(argv: list[str] | None = None) -> int:

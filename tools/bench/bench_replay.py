@@ -28,9 +28,7 @@ for _v in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):  # one
 import numpy as np  # noqa: E402
 
 from canmon.paths import ROOT  # noqa: E402
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_against import worktree  # noqa: E402
+from canmon.perf import worktree  # noqa: E402
 
 # run from each tree's root in a fresh interpreter (``-c`` puts that tree's canmon first on the path):
 # the CLI as a user runs it, then this process's own peak RSS
