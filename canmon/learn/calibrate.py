@@ -26,7 +26,7 @@ import numpy as np
 from canmon.channels import NAMES
 from canmon.monitor.config import MonitorConfig
 
-__all__ = ["TAIL_QUANTILES", "cluster_maxima", "tail_scales"]
+__all__ = ["TAIL_QUANTILES", "cluster_maxima", "kept_ratios", "tail_excesses", "tail_scales"]
 
 TAIL_QUANTILES = (0.95, 0.9, 0.75, 0.5)  # the peaks-over-threshold level, the first with MIN_PEAKS excursions
 MIN_PEAKS = 10  # fewer clusters than this: the tail is not fitted, the largest seen is the level
@@ -51,7 +51,7 @@ def cluster_maxima(x: np.ndarray, u: float, gap: int) -> np.ndarray:
     return np.maximum.reduceat(x[over], starts)
 
 
-def _statistics(traces: Sequence[np.ndarray], cfg: MonitorConfig) -> list[np.ndarray]:
+def kept_ratios(traces: Sequence[np.ndarray], cfg: MonitorConfig) -> list[np.ndarray]:
     """Per fault-free case, per hop and channel: the evidence over the model's error, kept over the last
     ``confirm_slow`` hops where it also clears ``residual_sigmas`` (0 where not)."""
     stats = []  # per case: (hops, 9)
@@ -66,7 +66,7 @@ def _statistics(traces: Sequence[np.ndarray], cfg: MonitorConfig) -> list[np.nda
     return stats
 
 
-def _tail(cols: list[np.ndarray], gap: int) -> tuple[float, np.ndarray]:
+def tail_excesses(cols: list[np.ndarray], gap: int) -> tuple[float, np.ndarray]:
     """The peaks-over-threshold level of one channel's statistic (``cols``: per case) and its clusters'
     excesses over it: the first of ``TAIL_QUANTILES`` of the hops whose evidence counts at all (most hops'
     does not: a point mass at 0) with ``MIN_PEAKS`` excursions, or the last tried."""
@@ -92,7 +92,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
     cfg = config or MonitorConfig()
     n_ch = len(NAMES)
     monitored = np.ones(n_ch, bool) if monitored is None else np.asarray(monitored, bool)
-    stats = _statistics(traces, cfg)
+    stats = kept_ratios(traces, cfg)
     per_channel_target = false_alarms_per_hour / max(1, int(monitored.sum()))  # alarms an hour a channel
     scales = np.ones(n_ch)
     report: dict[str, Any] = {}
@@ -102,7 +102,7 @@ def tail_scales(traces: Sequence[np.ndarray], hours: float, false_alarms_per_hou
         if not monitored[c] or not len(x):
             report[name] = {"hops": int(len(x))}
             continue
-        u, peaks = _tail(cols, cfg.confirm_slow)
+        u, peaks = tail_excesses(cols, cfg.confirm_slow)
         if len(peaks) >= MIN_PEAKS and peaks.mean() > 0:
             beta = float(peaks.mean())  # the exponential's scale, by its maximum likelihood
             rate = len(peaks) / hours  # excursions over u an hour

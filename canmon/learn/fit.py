@@ -136,7 +136,7 @@ def split_blocks(screened: Screened, cfg: LearnConfig
     return train_b, cal_b, val_b, len(set(source)) >= SPLIT_BY_FILE_MIN
 
 
-def _arrays(screened: Screened, blocks: list[tuple[int, int, int]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+def block_arrays(screened: Screened, blocks: list[tuple[int, int, int]]) -> tuple[list[np.ndarray], list[np.ndarray]]:
     """The blocks' readings (n, 9) and noise sigmas (9,) each."""
     segs = [np.asarray(screened.segments[i].values[a:b], np.float64) for i, a, b in blocks]
     with np.errstate(invalid="ignore"):
@@ -190,9 +190,9 @@ def learn(paths: Sequence[str | Path], out: str | Path, config: LearnConfig | No
     if not train_b or not cal_b or not val_b:
         raise LearnError(f"the usable data ({hours:.2f} h) splits into too few {BLOCK_S:g} s blocks for a fit, a "
                          "calibration and a validation: record longer stretches without gaps")
-    train, train_sig = _arrays(screened, train_b)
-    cal, cal_sig = _arrays(screened, cal_b)
-    val, val_sig = _arrays(screened, val_b)
+    train, train_sig = block_arrays(screened, train_b)
+    cal, cal_sig = block_arrays(screened, cal_b)
+    val, val_sig = block_arrays(screened, val_b)
     how = "recording" if by_file else "time"
     say(f"split by {how}: fit {_hours(train):.2f} h, calibration {_hours(cal):.2f} h, "
         f"validation {_hours(val):.2f} h")

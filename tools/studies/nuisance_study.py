@@ -25,7 +25,7 @@ import numpy as np
 
 from canmon.channels import NAMES
 from canmon.hil.campaign import batches, flights, make_cases, run_batch
-from canmon.learn.fit import LearnConfig, _arrays, fit_nuisance, residual_block_means, split_blocks
+from canmon.learn.fit import LearnConfig, block_arrays, fit_nuisance, residual_block_means, split_blocks
 from canmon.learn.recordings import read_recordings
 from canmon.learn.screening import screen
 from canmon.redundancy.residual import ResidualModel
@@ -47,7 +47,7 @@ def main() -> None:
     scr = screen(read_recordings(sorted(args.logs.glob("*.log"))))
     cfg = LearnConfig(seed=args.learn_seed)
     train_b, _, _, _ = split_blocks(scr, cfg)
-    train, _ = _arrays(scr, train_b)
+    train, _ = block_arrays(scr, train_b)
     nui = fit_nuisance(model, train, model.absent)
     used = ~model.absent  # the channels of the tables below: the lever aside, as the fit leaves it
     used[NAMES.index("PLA")] = False

@@ -24,9 +24,9 @@ from typing import Any
 import numpy as np
 
 from canmon.channels import NAMES
-from canmon.learn.calibrate import MIN_PEAKS, _statistics, _tail, cluster_maxima
+from canmon.learn.calibrate import MIN_PEAKS, cluster_maxima, kept_ratios, tail_excesses
 from canmon.learn.campaign import fly_recorded, recorded_cases
-from canmon.learn.fit import LearnConfig, _arrays, split_blocks
+from canmon.learn.fit import LearnConfig, block_arrays, split_blocks
 from canmon.learn.recordings import read_recordings
 from canmon.learn.screening import screen
 from canmon.monitor.config import MonitorConfig
@@ -36,14 +36,14 @@ def expected_alarms(traces: Sequence[np.ndarray], hours: float, cfg: MonitorConf
     """Per channel, the excursions an hour that would stay over the need (the traces' model errors carry
     the bundle's ``tail_scale``) for ``confirm_slow`` hops: from the tail where alarms are too rare to
     count, else counted."""
-    stats = _statistics(traces, cfg)
+    stats = kept_ratios(traces, cfg)
     need = cfg.thresholds.residual_tail
     rates = {}
     for c, name in enumerate(NAMES):
         cols = [st[:, c][np.isfinite(st[:, c])] for st in stats]
         if not cols:
             continue
-        u, peaks = _tail(cols, cfg.confirm_slow)
+        u, peaks = tail_excesses(cols, cfg.confirm_slow)
         if need > u and len(peaks) >= MIN_PEAKS and peaks.mean() > 0:
             rates[name] = len(peaks) / hours * float(np.exp(-(need - u) / peaks.mean()))
         else:
@@ -58,7 +58,7 @@ def study(folder: Path) -> dict[str, Any]:
     _, cal_b, val_b, _ = split_blocks(screened, cfg)
     out: dict[str, Any] = {"folder": folder.name}
     for name, blocks in (("calibration", cal_b), ("validation", val_b)):
-        segs, sig = _arrays(screened, blocks)
+        segs, sig = block_arrays(screened, blocks)
         cases = recorded_cases([len(s) for s in segs], 0, None, cfg.seed + 9)
         recs = fly_recorded(cases, segs, sig, folder / "bundle", workers=2, seed=cfg.seed + 9, traces=True)
         hours = sum(r["duration_s"] for r in recs) / 3600
